@@ -1,0 +1,1 @@
+"""Sub-commands of the fleetctl CLI, one module each."""

@@ -1,0 +1,88 @@
+"""Leader-follower control law (paper eqs. 23-24) with saturation.
+
+With the corrected kinematics (paper-notes.md)
+
+    l_x' = l_y w_l - v_l + v_f cos e - d w_f sin e
+    l_y' = -l_x w_l + v_f sin e + d w_f cos e
+
+the law below makes the slot error z = (l_x* - l_x, l_y* - l_y) obey
+z' = -diag(k1, k2) z exactly while no limit is hit.  We add the slot-rate
+feed-forward terms (dl_x*/dt, dl_y*/dt) the paper drops by assuming constant
+slots (eq. 17): formation changes move slots smoothly, and without the
+feed-forward a moving slot is tracked with a lag of rate/k.
+
+Saturation: v is clipped to [v_min, v_max] and w to [-w_max, w_max]
+independently.  Clipping breaks exact linearisation, so under saturation the
+error no longer decays like exp(-k t); it stays bounded because the clipped
+command still points the guide point towards its slot (tests check both).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fleetctl.core.geometry import Array, relative_state
+from fleetctl.settings import field
+
+
+@dataclass(frozen=True)
+class ControllerGains:
+    k1: float = field(1.0, gt=0.0, le=50.0, doc="longitudinal slot-error gain (1/s)")
+    k2: float = field(1.0, gt=0.0, le=50.0, doc="lateral slot-error gain (1/s)")
+
+
+@dataclass(frozen=True)
+class VehicleLimits:
+    guide_offset_m: float = field(0.5, gt=0.0, le=10.0, doc="d: axle midpoint to guide point (m)")
+    v_max_mps: float = field(5.0, gt=0.0, le=50.0, doc="maximum forward speed (m/s)")
+    v_min_mps: float = field(0.0, ge=-50.0, le=0.0, doc="minimum speed (m/s); 0 forbids reversing")
+    w_max_radps: float = field(2.0, gt=0.0, le=20.0, doc="maximum yaw rate (rad/s)")
+
+
+@dataclass(frozen=True)
+class LawOutput:
+    v: Array
+    w: Array
+    saturated: Array  # bool per follower: True where a limit clipped the command
+
+
+def follower_law(
+    follower_pose: Array,
+    leader_pose: Array,
+    leader_v: Array | float,
+    leader_w: Array | float,
+    slots: Array,
+    gains: ControllerGains,
+    limits: VehicleLimits,
+    slot_rate: Array | None = None,
+) -> LawOutput:
+    """Commands (v_f, w_f) for followers at ``follower_pose[n, 3]``.
+
+    ``leader_pose`` is (3,) or (n, 3): each follower may track its own
+    (sub-)leader.  ``slots[n, 2]`` are (l_x*, l_y*), ``slot_rate`` their time
+    derivative (zero when omitted).
+    """
+    d = limits.guide_offset_m
+    lx, ly, e = relative_state(follower_pose, leader_pose, d)
+    slots = np.asarray(slots, dtype=float)
+    lxs, lys = slots[..., 0], slots[..., 1]
+    ex, ey = lxs - lx, lys - ly
+    wl = np.asarray(leader_w, dtype=float)
+    vl = np.asarray(leader_v, dtype=float)
+    g1 = vl - lys * wl
+    g2 = lxs * wl
+    a = gains.k1 * ex + ey * wl + g1
+    b = -gains.k2 * ey + ex * wl - g2
+    if slot_rate is not None:
+        rate = np.asarray(slot_rate, dtype=float)
+        a = a + rate[..., 0]
+        b = b - rate[..., 1]
+    c, s = np.cos(e), np.sin(e)
+    v = a * c - b * s
+    w = (-a * s - b * c) / d
+    v_sat = np.clip(v, limits.v_min_mps, limits.v_max_mps)
+    w_sat = np.clip(w, -limits.w_max_radps, limits.w_max_radps)
+    saturated = (v_sat != v) | (w_sat != w)
+    return LawOutput(v=v_sat, w=w_sat, saturated=saturated)

@@ -1,0 +1,46 @@
+"""Latency compensation: predict a stamped leader state forward to "now".
+
+The leader broadcasts (pose, v, w) stamped with its own clock.  By the time a
+follower acts on it the leader has moved on; with 100 ms of link latency at
+1 m/s that is 10 cm of slot error, more on turns.  We integrate the unicycle
+forward at constant (v, w) over the message age (an exact arc, not an Euler
+step).  Ages are clamped to ``max_age_s``: a stale message is a fault for the
+watchdog to handle, not something to extrapolate indefinitely.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from fleetctl.core.geometry import Array, wrap_angle
+
+
+def integrate_unicycle(pose: Array, v: Array | float, w: Array | float, dt: Array | float) -> Array:
+    """Exact constant-(v, w) motion of axle poses ``pose[..., 3]`` over ``dt``."""
+    p = np.asarray(pose, dtype=float)
+    v = np.asarray(v, dtype=float)
+    w = np.asarray(w, dtype=float)
+    dt = np.asarray(dt, dtype=float)
+    th = p[..., 2]
+    dth = w * dt
+    # sinc-style form is exact and well conditioned as w -> 0
+    half = 0.5 * dth
+    small = np.abs(half) < 1e-6
+    safe = np.where(small, 1.0, half)
+    k = np.where(small, 1.0 - half * half / 6.0, np.sin(safe) / safe)
+    dist = v * dt * k
+    mid = th + half
+    out = np.empty(np.broadcast_shapes(p.shape, np.shape(dist) + (3,)))
+    out[..., 0] = p[..., 0] + dist * np.cos(mid)
+    out[..., 1] = p[..., 1] + dist * np.sin(mid)
+    out[..., 2] = wrap_angle(th + dth)
+    return out
+
+
+def predict_leader(
+    pose: Array, v: Array | float, w: Array | float, stamp_s: Array | float, now_s: float, max_age_s: float = 0.5
+) -> Array:
+    """Leader pose at ``now_s`` from a state stamped at ``stamp_s`` (leader clock,
+    assumed synchronised to ours to well under the latency)."""
+    age = np.clip(now_s - np.asarray(stamp_s, dtype=float), 0.0, max_age_s)
+    return integrate_unicycle(pose, v, w, age)

@@ -1,0 +1,46 @@
+"""What a fleet "brain" decides each control tick, and the interface it implements.
+
+A brain sees estimated poses and scans and returns a :class:`FleetPlan`:
+who leads whom, the slot of every follower in its leader's frame, and the
+(v, w) of every vehicle that is currently a (sub-)leader.  The scripted route
+of the formation-keeping scenarios and the influence-factor decision layer are
+both brains, so the lockstep simulator and the distributed runtime run either.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, Protocol
+
+import numpy as np
+
+from fleetctl.core.interfaces import RangeScan
+
+
+@dataclass(frozen=True)
+class FormationChange:
+    t: float
+    kind: str  # scale | reshape | split | merge | restore
+    formation: str
+    reason: str
+    factors: Mapping[str, float] = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"t": self.t, "kind": self.kind, "formation": self.formation, "reason": self.reason, "factors": dict(self.factors)}
+
+
+@dataclass(frozen=True)
+class FleetPlan:
+    leader_of: np.ndarray  # (n,) int: index of each vehicle's leader, -1 for a (sub-)leader
+    slots: np.ndarray  # (n, 2) guide-point slot in the leader's frame (rows of leaders unused)
+    slot_rate: np.ndarray  # (n, 2) d(slot)/dt, feed-forward for moving slots
+    leader_cmd: Mapping[int, tuple[float, float]]  # (sub-)leader index -> (v, w)
+    formation: str = ""
+    in_transition: bool = False  # slots are moving: excluded from steady-state error metrics
+    changes: tuple[FormationChange, ...] = ()
+    telemetry: Mapping[str, float] = field(default_factory=dict)  # factors, spacing, ... for plots
+
+
+class FleetBrain(Protocol):
+    def plan(self, t: float, poses: np.ndarray, speeds: np.ndarray, scans: Mapping[int, RangeScan]) -> FleetPlan:
+        """``poses[n, 3]`` estimated poses, ``speeds[n, 2]`` (v, w), ``scans`` by vehicle."""

@@ -1,0 +1,77 @@
+"""One follower's controller: the piece a follower node runs every control tick.
+
+It keeps the newest :class:`LeaderState` and slot, predicts the leader forward
+to "now" (latency compensation), applies the law and returns (v, w).  It has
+no clock and no I/O: the node passes ``now_s`` in, so the same object runs in
+lockstep SITL, in real time over Zenoh and in tests.
+
+Stale input is not hidden: if the leader state is older than
+``leader_timeout_s`` (the 300 ms command watchdog of the runtime) ``step``
+returns a stop command and :attr:`stale` is True.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from fleetctl.core.control import ControllerGains, VehicleLimits, follower_law
+from fleetctl.core.interfaces import PoseEstimate
+from fleetctl.core.messages import LeaderState, Slot
+from fleetctl.core.prediction import predict_leader
+
+
+@dataclass(frozen=True)
+class FollowerCommand:
+    v: float
+    w: float
+    stale: bool
+    saturated: bool
+
+
+class FollowerController:
+    def __init__(
+        self,
+        gains: ControllerGains,
+        limits: VehicleLimits,
+        *,
+        compensate_latency: bool = True,
+        leader_timeout_s: float = 0.3,
+    ):
+        self.gains = gains
+        self.limits = limits
+        self.compensate_latency = compensate_latency
+        self.leader_timeout_s = leader_timeout_s
+        self.leader: LeaderState | None = None
+        self.slot: Slot | None = None
+        self.rejected_out_of_order = 0
+
+    def on_leader_state(self, msg: LeaderState) -> None:
+        # Zenoh may reorder across reconnects; never step back in time.
+        if self.leader is not None and msg.stamp_s <= self.leader.stamp_s:
+            self.rejected_out_of_order += 1
+            return
+        self.leader = msg
+
+    def on_slot(self, slot: Slot) -> None:
+        self.slot = slot
+
+    def step(self, now_s: float, own: PoseEstimate | None) -> FollowerCommand:
+        lead, slot = self.leader, self.slot
+        if lead is None or slot is None or own is None or now_s - lead.stamp_s > self.leader_timeout_s:
+            return FollowerCommand(0.0, 0.0, stale=True, saturated=False)
+        lpose = np.array([lead.x, lead.y, lead.theta])
+        if self.compensate_latency:
+            lpose = predict_leader(lpose, lead.v, lead.w, lead.stamp_s, now_s, self.leader_timeout_s)
+        out = follower_law(
+            own.as_array()[None, :],
+            lpose,
+            lead.v,
+            lead.w,
+            np.array([[slot.lx, slot.ly]]),
+            self.gains,
+            self.limits,
+            slot_rate=np.array([[slot.rate_x, slot.rate_y]]),
+        )
+        return FollowerCommand(float(out.v[0]), float(out.w[0]), stale=False, saturated=bool(out.saturated[0]))

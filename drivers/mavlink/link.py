@@ -1,0 +1,237 @@
+"""The connection state machine: who the autopilot is, which mode it must be
+in, and whether we may command it.
+
+    CONNECTING --autopilot HEARTBEAT--> HANDSHAKE --mode+armed confirmed--> ACTIVE
+        ^                                   |  \\ retries exhausted / DENIED      |
+        |                                   v   `-----------------> FAULT <-------'
+        `---- (stream transports reopen) -- FAULT --heartbeat again, after backoff--> HANDSHAKE
+
+ACTIVE -> FAULT when the autopilot's HEARTBEAT is missing for
+``heartbeat_timeout_s`` (3 missed at 1 Hz), or when it leaves the mode / disarms
+under us.  The latter is sticky unless ``reacquire_after_mode_loss``: a human
+with a transmitter may have taken over and must not be fought.
+
+Handshake.  ArduPilot (heartbeat.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA):
+MAV_CMD_DO_SET_MODE(param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = 15,
+Rover GUIDED), then MAV_CMD_COMPONENT_ARM_DISARM(1).  PX4
+(MAV_AUTOPILOT_PX4): OFFBOARD can only be entered while setpoints are already
+streaming, so zero setpoints stream for ``px4_prestream_s`` first and keep
+streaming throughout; the mode is main mode 6 (PX4_CUSTOM_MAIN_MODE_OFFBOARD),
+carried in bits 16-23 of HEARTBEAT.custom_mode and sent as param2 of
+DO_SET_MODE.  Every command waits for its COMMAND_ACK *and* for a HEARTBEAT
+showing the result, retried ``command_retries`` times.
+
+The class does no I/O: ``step`` and the ``on_*`` handlers return message
+objects for the driver to pack and send, so its decisions are testable and
+its clock is whatever the driver passes in.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from drivers.mavlink.config import MavlinkSettings
+
+ROVER_MODE_GUIDED = 15
+PX4_MAIN_MODE_OFFBOARD = 6
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_INVALID = 8
+MAV_AUTOPILOT_PX4 = 12
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_STATE_ACTIVE = 4
+# MAV_RESULT
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED, IN_PROGRESS = 0, 1, 2, 3, 4, 5
+RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
+
+
+class LinkState(enum.Enum):
+    CONNECTING = "connecting"
+    HANDSHAKE = "handshake"
+    ACTIVE = "active"
+    FAULT = "fault"
+    CLOSED = "closed"
+
+
+class Flavour(enum.Enum):
+    ARDUPILOT = "ardupilot"
+    PX4 = "px4"
+
+
+def px4_main_mode(custom_mode: int) -> int:
+    return (custom_mode >> 16) & 0xFF
+
+
+@dataclass
+class Autopilot:
+    system_id: int
+    component_id: int
+    flavour: Flavour
+    custom_mode: int = 0
+    armed: bool = False
+    last_heartbeat_s: float = 0.0
+
+    @property
+    def in_control_mode(self) -> bool:
+        if self.flavour is Flavour.ARDUPILOT:
+            return self.custom_mode == ROVER_MODE_GUIDED
+        return px4_main_mode(self.custom_mode) == PX4_MAIN_MODE_OFFBOARD
+
+
+@dataclass
+class _Pending:
+    command: int
+    sent_s: float
+    attempts: int
+    acked: bool = False
+
+
+class Link:
+    def __init__(self, settings: MavlinkSettings, mav):
+        self.s = settings
+        self.mav = mav  # used to build message objects only
+        self.state = LinkState.CONNECTING
+        self.detail = "waiting for autopilot heartbeat"
+        self.autopilot: Autopilot | None = None
+        self.needs_reopen = False  # set on FAULT; the driver reopens stream transports
+        self._pending: _Pending | None = None
+        self._handshake_start = 0.0
+        self._last_hb_sent = -1e9
+        self._last_prestream = -1e9
+        self._retry_at = 0.0
+        self._backoff = settings.reconnect_backoff_s
+        self._sticky = False
+        self.transitions: list[tuple[float, LinkState, str]] = []
+
+    # -- inputs ---------------------------------------------------------
+
+    def on_heartbeat(self, msg, now: float) -> str | None:
+        """Returns a rejection counter name if this heartbeat is not our autopilot's."""
+        if msg.autopilot == MAV_AUTOPILOT_INVALID:
+            return "ignored_non_autopilot"  # a GCS or another companion computer
+        src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if self.autopilot is None:
+            if self.s.target_system and src_sys != self.s.target_system:
+                return "ignored_other_system"
+            if self.s.target_component and src_comp != self.s.target_component:
+                return "ignored_other_system"
+            if msg.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+                flavour = Flavour.ARDUPILOT
+            elif msg.autopilot == MAV_AUTOPILOT_PX4:
+                flavour = Flavour.PX4
+            else:
+                return "rejected_unsupported_autopilot"
+            self.autopilot = Autopilot(src_sys, src_comp, flavour)
+        ap = self.autopilot
+        if (src_sys, src_comp) != (ap.system_id, ap.component_id):
+            return "ignored_other_system"
+        ap.custom_mode = int(msg.custom_mode)
+        ap.armed = bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+        ap.last_heartbeat_s = now
+        if self.state is LinkState.CONNECTING:
+            self._start_handshake(now)
+        elif self.state is LinkState.FAULT and not self._sticky and now >= self._retry_at:
+            self._start_handshake(now)
+        elif self.state is LinkState.ACTIVE and not (ap.in_control_mode and ap.armed):
+            what = "disarmed" if not ap.armed else f"left the control mode (custom_mode {ap.custom_mode})"
+            self._fault(now, f"autopilot {what} while active", sticky=not self.s.reacquire_after_mode_loss)
+        return None
+
+    def on_command_ack(self, msg, now: float) -> None:
+        p = self._pending
+        if self.state is not LinkState.HANDSHAKE or p is None or msg.command != p.command:
+            return
+        if msg.result == ACCEPTED:
+            p.acked = True  # now wait for the HEARTBEAT that shows it
+        elif msg.result in (TEMPORARILY_REJECTED, IN_PROGRESS):
+            pass  # the retry timer will resend
+        else:
+            name = "DO_SET_MODE" if p.command == MAV_CMD_DO_SET_MODE else "ARM"
+            self._fault(now, f"{name} refused: {RESULT_NAMES.get(msg.result, msg.result)}")
+
+    def is_from_autopilot(self, msg) -> bool:
+        ap = self.autopilot
+        return ap is not None and msg.get_srcSystem() == ap.system_id and msg.get_srcComponent() == ap.component_id
+
+    # -- clock ----------------------------------------------------------
+
+    def step(self, now: float) -> tuple[list, bool]:
+        """(messages to send, whether to send a zero setpoint now)."""
+        out = []
+        if now - self._last_hb_sent >= self.s.heartbeat_period_s:
+            self._last_hb_sent = now
+            out.append(self.mav.heartbeat_encode(MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE))
+        ap = self.autopilot
+        if self.state in (LinkState.HANDSHAKE, LinkState.ACTIVE) and ap is not None:
+            if now - ap.last_heartbeat_s > self.s.heartbeat_timeout_s:
+                self._fault(now, f"autopilot heartbeat lost ({self.s.heartbeat_timeout_s:g} s)")
+        zero = False
+        if self.state is LinkState.HANDSHAKE:
+            out += self._handshake(now)
+            if self.autopilot.flavour is Flavour.PX4 and now - self._last_prestream >= 1.0 / self.s.prestream_rate_hz:
+                self._last_prestream = now
+                zero = True
+        return out, zero
+
+    def close(self, now: float) -> None:
+        self._set(now, LinkState.CLOSED, "closed")
+
+    # -- internals ------------------------------------------------------
+
+    def _set(self, now: float, state: LinkState, detail: str) -> None:
+        if state is not self.state or detail != self.detail:
+            self.transitions.append((now, state, detail))
+        self.state, self.detail = state, detail
+
+    def _start_handshake(self, now: float) -> None:
+        self._pending = None
+        self._handshake_start = now
+        self._set(now, LinkState.HANDSHAKE, f"handshake with {self.autopilot.flavour.value} system {self.autopilot.system_id}")
+
+    def _fault(self, now: float, detail: str, sticky: bool = False) -> None:
+        self._sticky = sticky
+        self._retry_at = now + self._backoff
+        self._backoff = min(self._backoff * 2.0, self.s.reconnect_backoff_max_s)
+        self._pending = None
+        self.needs_reopen = True
+        self._set(now, LinkState.FAULT, detail)
+
+    def _handshake(self, now: float) -> list:
+        ap = self.autopilot
+        if ap.flavour is Flavour.PX4 and now - self._handshake_start < self.s.px4_prestream_s:
+            return []
+        if not ap.in_control_mode:
+            if ap.flavour is Flavour.ARDUPILOT:
+                params = (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ROVER_MODE_GUIDED, 0)
+            else:
+                params = (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_MODE_OFFBOARD, 0)
+            return self._command(now, MAV_CMD_DO_SET_MODE, params)
+        if not ap.armed:
+            return self._command(now, MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0))
+        self._pending = None
+        self._backoff = self.s.reconnect_backoff_s
+        self._set(now, LinkState.ACTIVE, f"{ap.flavour.value} system {ap.system_id} armed in control mode")
+        return []
+
+    def _command(self, now: float, command: int, params: tuple[float, float, float]) -> list:
+        p = self._pending
+        if p is not None and p.command == command and now - p.sent_s < self.s.ack_timeout_s:
+            return []  # waiting for the ACK and the heartbeat that confirms it
+        attempts = p.attempts + 1 if p is not None and p.command == command else 1
+        if attempts > self.s.command_retries + 1:
+            name = "DO_SET_MODE" if command == MAV_CMD_DO_SET_MODE else "ARM"
+            self._fault(now, f"{name} not confirmed after {attempts - 1} attempts")
+            return []
+        self._pending = _Pending(command, now, attempts)
+        ap = self.autopilot
+        return [self.mav.command_long_encode(ap.system_id, ap.component_id, command, attempts - 1, *params, 0, 0, 0, 0)]
+
+    def disarm_message(self):
+        ap = self.autopilot
+        if ap is None:
+            return None
+        return self.mav.command_long_encode(ap.system_id, ap.component_id, MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)

@@ -1,0 +1,246 @@
+"""A differential-drive vehicle's two ODrive axes on a python-can bus, for SITL.
+
+:class:`CanVehicleEmulator` joins a left and a right :class:`EmulatedAxis`
+to a bus and to one vehicle of a :class:`~sim_backend.vehicle.FleetPhysics`:
+each ``step(now_s)`` it answers the frames waiting on the bus, advances both
+wheels, writes the resulting body (v, w) into the physics as that vehicle's
+command and sends the frames due (Heartbeat, Get_Encoder_Estimates).  It reads
+nothing back from the physics: the encoders integrate the emulated wheel
+speeds, as real encoders know nothing of the world either.
+
+Node ids for a fleet on one bus: vehicle ``i`` has its left axis at node
+``2*i`` and its right axis at node ``2*i + 1`` (:func:`fleet_node_ids`).
+CANSimple has 64 node ids (0..63), so one bus carries at most 32 vehicles;
+a larger fleet uses one channel per group of 32 (or per vehicle, as real
+vehicles each have their own bus).
+
+Fault injection (attributes, switched at run time): per axis ``faults``
+(drop heartbeats, mute, motor error flag) and ``inject_error(bits)``; per
+vehicle ``drop_probability`` and ``delay_s`` for everything sent,
+``bus_off`` (answers nothing, discards what it hears and sends error frames
+with the Linux CAN_ERR_BUSOFF class, as a local controller would report) and
+``garbage_per_step`` (random frames from this vehicle's node ids).
+
+This module does not import ``drivers``: it has its own codec
+(:mod:`sim_backend.odrive_frames`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import heapq
+import itertools
+import json
+import math
+import random
+import struct
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass
+
+import can
+import numpy as np
+
+from fleetctl.settings import field
+from sim_backend import odrive_frames as f
+from sim_backend.odrive_axis import AxisConfig, EmulatedAxis
+from sim_backend.vehicle import ActuatorModel, FleetPhysics
+
+MAX_RX_PER_STEP = 10_000  # bound the work of one step whatever floods the bus
+
+
+def fleet_node_ids(vehicle: int) -> tuple[int, int]:
+    """(left, right) node ids of vehicle ``vehicle`` on a shared bus."""
+    if not 0 <= vehicle <= 31:
+        raise ValueError(f"vehicle {vehicle}: one CAN bus has node ids for vehicles 0..31")
+    return 2 * vehicle, 2 * vehicle + 1
+
+
+@dataclass(frozen=True)
+class WheelParams:
+    wheel_radius_m: float = field(0.1, gt=0.0, le=5.0)
+    track_width_m: float = field(0.5, gt=0.0, le=20.0)
+    gear_ratio: float = field(1.0, gt=0.0, le=1000.0, doc="motor turns per wheel turn")
+    left_sign: int = field(1, choices=(1, -1))
+    right_sign: int = field(1, choices=(1, -1))
+
+    def body_speeds(self, left_turns_s: float, right_turns_s: float) -> tuple[float, float]:
+        k = 2.0 * math.pi * self.wheel_radius_m / self.gear_ratio
+        vl, vr = self.left_sign * left_turns_s * k, self.right_sign * right_turns_s * k
+        return 0.5 * (vl + vr), (vr - vl) / self.track_width_m
+
+
+class CanVehicleEmulator:
+    def __init__(
+        self,
+        bus: can.BusABC,
+        left_node: int,
+        right_node: int,
+        wheels: WheelParams,
+        physics: FleetPhysics | None,
+        index: int,
+        *,
+        axis_config: AxisConfig = AxisConfig(),
+        now_s: float = 0.0,
+        seed: int = 0,
+    ):
+        if left_node == right_node or not (0 <= left_node <= 63 and 0 <= right_node <= 63):
+            raise ValueError(f"node ids must be distinct and in 0..63, got {left_node}, {right_node}")
+        self.bus = bus
+        self.wheels = wheels
+        self.physics = physics
+        self.index = index
+        self.left = EmulatedAxis(left_node, axis_config, now_s)
+        self.right = EmulatedAxis(right_node, axis_config, now_s)
+        self._axes = {left_node: self.left, right_node: self.right}
+        self.counts: Counter[str] = Counter()
+        self.drop_probability = 0.0
+        self.delay_s = 0.0
+        self.bus_off = False
+        self.garbage_per_step = 0
+        self._rng = random.Random(seed)
+        self._pending: list[tuple[float, int, can.Message]] = []
+        self._seq = itertools.count()
+        self._next_error_frame_s = now_s
+        self._closed = False
+
+    @property
+    def body_speeds(self) -> tuple[float, float]:
+        return self.wheels.body_speeds(self.left.vel, self.right.vel)
+
+    def step(self, now_s: float) -> None:
+        if self._closed:
+            return
+        out: list[tuple[int, int, bytes]] = []
+        for _ in range(MAX_RX_PER_STEP):
+            try:
+                msg = self.bus.recv(0.0)
+            except (can.CanError, OSError, ValueError):
+                self.counts["recv_errors"] += 1
+                break
+            if msg is None:
+                break
+            if self.bus_off:
+                self.counts["rx_lost_bus_off"] += 1
+                continue
+            out += self._on_frame(msg, now_s)
+        for axis in (self.left, self.right):
+            out += [(axis.node, cmd, data) for cmd, data in axis.advance(now_s)]
+        if self.physics is not None:
+            v, w = self.body_speeds
+            self.physics.command(self.index, v, w)
+        if self.bus_off:
+            self._send_bus_off_report(now_s)
+        else:
+            for node, cmd, data in out:
+                self._queue(can.Message(arbitration_id=f.frame_id(node, cmd), data=data, is_extended_id=False), now_s)
+            for _ in range(self.garbage_per_step):
+                self._queue(self._garbage(), now_s)
+        self._flush(now_s)
+
+    def close(self) -> None:
+        """Stop the vehicle in the physics; the bus belongs to the caller."""
+        self._closed = True
+        if self.physics is not None:
+            self.physics.command(self.index, 0.0, 0.0)
+
+    # --- internals
+
+    def _on_frame(self, msg: can.Message, now_s: float) -> list[tuple[int, int, bytes]]:
+        if msg.is_error_frame or msg.is_extended_id or not 0 <= msg.arbitration_id <= 0x7FF:
+            self.counts["rx_not_cansimple"] += 1
+            return []
+        node, cmd = f.split(msg.arbitration_id)
+        axis = self._axes.get(node)
+        if axis is None:
+            return []  # another vehicle's node
+        replies = axis.receive(cmd, bytes(msg.data), msg.is_remote_frame, now_s)
+        return [] if axis.faults.mute else [(node, c, d) for c, d in replies]
+
+    def _queue(self, msg: can.Message, now_s: float) -> None:
+        if self.drop_probability > 0.0 and self._rng.random() < self.drop_probability:
+            self.counts["tx_dropped"] += 1
+            return
+        heapq.heappush(self._pending, (now_s + self.delay_s, next(self._seq), msg))
+
+    def _flush(self, now_s: float) -> None:
+        while self._pending and self._pending[0][0] <= now_s:
+            _, _, msg = heapq.heappop(self._pending)
+            try:
+                self.bus.send(msg)
+                self.counts["tx"] += 1
+            except (can.CanError, OSError, ValueError):
+                self.counts["tx_errors"] += 1
+
+    def _send_bus_off_report(self, now_s: float) -> None:
+        if now_s < self._next_error_frame_s:
+            return
+        self._next_error_frame_s = now_s + self.left.cfg.heartbeat_period_s
+        self._pending.clear()  # a bus-off controller loses its transmit queue
+        err = can.Message(arbitration_id=f.CAN_ERR_BUSOFF, is_error_frame=True, is_extended_id=False, dlc=8,
+                          data=bytes(8))
+        try:
+            self.bus.send(err)
+            self.counts["tx_error_frames"] += 1
+        except (can.CanError, OSError, ValueError):
+            self.counts["tx_errors"] += 1
+
+    def _garbage(self) -> can.Message:
+        r = self._rng
+        node = r.choice(tuple(self._axes))
+        cmd = r.randrange(32)
+        kind = r.randrange(3)
+        if kind == 0:  # right id, NaN / inf floats
+            data = struct.pack("<2f", r.choice((math.nan, math.inf, -math.inf)), math.nan)
+            cmd = f.CMD_ENCODER_ESTIMATES
+        elif kind == 1:  # wrong length
+            data = bytes(r.randrange(256) for _ in range(r.choice((0, 1, 3, 5, 7))))
+            cmd = r.choice((f.CMD_HEARTBEAT, f.CMD_ENCODER_ESTIMATES))
+        else:  # any cmd, random bytes
+            data = bytes(r.randrange(256) for _ in range(r.randrange(9)))
+        self.counts["tx_garbage"] += 1
+        return can.Message(arbitration_id=f.frame_id(node, cmd), data=data, is_extended_id=False)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run emulated vehicles in real time on a bus (for tests across processes and manual runs)."""
+    ap = argparse.ArgumentParser(prog="python -m sim_backend.odrive_emulator", description=__doc__.split("\n")[0])
+    ap.add_argument("--can-interface", default="virtual")
+    ap.add_argument("--can-channel", default="fleet")
+    ap.add_argument("--port", type=int, default=None, help="udp_multicast port")
+    ap.add_argument("--vehicles", type=int, default=1)
+    ap.add_argument("--duration", type=float, default=5.0, help="seconds of wall time")
+    ap.add_argument("--rate-hz", type=float, default=500.0)
+    ap.add_argument("--watchdog", type=float, default=0.5, help="axis watchdog timeout (s), 0 disables")
+    a = ap.parse_args(argv)
+    if not 1 <= a.vehicles <= 32 or a.rate_hz <= 0 or not 0 < a.duration <= 3600:
+        ap.error("need 1..32 vehicles, a positive rate and a duration in (0, 3600] s")
+    kw = {"port": a.port} if a.port is not None and a.can_interface == "udp_multicast" else {}
+    bus = can.Bus(interface=a.can_interface, channel=a.can_channel, **kw)
+    physics = FleetPhysics(np.zeros((a.vehicles, 3)), ActuatorModel())
+    t0 = time.monotonic()
+    cfg = AxisConfig(watchdog_timeout_s=a.watchdog)
+    emus = [CanVehicleEmulator(bus, *fleet_node_ids(i), WheelParams(), physics, i, axis_config=cfg, now_s=0.0)
+            for i in range(a.vehicles)]
+    dt = 1.0 / a.rate_hz
+    last = 0.0
+    try:
+        while (now := time.monotonic() - t0) < a.duration:
+            for e in emus:
+                e.step(now)
+            physics.step(now - last)
+            last = now
+            time.sleep(dt)
+    finally:
+        for e in emus:
+            e.close()
+        bus.shutdown()
+    report = [{"pose": physics.pose[i].tolist(), "axis_error": [e.left.axis_error, e.right.axis_error],
+               "counts": dict(e.counts)} for i, e in enumerate(emus)]
+    json.dump(report, sys.stdout)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

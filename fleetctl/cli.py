@@ -14,7 +14,6 @@ from fleetctl.settings import SettingsError
 COMMAND_MODULES = (
     "fleetctl.commands.sim",
     "fleetctl.commands.bench",
-    "fleetctl.commands.sitl",
 )
 
 

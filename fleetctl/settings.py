@@ -104,6 +104,9 @@ def _convert(tp: Any, value: Any, source: str, key: str) -> Any:
     if origin in (typing.Union, types.UnionType):
         if value is None and type(None) in args:
             return None
+        real = [a for a in args if a is not type(None)]
+        if len(real) == 1:  # Optional[X]: report X's own error, with its full key
+            return _convert(real[0], value, source, key)
         errors = []
         for arg in args:
             if arg is type(None):

@@ -14,12 +14,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
-from fleetctl.core.control import ControllerGains, VehicleLimits, follower_law
+from fleetctl.core.control import ControllerGains, VehicleLimits, follower_law_one
 from fleetctl.core.interfaces import PoseEstimate
 from fleetctl.core.messages import LeaderState, Slot
-from fleetctl.core.prediction import predict_leader
+from fleetctl.core.prediction import predict_leader_one
 
 
 @dataclass(frozen=True)
@@ -61,17 +59,10 @@ class FollowerController:
         lead, slot = self.leader, self.slot
         if lead is None or slot is None or own is None or now_s - lead.stamp_s > self.leader_timeout_s:
             return FollowerCommand(0.0, 0.0, stale=True, saturated=False)
-        lpose = np.array([lead.x, lead.y, lead.theta])
+        lpose = (lead.x, lead.y, lead.theta)
         if self.compensate_latency:
-            lpose = predict_leader(lpose, lead.v, lead.w, lead.stamp_s, now_s, self.leader_timeout_s)
-        out = follower_law(
-            own.as_array()[None, :],
-            lpose,
-            lead.v,
-            lead.w,
-            np.array([[slot.lx, slot.ly]]),
-            self.gains,
-            self.limits,
-            slot_rate=np.array([[slot.rate_x, slot.rate_y]]),
+            lpose = predict_leader_one(lpose, lead.v, lead.w, lead.stamp_s, now_s, self.leader_timeout_s)
+        v, w, sat = follower_law_one(
+            (own.x, own.y, own.theta), lpose, lead.v, lead.w, (slot.lx, slot.ly), self.gains, self.limits, (slot.rate_x, slot.rate_y)
         )
-        return FollowerCommand(float(out.v[0]), float(out.w[0]), stale=False, saturated=bool(out.saturated[0]))
+        return FollowerCommand(v, w, stale=False, saturated=sat)

@@ -10,6 +10,8 @@ watchdog to handle, not something to extrapolate indefinitely.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from fleetctl.core.geometry import Array, wrap_angle
@@ -23,12 +25,9 @@ def integrate_unicycle(pose: Array, v: Array | float, w: Array | float, dt: Arra
     dt = np.asarray(dt, dtype=float)
     th = p[..., 2]
     dth = w * dt
-    # sinc-style form is exact and well conditioned as w -> 0
+    # chord form with sinc: exact for any w and well conditioned as w -> 0
     half = 0.5 * dth
-    small = np.abs(half) < 1e-6
-    safe = np.where(small, 1.0, half)
-    k = np.where(small, 1.0 - half * half / 6.0, np.sin(safe) / safe)
-    dist = v * dt * k
+    dist = v * dt * np.sinc(half / np.pi)
     mid = th + half
     out = np.empty(np.broadcast_shapes(p.shape, np.shape(dist) + (3,)))
     out[..., 0] = p[..., 0] + dist * np.cos(mid)
@@ -44,3 +43,16 @@ def predict_leader(
     assumed synchronised to ours to well under the latency)."""
     age = np.clip(now_s - np.asarray(stamp_s, dtype=float), 0.0, max_age_s)
     return integrate_unicycle(pose, v, w, age)
+
+
+def predict_leader_one(
+    pose: tuple[float, float, float], v: float, w: float, stamp_s: float, now_s: float, max_age_s: float = 0.5
+) -> tuple[float, float, float]:
+    """:func:`predict_leader` for one leader in plain floats (the follower node's hot path)."""
+    age = min(max(now_s - stamp_s, 0.0), max_age_s)
+    half = 0.5 * w * age
+    k = 1.0 - half * half / 6.0 if abs(half) < 1e-4 else math.sin(half) / half
+    dist = v * age * k
+    mid = pose[2] + half
+    th = (pose[2] + 2.0 * half + math.pi) % (2.0 * math.pi) - math.pi
+    return pose[0] + dist * math.cos(mid), pose[1] + dist * math.sin(mid), th

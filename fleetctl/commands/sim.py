@@ -1,0 +1,75 @@
+"""``fleetctl sim SCENARIO``: run a scenario in lockstep SITL, write metrics,
+the trajectory CSV and plots.  Exit 0 if the run passed, 1 if not, 2 on bad input."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from fleetctl.scenario import builtin_names, load_scenario, with_vehicles
+from fleetctl.settings import SettingsError
+
+
+def register(sub) -> None:
+    p = sub.add_parser("sim", help="run a scenario in lockstep SITL")
+    p.add_argument("scenario", nargs="?", help="built-in name or path to a scenario TOML")
+    p.add_argument("--list", action="store_true", help="list the built-in scenarios and exit")
+    p.add_argument("--out", type=Path, default=None, help="output directory (default: out/SCENARIO)")
+    p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
+    p.add_argument("--vehicles", type=int, default=None, help="replace the fleet by a generated line abreast of N vehicles")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    if args.list:
+        for name in builtin_names():
+            print(f"{name:32s} {load_scenario(name).description}")
+        return 0
+    if not args.scenario:
+        raise SettingsError("fleetctl sim", "SCENARIO", "a scenario name or path is required (see --list)")
+    scenario = load_scenario(args.scenario)
+    if args.vehicles is not None:
+        if not 1 <= args.vehicles <= 10000:
+            raise SettingsError("fleetctl sim", "--vehicles", "must be between 1 and 10000")
+        scenario = with_vehicles(scenario, args.vehicles)
+    if args.seed is not None and args.seed < 0:
+        raise SettingsError("fleetctl sim", "--seed", "must be >= 0")
+    seed = scenario.seed if args.seed is None else args.seed
+    out = args.out or Path("out") / scenario.name
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = run_once(scenario, seed, out, plots=not args.no_plots)
+    verdict = "PASSED" if metrics["passed"] else "FAILED"
+    print(
+        f"{scenario.name} seed {seed}: {verdict}  collisions={metrics['collisions']}  "
+        f"rms={_fmt(metrics['formation_rms_error_m'])} m  settling={_fmt(metrics['settling_time_s'])} s  "
+        f"rtf={metrics['sim_time_s'] / max(metrics['wall_time_s'], 1e-9):.0f}x  -> {out}/"
+    )
+    return 0 if metrics["passed"] else 1
+
+
+def run_once(scenario, seed: int, out: Path | None, plots: bool, progress_label: str | None = None) -> dict:
+    # imported here so `fleetctl sim --list` and bad-input errors stay fast
+    from fleetctl.brains import build_brain
+    from fleetctl.metrics import compute_metrics
+    from fleetctl.outputs import write_json, write_trajectory
+    from fleetctl.progress import Progress
+    from sim_backend.lockstep import LockstepSim
+
+    sim = LockstepSim(scenario, build_brain(scenario), seed)
+    result = sim.run(progress=Progress(progress_label or scenario.name))
+    metrics = compute_metrics(result)
+    if out is not None:
+        write_json(out / "metrics.json", metrics)
+        write_trajectory(out / "trajectory.csv", result)
+        if plots:
+            from fleetctl.plots import write_plots
+
+            write_plots(out, result)
+    return metrics
+
+
+def _fmt(x) -> str:
+    return "n/a" if x is None else f"{x:.4f}"
+
+

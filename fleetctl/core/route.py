@@ -1,0 +1,54 @@
+"""A scripted leader: (v, w) from a list of timed segments, slots held fixed.
+
+This is the brain of the formation-keeping scenarios (paper §3.1, the
+S-shaped route).  Consecutive segments are joined by a raised-cosine blend of
+``blend_s`` so the leader's (v, w) are continuous: a real leader cannot step
+its speed either, and a step would be an artefact the followers chase.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from fleetctl.core.fleet import FleetPlan
+from fleetctl.core.interfaces import RangeScan
+
+
+class ScriptedRoute:
+    def __init__(self, segments: Sequence[tuple[float, float, float]], blend_s: float, v0: float, slots: np.ndarray):
+        """``segments``: (duration_s, v, w); ``v0``: the leader's speed at t=0."""
+        self.starts = np.cumsum([0.0] + [s[0] for s in segments])[:-1] if segments else np.zeros(0)
+        self.values = np.array([(s[1], s[2]) for s in segments], dtype=float).reshape(-1, 2)
+        self.blend_s = blend_s
+        self.v0 = v0
+        n = len(slots) + 1
+        self.leader_of = np.zeros(n, dtype=int)
+        self.leader_of[0] = -1
+        self.slots = np.vstack([np.zeros((1, 2)), np.asarray(slots, dtype=float).reshape(-1, 2)])
+        self.slot_rate = np.zeros_like(self.slots)
+
+    def command(self, t: float) -> tuple[float, float]:
+        if len(self.values) == 0:
+            return self.v0, 0.0
+        i = int(np.searchsorted(self.starts, t, side="right")) - 1
+        if i < 0:
+            return self.v0, 0.0
+        prev = np.array([self.v0, 0.0]) if i == 0 else self.values[i - 1]
+        cur = self.values[i]
+        since = t - self.starts[i]
+        if self.blend_s > 0.0 and since < self.blend_s:
+            a = 0.5 - 0.5 * np.cos(np.pi * since / self.blend_s)
+            v, w = prev + (cur - prev) * a
+            return float(v), float(w)
+        return float(cur[0]), float(cur[1])
+
+    def plan(self, t: float, poses: np.ndarray, speeds: np.ndarray, scans: Mapping[int, RangeScan]) -> FleetPlan:
+        return FleetPlan(
+            leader_of=self.leader_of,
+            slots=self.slots,
+            slot_rate=self.slot_rate,
+            leader_cmd={0: self.command(t)},
+            formation="base",
+        )

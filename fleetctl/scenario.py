@@ -1,0 +1,173 @@
+"""Scenario files: what to simulate, validated on load.
+
+A scenario is a TOML file (see docs/scenarios.md).  Built-ins ship in
+``fleetctl/scenarios/``; ``load_scenario`` takes a built-in name or a path.
+Validation is strict: an unknown key, a wrong type or an out-of-range value
+raises :class:`~fleetctl.settings.SettingsError` naming the file and the key,
+which the CLI turns into exit status 2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from fleetctl.core.control import ControllerGains, VehicleLimits
+from fleetctl.core.geometry import slot_pose_world
+from fleetctl.settings import SettingsError, field, from_table, load_toml
+from sim_backend.vehicle import ActuatorModel
+from sim_backend.world import WorldSpec
+
+BUILTIN_PACKAGE = "fleetctl.scenarios"
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    width_m: float = field(2.0, gt=0.0, le=20.0, doc="vehicle width e (m); the footprint is a disc of this diameter")
+    length_m: float | None = field(None, gt=0.0, le=50.0, doc="if given, the footprint is a length x width rectangle")
+    guide_offset_m: float = field(0.5, gt=0.0, le=10.0, doc="d: axle midpoint to guide point (m)")
+    v_max_mps: float = field(5.0, gt=0.0, le=50.0, doc="maximum forward speed")
+    v_min_mps: float = field(0.0, ge=-50.0, le=0.0, doc="minimum speed; 0 forbids reversing")
+    w_max_radps: float = field(2.0, gt=0.0, le=20.0, doc="maximum yaw rate")
+    actuator: ActuatorModel = field(default_factory=ActuatorModel, doc="actuator dynamics")
+
+    @property
+    def limits(self) -> VehicleLimits:
+        return VehicleLimits(self.guide_offset_m, self.v_max_mps, self.v_min_mps, self.w_max_radps)
+
+    @property
+    def bounding_radius_m(self) -> float:
+        if self.length_m is None:
+            return self.width_m / 2.0
+        return math.hypot(self.width_m, self.length_m) / 2.0
+
+
+@dataclass(frozen=True)
+class SimSpec:
+    duration_s: float = field(60.0, gt=0.0, le=86400.0, doc="simulated time")
+    physics_dt_s: float = field(0.01, gt=0.0, le=0.1, doc="physics integration step")
+    control_period_s: float = field(0.05, gt=0.0, le=1.0, doc="control period of every vehicle (multiple of physics_dt_s)")
+    command_latency_s: float = field(0.0, ge=0.0, le=1.0, doc="age of the leader state when a follower acts on it")
+    latency_compensation: bool = field(True, doc="followers predict the leader forward over the message age")
+    pose_noise_m: float = field(0.0, ge=0.0, le=5.0, doc="std dev of each vehicle's own position estimate")
+    heading_noise_rad: float = field(0.0, ge=0.0, le=1.0, doc="std dev of each vehicle's own heading estimate")
+    settle_tolerance_m: float = field(0.1, gt=0.0, le=10.0, doc="slot error that counts as settled")
+
+    def __post_init__(self):
+        ratio = self.control_period_s / self.physics_dt_s
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError("sim.control_period_s must be a whole multiple of sim.physics_dt_s")
+
+
+@dataclass(frozen=True)
+class RouteSegment:
+    duration_s: float = field(gt=0.0, le=86400.0, doc="how long the segment lasts")
+    v_mps: float = field(ge=-50.0, le=50.0, doc="leader speed")
+    w_radps: float = field(0.0, ge=-20.0, le=20.0, doc="leader yaw rate")
+
+
+@dataclass(frozen=True)
+class RouteSpec:
+    segments: tuple[RouteSegment, ...] = field((), doc="scripted leader (v, w); after the last one the leader keeps it")
+    blend_s: float = field(2.0, ge=0.0, le=60.0, doc="cosine blend between segments, so (v, w) are smooth")
+
+
+@dataclass(frozen=True)
+class FleetSpec:
+    leader_start: tuple[float, float, float] = field(doc="leader (x, y, theta) at t=0")
+    leader_speed_mps: float = field(0.0, ge=-50.0, le=50.0, doc="leader's initial speed")
+    slots_x: tuple[float, ...] = field((), doc="l_x' of each follower (guide point, leader frame)")
+    slots_y: tuple[float, ...] = field((), doc="l_y' of each follower")
+    vehicles: int | None = field(None, ge=1, le=10000, doc="generate a line abreast of this many vehicles instead of slots")
+    spacing_m: float = field(5.0, gt=0.0, le=1000.0, doc="spacing of a generated line abreast")
+    follower_starts: tuple[tuple[float, float, float], ...] = field((), doc="followers' (x, y, theta) at t=0")
+    start_offset_m: tuple[float, float] = field((0.0, 0.0), doc="without follower_starts: offset of each start from its slot, leader frame")
+    start_jitter_m: float = field(0.0, ge=0.0, le=100.0, doc="seeded random start offset added per follower")
+
+    def __post_init__(self):
+        if self.vehicles is not None:
+            if self.slots_x or self.slots_y:
+                raise ValueError("give either fleet.vehicles or fleet.slots_x/slots_y, not both")
+        elif len(self.slots_x) != len(self.slots_y):
+            raise ValueError(f"fleet.slots_x has {len(self.slots_x)} entries but fleet.slots_y has {len(self.slots_y)}")
+        if self.follower_starts and len(self.follower_starts) != self.follower_count:
+            raise ValueError(f"fleet.follower_starts has {len(self.follower_starts)} entries for {self.follower_count} followers")
+
+    @property
+    def follower_count(self) -> int:
+        return self.vehicles - 1 if self.vehicles is not None else len(self.slots_x)
+
+    def slots(self) -> np.ndarray:
+        if self.vehicles is None:
+            return np.column_stack([self.slots_x, self.slots_y]).reshape(-1, 2)
+        # line abreast, alternating right/left outwards: -s, +s, -2s, +2s, ...
+        k = np.arange(1, self.vehicles)
+        side = np.where(k % 2 == 1, -1.0, 1.0)
+        return np.column_stack([np.zeros(len(k)), side * ((k + 1) // 2) * self.spacing_m])
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str = field(doc="scenario name, reported in metrics.json")
+    description: str = field("", doc="one line for `fleetctl sim --list`")
+    seed: int = field(0, ge=0, doc="default seed (the CLI's --seed overrides it)")
+    vehicle: VehicleSpec = field(default_factory=VehicleSpec)
+    sim: SimSpec = field(default_factory=SimSpec)
+    controller: ControllerGains = field(default_factory=ControllerGains)
+    fleet: FleetSpec | None = field(None, doc="required")
+    route: RouteSpec = field(default_factory=RouteSpec)
+    world: WorldSpec = field(default_factory=WorldSpec)
+
+    def __post_init__(self):
+        if self.fleet is None:
+            raise ValueError("missing required table [fleet]")
+
+    @property
+    def vehicle_count(self) -> int:
+        return self.fleet.follower_count + 1
+
+    def initial_poses(self, rng: np.random.Generator | None = None) -> np.ndarray:
+        """(n, 3) axle poses at t=0, vehicle 0 the leader."""
+        f = self.fleet
+        lead = np.array(f.leader_start, dtype=float)
+        if f.follower_starts:
+            followers = np.array(f.follower_starts, dtype=float).reshape(-1, 3)
+        else:
+            slots = self.fleet.slots() + np.array(f.start_offset_m)
+            if f.start_jitter_m > 0.0:
+                rng = rng or np.random.default_rng(self.seed)
+                slots = slots + rng.uniform(-f.start_jitter_m, f.start_jitter_m, slots.shape)
+            followers = slot_pose_world(slots, lead, self.vehicle.guide_offset_m).reshape(-1, 3)
+        return np.vstack([lead[None, :], followers])
+
+
+def builtin_names() -> list[str]:
+    files = resources.files(BUILTIN_PACKAGE)
+    return sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """A built-in scenario by name, or a scenario file by path."""
+    path = Path(name_or_path)
+    if path.suffix == ".toml" or path.exists():
+        return parse_scenario(load_toml(path), source=str(path))
+    if name_or_path in builtin_names():
+        ref = resources.files(BUILTIN_PACKAGE) / f"{name_or_path}.toml"
+        with resources.as_file(ref) as p:
+            return parse_scenario(load_toml(p), source=f"built-in:{name_or_path}")
+    raise SettingsError(name_or_path, "", f"no such file or built-in scenario (built-ins: {', '.join(builtin_names())})")
+
+
+def parse_scenario(table: dict, source: str = "") -> Scenario:
+    return from_table(Scenario, table, source=source)
+
+
+def with_vehicles(s: Scenario, vehicles: int) -> Scenario:
+    """The same scenario with a generated line abreast of ``vehicles`` vehicles."""
+    fleet = dataclasses.replace(s.fleet, vehicles=vehicles, slots_x=(), slots_y=(), follower_starts=())
+    return dataclasses.replace(s, fleet=fleet, name=f"{s.name}@{vehicles}")

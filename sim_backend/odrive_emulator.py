@@ -12,7 +12,9 @@ Node ids for a fleet on one bus: vehicle ``i`` has its left axis at node
 ``2*i`` and its right axis at node ``2*i + 1`` (:func:`fleet_node_ids`).
 CANSimple has 64 node ids (0..63), so one bus carries at most 32 vehicles;
 a larger fleet uses one channel per group of 32 (or per vehicle, as real
-vehicles each have their own bus).
+vehicles each have their own bus).  Vehicles sharing one python-can bus
+object are stepped with :func:`step_shared`, which reads the bus once per
+tick and hands every frame to every vehicle.
 
 Fault injection (attributes, switched at run time): per axis ``faults``
 (drop heartbeats, mute, motor error flag) and ``inject_error(bits)``; per
@@ -109,18 +111,13 @@ class CanVehicleEmulator:
     def body_speeds(self) -> tuple[float, float]:
         return self.wheels.body_speeds(self.left.vel, self.right.vel)
 
-    def step(self, now_s: float) -> None:
+    def step(self, now_s: float, frames: list[can.Message] | None = None) -> None:
+        """Advance to ``now_s``. Reads the bus itself unless ``frames`` (already
+        read from it, see :func:`step_shared`) are given."""
         if self._closed:
             return
         out: list[tuple[int, int, bytes]] = []
-        for _ in range(MAX_RX_PER_STEP):
-            try:
-                msg = self.bus.recv(0.0)
-            except (can.CanError, OSError, ValueError):
-                self.counts["recv_errors"] += 1
-                break
-            if msg is None:
-                break
+        for msg in drain(self.bus, self.counts) if frames is None else frames:
             if self.bus_off:
                 self.counts["rx_lost_bus_off"] += 1
                 continue
@@ -203,6 +200,29 @@ class CanVehicleEmulator:
         return can.Message(arbitration_id=f.frame_id(node, cmd), data=data, is_extended_id=False)
 
 
+def drain(bus: can.BusABC, counts: Counter[str]) -> list[can.Message]:
+    """Every frame waiting on ``bus`` (at most MAX_RX_PER_STEP), without blocking."""
+    frames: list[can.Message] = []
+    for _ in range(MAX_RX_PER_STEP):  # attempts, not frames: a bus that only raises must not hang us
+        try:
+            msg = bus.recv(0.0)
+        except (can.CanError, OSError, ValueError):  # e.g. an undecodable udp_multicast datagram
+            counts["recv_errors"] += 1
+            continue
+        if msg is None:
+            break
+        frames.append(msg)
+    return frames
+
+
+def step_shared(bus: can.BusABC, vehicles: list[CanVehicleEmulator], now_s: float, counts: Counter[str]) -> None:
+    """Step vehicles that share one bus object: read it once, give every vehicle
+    every frame (each keeps those for its own node ids)."""
+    frames = drain(bus, counts)
+    for v in vehicles:
+        v.step(now_s, frames)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run emulated vehicles in real time on a bus (for tests across processes and manual runs)."""
     ap = argparse.ArgumentParser(prog="python -m sim_backend.odrive_emulator", description=__doc__.split("\n")[0])
@@ -225,10 +245,10 @@ def main(argv: list[str] | None = None) -> int:
             for i in range(a.vehicles)]
     dt = 1.0 / a.rate_hz
     last = 0.0
+    bus_counts: Counter[str] = Counter()
     try:
         while (now := time.monotonic() - t0) < a.duration:
-            for e in emus:
-                e.step(now)
+            step_shared(bus, emus, now, bus_counts)
             physics.step(now - last)
             last = now
             time.sleep(dt)

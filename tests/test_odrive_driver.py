@@ -242,3 +242,35 @@ def test_config_from_table_validates():
         OdriveCanDriver.from_table({"bus": {"interface": "pcan"}})
     with pytest.raises(SettingsError, match="left_node_id"):
         OdriveCanDriver.from_table({"left_node_id": 64})
+
+
+def test_two_vehicles_share_one_bus_object():
+    from collections import Counter
+
+    from sim_backend.odrive_emulator import fleet_node_ids, step_shared
+
+    ch = f"odrive-test-{next(_channels)}"
+    emu_bus = can.Bus(interface="virtual", channel=ch)
+    physics = FleetPhysics(np.zeros((2, 3)), ActuatorModel())
+    emus = [CanVehicleEmulator(emu_bus, *fleet_node_ids(i), WheelParams(), physics, i) for i in range(2)]
+    t = [0.0]
+    drivers = [OdriveCanDriver(OdriveCanConfig(bus=BusConfig(interface="virtual", channel=ch),
+                                               left_node_id=2 * i, right_node_id=2 * i + 1),
+                               clock=lambda: t[0], threaded=False) for i in range(2)]
+    try:
+        for _ in range(100):
+            step_shared(emu_bus, emus, t[0], Counter())
+            for i, d in enumerate(drivers):
+                d.poll()
+                d.command(0.5 * (i + 1), 0.0, t[0])
+            physics.step(DT)
+            t[0] += DT
+        assert [d.health().state for d in drivers] == [HealthState.OK, HealthState.OK]
+        assert physics.v[1] == pytest.approx(2 * physics.v[0], rel=1e-3) and physics.v[0] > 0.45
+        assert drivers[0].counters["foreign_frames"] > 0
+    finally:
+        for d in drivers:
+            d.close()
+        emu_bus.shutdown()
+    with pytest.raises(ValueError, match="0..31"):
+        fleet_node_ids(32)

@@ -2,7 +2,9 @@
 
 Two ODrive axes (one per wheel) on one python-can bus.  At start (and on
 :meth:`OdriveCanDriver.arm`) each axis gets Clear_Errors, Set_Controller_Mode
-(velocity control) and Set_Axis_State(CLOSED_LOOP_CONTROL).  ``command`` turns
+(velocity control) and Set_Axis_State(CLOSED_LOOP_CONTROL), repeated every
+0.5 s for an axis that is heard idle and error-free but has never reached
+closed loop (a board that booted after us).  ``command`` turns
 body (v, w) into two Set_Input_Vel frames; it is the only sender of those,
 so the ODrive's watchdog (fed by Set_Input_Vel) expires when the control loop
 stops, never kept alive by telemetry.
@@ -41,6 +43,7 @@ log = logging.getLogger(__name__)
 CAN_ERR_BUSOFF = 0x40
 CAN_ERR_RESTARTED = 0x100
 SEND_FAILURES_FOR_FAULT = 3
+ARM_RETRY_S = 0.5  # how often an idle, never-armed axis is asked again
 _INPUT_MODES = {"passthrough": p.INPUT_MODE_PASSTHROUGH, "vel_ramp": p.INPUT_MODE_VEL_RAMP}
 
 
@@ -54,6 +57,7 @@ class _AxisStatus:
     error_flags: str = ""
     seen_closed_loop: bool = False
     vel_turns_s: float = 0.0
+    armed_s: float = -math.inf
 
     @property
     def label(self) -> str:
@@ -109,13 +113,20 @@ class OdriveCanDriver:
 
         Not called automatically after a fault: a latched watchdog or axis
         error is for the node to see in :meth:`health` and decide on."""
-        mode = _INPUT_MODES[self.config.input_mode]
         with self._lock:
             self._started_s = self._clock()
+            for a in self._axes.values():
+                a.seen_closed_loop = False
         for node in self._axes:
-            self._send(*p.clear_errors(node))
-            self._send(*p.set_controller_mode(node, p.CONTROL_MODE_VELOCITY_CONTROL, mode))
-            self._send(*p.set_axis_state(node, p.AXIS_STATE_CLOSED_LOOP_CONTROL))
+            self._arm_axis(node)
+
+    def _arm_axis(self, node: int) -> None:
+        with self._lock:
+            self._axes[node].armed_s = self._clock()
+            self._counts["arm_requests"] += 1
+        self._send(*p.clear_errors(node))
+        self._send(*p.set_controller_mode(node, p.CONTROL_MODE_VELOCITY_CONTROL, _INPUT_MODES[self.config.input_mode]))
+        self._send(*p.set_axis_state(node, p.AXIS_STATE_CLOSED_LOOP_CONTROL))
 
     def command(self, v: float, w: float, stamp_s: float) -> None:
         if not (math.isfinite(v) and math.isfinite(w)):
@@ -217,6 +228,13 @@ class OdriveCanDriver:
                 a.last_heartbeat_s is not None and a.last_heartbeat_s > self._bus_off_s for a in self._axes.values()
             ):
                 self._bus_off_s = None
+            # An axis that boots after us missed arm(): repeat the request while it
+            # has never reached closed loop and reports no error.  Once it has been
+            # in closed loop, leaving it is a fault for the node to handle.
+            rearm = (not axis.seen_closed_loop and hb.axis_error == 0 and hb.axis_state == p.AXIS_STATE_IDLE
+                     and now - axis.armed_s >= ARM_RETRY_S)
+        if rearm and not self._closed:
+            self._arm_axis(axis.node)
 
     def _on_estimates(self, axis: _AxisStatus, est: p.EncoderEstimates, now: float) -> None:
         with self._lock:

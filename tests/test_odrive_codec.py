@@ -137,3 +137,13 @@ def test_decoder_rejects_by_reason():
     assert e.value.reason == "bad_id"
     assert p.decode(2 << 5 | 0x0D, bytes(8)) is None  # a Set_Input_Vel echo is not an error
     assert p.decode(2 << 5 | 9, b"", is_remote=True) is None
+
+
+def test_bench_reports_the_can_follower_cycle():
+    import argparse
+
+    from drivers.odrive_can.bench import bench_can_follower_cycle
+
+    out = bench_can_follower_cycle(argparse.Namespace(quick=True))
+    assert out["follower_cycle_can_iterations"] >= 2000
+    assert out["follower_cycle_us_median_can"] > 0.0  # a figure, not a speed requirement

@@ -76,6 +76,7 @@ class MavlinkDriver:
         self._obstacle: RangeScan | None = None
         self._dist: dict[int, tuple[float, float, float]] = {}
         self._dist_stamp = -math.inf
+        self.battery_mv: int | None = None  # from SYS_STATUS, for operators' displays
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name=f"mavlink-{s.url}", daemon=True)
         if start:

@@ -86,6 +86,7 @@ class CanVehicleEmulator:
         axis_config: AxisConfig = AxisConfig(),
         now_s: float = 0.0,
         seed: int = 0,
+        close_bus: bool = False,
     ):
         if left_node == right_node or not (0 <= left_node <= 63 and 0 <= right_node <= 63):
             raise ValueError(f"node ids must be distinct and in 0..63, got {left_node}, {right_node}")
@@ -106,6 +107,7 @@ class CanVehicleEmulator:
         self._seq = itertools.count()
         self._next_error_frame_s = now_s
         self._closed = False
+        self._close_bus = close_bus
 
     @property
     def body_speeds(self) -> tuple[float, float]:
@@ -137,10 +139,14 @@ class CanVehicleEmulator:
         self._flush(now_s)
 
     def close(self) -> None:
-        """Stop the vehicle in the physics; the bus belongs to the caller."""
+        """Stop the vehicle in the physics; shut the bus down only if ``close_bus``."""
+        if self._closed:
+            return
         self._closed = True
         if self.physics is not None:
             self.physics.command(self.index, 0.0, 0.0)
+        if self._close_bus:
+            self.bus.shutdown()
 
     # --- internals
 
@@ -221,6 +227,33 @@ def step_shared(bus: can.BusABC, vehicles: list[CanVehicleEmulator], now_s: floa
     frames = drain(bus, counts)
     for v in vehicles:
         v.step(now_s, frames)
+
+
+def attach_can_vehicles(runner, interface: str, channel: str, *, wheels: WheelParams = WheelParams(),
+                        axis_config: AxisConfig = AxisConfig(), now_s: float | None = None,
+                        **bus_kwargs) -> list[CanVehicleEmulator]:
+    """Give every vehicle of a :class:`sim_backend.realtime.RealtimeRunner` its two
+    ODrive axes on (interface, channel), node ids by :func:`fleet_node_ids`.
+
+    Each vehicle gets its own bus object on the same channel (python-can
+    delivers every frame to each), so the runner can step them independently.
+    Attach after any other hardware that writes the vehicle's speeds: the last
+    writer of a tick wins, and with CAN attached the wheels are what move it.
+    """
+    now = time.monotonic() if now_s is None else now_s
+    out = []
+    try:
+        for i in range(runner.spec.vehicle_count):
+            bus = can.Bus(interface=interface, channel=channel, **bus_kwargs)
+            emu = CanVehicleEmulator(bus, *fleet_node_ids(i), wheels, runner.physics, i, axis_config=axis_config,
+                                     now_s=now, seed=i, close_bus=True)
+            runner.attach(i, emu)
+            out.append(emu)
+    except BaseException:
+        for emu in out:
+            emu.close()
+        raise
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

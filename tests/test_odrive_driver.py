@@ -274,3 +274,27 @@ def test_two_vehicles_share_one_bus_object():
         emu_bus.shutdown()
     with pytest.raises(ValueError, match="0..31"):
         fleet_node_ids(32)
+
+
+def test_attach_to_realtime_runner_drives_the_fleet_physics():
+    from sim_backend.odrive_emulator import attach_can_vehicles
+    from sim_backend.realtime import RealtimeRunner, RealtimeSpec
+
+    ch = f"odrive-test-{next(_channels)}"
+    runner = RealtimeRunner(RealtimeSpec(2, np.zeros((2, 3)), ActuatorModel(), DT))
+    emus = attach_can_vehicles(runner, "virtual", ch, now_s=0.0)
+    t = [0.0]
+    d = OdriveCanDriver(OdriveCanConfig(bus=BusConfig(interface="virtual", channel=ch), left_node_id=2,
+                                        right_node_id=3), clock=lambda: t[0], threaded=False)
+    try:
+        for _ in range(100):  # lockstep ticks of the runner, no wall clock
+            runner.tick(t[0])
+            d.poll()
+            d.command(0.7, 0.0, t[0])
+            t[0] += DT
+        assert d.health().state is HealthState.OK and runner.hardware_errors == 0
+        assert runner.physics.pose[1, 0] > 0.4 and runner.physics.pose[0, 0] == 0.0  # only vehicle 1 commanded
+    finally:
+        d.close()
+        runner.close()
+    assert all(e._closed for e in emus)

@@ -31,6 +31,9 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--flavour", choices=("ardupilot", "px4"), default="ardupilot", help="autopilot to emulate")
     p.add_argument("--signing-key", default=None, help="file with the 32-byte MAVLink 2 signing key (raw or hex)")
+    p.add_argument("--can-interface", choices=("socketcan", "virtual", "udp_multicast"), default=None,
+                   help="also emulate two ODrive axes per vehicle on this python-can interface (nodes 2i, 2i+1)")
+    p.add_argument("--can-channel", default="can0", help="CAN channel (can0/vcan0, a virtual name, a multicast group)")
     p.set_defaults(func=run)
 
 
@@ -75,6 +78,15 @@ def build(scenario, args):
             scan_provider=leader_scan if i == 0 else None, signing_key=key,
         )
         runner.attach(i, ap)
+    if getattr(args, "can_interface", None):  # after the autopilots: with CAN, the wheels move the vehicle
+        from sim_backend.odrive_emulator import attach_can_vehicles
+
+        try:
+            attach_can_vehicles(runner, args.can_interface, args.can_channel)
+        except Exception as exc:  # python-can raises OSError or CanError subclasses
+            runner.close()
+            raise SettingsError("fleetctl sitl", "--can-interface",
+                                f"cannot open {args.can_interface} channel {args.can_channel!r}: {exc}") from None
     return runner
 
 

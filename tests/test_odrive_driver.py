@@ -298,3 +298,12 @@ def test_attach_to_realtime_runner_drives_the_fleet_physics():
         d.close()
         runner.close()
     assert all(e._closed for e in emus)
+
+
+def test_vel_ramp_input_mode_reaches_the_axis(rig):
+    r = rig(input_mode="vel_ramp", axis=AxisConfig(tau_s=0.0, vel_ramp_rate_turns_s2=2.0))
+    r.run(0.5, v=1.0)  # 1.59 turns/s wanted; the ramp allows 2 turns/s^2
+    assert r.emu.left.input_mode == 2 and r.emu.left.control_mode == 2
+    assert 0.5 < r.emu.left.vel < 1.2
+    r.run(1.0, v=1.0)
+    assert r.emu.left.vel == pytest.approx(1.0 / (2 * math.pi * 0.1), rel=1e-6)

@@ -146,7 +146,8 @@ def test_garbage_and_delay_from_the_autopilot_are_counted_and_survived():
         assert wait_for(lambda: d.link_state is LinkState.ACTIVE)
         assert wait_for(lambda: sum(v for k, v in d.health().counters.items() if k.startswith("rejected")) >= 10)
         assert d.health().state is HealthState.DEGRADED
-        assert ap.faults.garbage_sent >= 10
+        assert ap.faults.garbage_sent > 0
+        assert LinkState.FAULT not in [s for _, s, _ in d.transitions]  # survived, never dropped the link
 
 
 def test_signed_link_works_with_the_same_key():

@@ -19,7 +19,8 @@ streaming, so zero setpoints stream for ``px4_prestream_s`` first and keep
 streaming throughout; the mode is main mode 6 (PX4_CUSTOM_MAIN_MODE_OFFBOARD),
 carried in bits 16-23 of HEARTBEAT.custom_mode and sent as param2 of
 DO_SET_MODE.  Every command waits for its COMMAND_ACK *and* for a HEARTBEAT
-showing the result, retried ``command_retries`` times.
+showing the result (the next step starts on the ACK; ACTIVE waits for the
+HEARTBEAT), retried ``command_retries`` times.
 
 The class does no I/O: ``step`` and the ``on_*`` handlers return message
 objects for the driver to pack and send, so its decisions are testable and
@@ -87,7 +88,6 @@ class _Pending:
     command: int
     sent_s: float
     attempts: int
-    acked: bool = False
 
 
 class Link:
@@ -99,6 +99,8 @@ class Link:
         self.autopilot: Autopilot | None = None
         self.needs_reopen = False  # set on FAULT; the driver reopens stream transports
         self._pending: _Pending | None = None
+        self._acked: set[int] = set()  # commands ACCEPTED in this handshake
+        self._acked_at = 0.0
         self._handshake_start = 0.0
         self._last_hb_sent = -1e9
         self._last_prestream = -1e9
@@ -146,7 +148,10 @@ class Link:
         if self.state is not LinkState.HANDSHAKE or p is None or msg.command != p.command:
             return
         if msg.result == ACCEPTED:
-            p.acked = True  # now wait for the HEARTBEAT that shows it
+            # go on to the next step now; ACTIVE still waits for a HEARTBEAT showing it all
+            self._acked.add(p.command)
+            self._acked_at = now
+            self._pending = None
         elif msg.result in (TEMPORARILY_REJECTED, IN_PROGRESS):
             pass  # the retry timer will resend
         else:
@@ -189,6 +194,7 @@ class Link:
 
     def _start_handshake(self, now: float) -> None:
         self._pending = None
+        self._acked.clear()
         self._handshake_start = now
         self._set(now, LinkState.HANDSHAKE, f"handshake with {self.autopilot.flavour.value} system {self.autopilot.system_id}")
 
@@ -204,14 +210,20 @@ class Link:
         ap = self.autopilot
         if ap.flavour is Flavour.PX4 and now - self._handshake_start < self.s.px4_prestream_s:
             return []
-        if not ap.in_control_mode:
+        if not (ap.in_control_mode or MAV_CMD_DO_SET_MODE in self._acked):
             if ap.flavour is Flavour.ARDUPILOT:
                 params = (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ROVER_MODE_GUIDED, 0)
             else:
                 params = (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_MODE_OFFBOARD, 0)
             return self._command(now, MAV_CMD_DO_SET_MODE, params)
-        if not ap.armed:
+        if not (ap.armed or MAV_CMD_COMPONENT_ARM_DISARM in self._acked):
             return self._command(now, MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0))
+        if not (ap.in_control_mode and ap.armed):
+            # both ACKed; heartbeats come at 1 Hz.  If they still disagree after a
+            # heartbeat timeout, the ACKs were not the whole story: ask again.
+            if now - self._acked_at > self.s.heartbeat_timeout_s:
+                self._acked.clear()
+            return []
         self._pending = None
         self._backoff = self.s.reconnect_backoff_s
         self._set(now, LinkState.ACTIVE, f"{ap.flavour.value} system {ap.system_id} armed in control mode")

@@ -14,6 +14,7 @@ from fleetctl.settings import SettingsError
 COMMAND_MODULES = (
     "fleetctl.commands.sim",
     "fleetctl.commands.bench",
+    "fleetctl.commands.sitl",
 )
 
 

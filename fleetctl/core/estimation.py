@@ -1,0 +1,547 @@
+"""Road features from one range scan, Kalman-filtered (paper eqs. 25-28 and 33-36 inputs).
+
+Pure: :meth:`RoadEstimator.update` takes a :class:`RangeScan` and returns a
+frozen :class:`RoadEstimate`; time comes from ``scan.stamp_s`` only.
+
+Extraction (per scan, body frame x forward, y left):
+
+1. Readings are screened: NaN is "no return" (legal); +/-inf, negative,
+   below ``min_range_m`` or above ``max_range_m`` are rejected and counted
+   (they are treated as unknown, never as "open").
+2. Valid returns become points and are clustered in bearing order with an
+   adaptive breakpoint rule: neighbours (at most ``max_missing_sectors``
+   empty sectors apart) join when their distance is below
+   r * dphi / sin(lambda) + 3 sigma + ``cluster_min_gap_m``, i.e. what a
+   surface seen at incidence >= lambda produces.  A full-circle scan is
+   joined across its seam.
+3. A cluster is a *road boundary* if it runs along the side: it reaches
+   beside or behind the vehicle (x <= 0), or leaves the forward corridor
+   (|y| > ``corridor_half_width_m``), or is long along x and thin across
+   (x extent >= 2 y extent and >= ``boundary_min_length_m``).  Otherwise a
+   cluster of >= ``obstacle_min_points`` points whose near face is within
+   ``lookahead_m`` is an *obstacle ahead*; the nearest one is used.  Single
+   points elsewhere are clutter (spurious returns) and ignored.
+4. Boundaries (eqs. 25-28): S_l, S_r are the readings of the sectors
+   nearest bearing +theta / -theta (projections use that sector's bearing),
+   unless that point belongs to the obstacle (occluded: no measurement).  A
+   sector with no return whose neighbours are also empty, in a scan that
+   sees other things, is an *open* observation; ``open_confirm_scans`` in a
+   row make the side open (S = l = k = inf: no boundary within range).
+5. Obstacle (eqs. 33-34): S_1, theta_1 is the left end (highest bearing) of
+   the obstacle cluster, S_2, theta_2 the right end.
+6. Channels (eqs. 35-36): for "S sin theta" on a real road we use the
+   lateral position of the boundary *beside the obstacle*: the innermost
+   boundary point on that side with x within ``channel_x_margin_m`` of the
+   obstacle's extent; if none is seen there, the tracked l = S sin theta of
+   that side (the paper's literal form); if that side is open, the channel is
+   open (W = inf).  W_1 = y_boundary_left - l_1, W_2 = l_2 - y_boundary_right.
+
+Filtering: one filterpy ``KalmanFilter`` over all features (one filter is
+~20 us, five would blow the leader-cycle budget), block-independent models:
+constant rate for the ranges S_l, S_r, S_1, S_2 (they shrink at the fleet's
+speed), constant value for theta_1, theta_2, W_1, W_2.  Rows without a
+measurement get a zero row of H (exactly no information), so one update call
+serves any subset.  Each row is gated by its scalar NIS (chi-square, 1 dof)
+against ``nis_gate``; ``reinit_after_gated`` gated scans in a row re-seed that
+feature (the scene really changed, e.g. a step in the road edge).  A feature
+not updated for ``max_coast_s`` is invalid; its covariance keeps growing but
+is capped.  After every step P is symmetrised and, if not positive definite
+or beyond the cap, its eigenvalues are clipped (filterpy already updates in
+Joseph form).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field as dc_field
+from typing import Mapping
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from fleetctl.core.interfaces import RangeScan
+from fleetctl.settings import field
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    theta_deg: float = field(30.0, gt=0.0, lt=90.0, doc="bearing of the boundary readings (half the detection angle)")
+    range_sigma_m: float = field(0.05, gt=0.0, doc="range noise of the sensor (measurement noise R)")
+    obstacle_range_sigma_m: float = field(0.3, gt=0.0, doc="extra noise of an obstacle end's range (partial sectors)")
+    bearing_sigma_rad: float | None = field(None, doc="noise of an end's bearing; unset = increment / sqrt(12)")
+    q_range_acc: float = field(0.5, gt=0.0, doc="process noise of range rates, m^2/s^3")
+    q_bearing: float = field(0.01, gt=0.0, doc="random walk of end bearings, rad^2/s")
+    q_width: float = field(0.2, gt=0.0, doc="random walk of channel widths, m^2/s")
+    init_rate_sigma: float = field(3.0, gt=0.0, doc="initial sigma of a range rate, m/s")
+    nis_gate: float = field(9.0, gt=0.0, doc="chi-square (1 dof) gate per reading; 9 = 3 sigma")
+    reinit_after_gated: int = field(3, ge=1, doc="gated scans in a row that re-seed a feature")
+    max_coast_s: float = field(1.0, gt=0.0, doc="a feature not updated this long is invalid")
+    open_confirm_scans: int = field(2, ge=1, doc="empty scans in a row before a side is declared open")
+    open_window_sectors: int = field(1, ge=0, doc="neighbours that must also be empty for 'open'")
+    min_returns_for_open: int = field(3, ge=0, doc="a scan with fewer returns is blind, not open")
+    corridor_half_width_m: float = field(8.0, gt=0.0, doc="half-width of the forward corridor for obstacles")
+    lookahead_m: float = field(40.0, gt=0.0, doc="obstacles farther than this are ignored")
+    cluster_incidence_deg: float = field(25.0, gt=0.0, lt=90.0, doc="lambda of the breakpoint rule")
+    cluster_min_gap_m: float = field(0.5, ge=0.0, doc="constant part of the breakpoint distance")
+    max_missing_sectors: int = field(2, ge=0, doc="empty sectors a cluster may bridge")
+    boundary_min_length_m: float = field(5.0, gt=0.0, doc="x extent of a long thin cluster that is a boundary")
+    obstacle_min_points: int = field(2, ge=1, doc="points an obstacle cluster needs")
+    obstacle_confirm_updates: int = field(2, ge=0, doc="updates after seeding before an obstacle is reported")
+    channel_x_margin_m: float = field(2.0, ge=0.0, doc="x window around the obstacle for boundary points")
+    var_floor: float = field(1e-10, gt=0.0, doc="eigenvalue floor of P")
+    var_cap: float = field(1e6, gt=0.0, doc="eigenvalue cap of P (long dropouts)")
+
+
+@dataclass(frozen=True)
+class RoadEstimate:
+    """Filtered features; ``*_valid`` False means "do not use the value"."""
+
+    stamp_s: float
+    theta_l_rad: float
+    theta_r_rad: float
+    S_l: float
+    S_r: float
+    var_S_l: float
+    var_S_r: float
+    l_l: float  # S_l sin(theta_l), lateral
+    l_r: float  # S_r sin(|theta_r|), a positive magnitude
+    k_l: float  # S_l cos(theta_l), forward
+    k_r: float
+    left_valid: bool
+    right_valid: bool
+    left_open: bool  # no boundary within range on that side: S = l = k = inf
+    right_open: bool
+    obstacle_valid: bool
+    S_1: float  # left end of the obstacle ahead
+    theta_1: float
+    S_2: float  # right end
+    theta_2: float
+    var_S_1: float
+    var_theta_1: float
+    var_S_2: float
+    var_theta_2: float
+    l_1: float  # S_1 sin theta_1 (signed, y left)
+    l_2: float
+    W_1: float  # left channel width (inf: open)
+    W_2: float
+    var_W_1: float
+    var_W_2: float
+    W_1_valid: bool
+    W_2_valid: bool
+    nis: float  # joint NIS of the readings used in the last update
+    nis_dim: int
+    counters: Mapping[str, int] = dc_field(default_factory=dict)
+
+
+# state layout: (index, is a range with a rate after it)
+_SL, _SR, _S1, _TH1, _S2, _TH2, _W1, _W2 = 0, 2, 4, 6, 7, 9, 10, 11
+_DIM_X = 12
+# measurement rows -> state index
+_ROW_STATE = np.array([_SL, _SR, _S1, _TH1, _S2, _TH2, _W1, _W2])
+_DIM_Z = len(_ROW_STATE)
+_ROWS = np.arange(_DIM_Z)
+_RATE_STATES = (_SL, _SR, _S1, _S2)  # followed by their rate
+# feature groups: name -> (states, rows)
+_GROUPS = {
+    "left": ((0, 1), (0,)),
+    "right": ((2, 3), (1,)),
+    "obstacle": ((4, 5, 6, 7, 8, 9), (2, 3, 4, 5)),
+    "w1": ((10,), (6,)),
+    "w2": ((11,), (7,)),
+}
+_COUNTERS = (
+    "scans",
+    "rejected_scans",
+    "no_return",
+    "rejected_nonfinite",
+    "rejected_out_of_range",
+    "blind_scans",
+    "gated_out",
+    "reinitialised",
+    "occluded",
+    "clutter_clusters",
+    "covariance_repaired",
+)
+
+
+@dataclass
+class _Features:
+    z: np.ndarray  # (_DIM_Z,) NaN where absent
+    r: np.ndarray  # (_DIM_Z,) measurement variances
+    open_l: bool
+    open_r: bool
+    w1_open: bool
+    w2_open: bool
+    theta_l: float
+    theta_r: float
+
+
+class RoadEstimator:
+    def __init__(self, settings: EstimatorSettings | None = None):
+        self.s = settings or EstimatorSettings()
+        kf = KalmanFilter(dim_x=_DIM_X, dim_z=_DIM_Z)
+        kf.x = np.zeros(_DIM_X)
+        kf.P = np.eye(_DIM_X) * self.s.var_cap
+        self.kf = kf
+        self._H = np.zeros((_DIM_Z, _DIM_X))
+        self._R = np.zeros((_DIM_Z, _DIM_Z))
+        self._t: float | None = None
+        self._init = {g: False for g in _GROUPS}
+        self._last = {g: -math.inf for g in _GROUPS}
+        self._gated = {g: 0 for g in _GROUPS}
+        self._hits = {g: 0 for g in _GROUPS}  # updates since the last (re)seed
+        self._open = {"left": 0, "right": 0, "w1": 0, "w2": 0}
+        self._counters = {c: 0 for c in _COUNTERS}
+        self._geom_key = None
+        self._fq_dt = math.nan
+        self._fq: tuple[np.ndarray, np.ndarray] | None = None
+        self._last_estimate: RoadEstimate | None = None
+        self._theta = (math.radians(self.s.theta_deg), -math.radians(self.s.theta_deg))
+        self._sin_lambda = math.sin(math.radians(self.s.cluster_incidence_deg))
+        self._gap_const = 3.0 * self.s.range_sigma_m + self.s.cluster_min_gap_m
+
+    # ------------------------------------------------------------------ public
+    def update(self, scan: RangeScan) -> RoadEstimate:
+        c = self._counters
+        c["scans"] += 1
+        t = float(scan.stamp_s)
+        ranges = np.asarray(scan.ranges_m, dtype=float).ravel()
+        bad_meta = (
+            not math.isfinite(t)
+            or not math.isfinite(scan.increment_rad)
+            or scan.increment_rad <= 0.0
+            or not math.isfinite(scan.first_bearing_rad)
+            or len(ranges) == 0
+            or (self._t is not None and t < self._t)
+        )
+        if bad_meta:
+            c["rejected_scans"] += 1
+            if self._last_estimate is None:
+                return self._estimate(self._t if self._t is not None else 0.0, None, 0.0, 0)
+            return dataclasses.replace(self._last_estimate, counters=dict(c))
+        if self._t is not None and t > self._t:
+            self._predict(t - self._t)
+        self._t = t
+        feats = self._extract(scan, ranges)
+        nis, nis_dim = self._correct(t, feats)
+        self._repair_covariance()
+        est = self._estimate(t, feats, nis, nis_dim)
+        self._last_estimate = est
+        return est
+
+    @property
+    def counters(self) -> dict[str, int]:
+        return dict(self._counters)
+
+    # --------------------------------------------------------------- filtering
+    def _predict(self, dt: float) -> None:
+        if dt != self._fq_dt:  # scans come at a fixed rate: build F and Q once per distinct dt
+            self._fq = self._transition(dt)
+            self._fq_dt = dt
+        F, Q = self._fq
+        self.kf.predict(F=F, Q=Q)
+
+    def _transition(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        s = self.s
+        F = np.eye(_DIM_X)
+        Q = np.zeros((_DIM_X, _DIM_X))
+        qa = s.q_range_acc * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
+        for i in _RATE_STATES:
+            F[i, i + 1] = dt
+            Q[i : i + 2, i : i + 2] = qa
+        Q[_TH1, _TH1] = Q[_TH2, _TH2] = s.q_bearing * dt
+        Q[_W1, _W1] = Q[_W2, _W2] = s.q_width * dt
+        return F, Q
+
+    def _correct(self, t: float, f: _Features) -> tuple[float, int]:
+        s, kf, c = self.s, self.kf, self._counters
+        x, P = kf.x, kf.P
+        flags = {"left": f.open_l, "right": f.open_r, "w1": f.w1_open, "w2": f.w2_open}
+        for g, is_open in flags.items():
+            self._open[g] = self._open[g] + 1 if is_open else 0
+        # scalar NIS of every row at once; NaN rows (absent readings) compare False
+        y = f.z - x[_ROW_STATE]
+        gated = (y * y / (P[_ROW_STATE, _ROW_STATE] + f.r) > s.nis_gate).tolist()
+        present = np.isfinite(f.z).tolist()
+        use = [False] * _DIM_Z
+        for g, (_states, rows) in _GROUPS.items():
+            if not all(present[i] for i in rows):
+                continue  # feature absent this scan: carried by prediction
+            if not self._init[g] or self._stale(g, t):
+                self._seed(g, f)
+                continue
+            if any(gated[i] for i in rows):
+                c["gated_out"] += 1
+                self._gated[g] += 1
+                if self._gated[g] >= s.reinit_after_gated:
+                    self._seed(g, f)
+                continue
+            self._gated[g] = 0
+            self._last[g] = t
+            self._hits[g] += 1
+            for i in rows:
+                use[i] = True
+        if not any(use):
+            return 0.0, 0
+        used = np.array(use)
+        H, R = self._H, self._R
+        H[_ROWS, _ROW_STATE] = used  # a zero row of H is exactly "no information"
+        R[_ROWS, _ROWS] = np.where(used, f.r, 1.0)
+        kf.update(np.where(used, f.z, 0.0), R=R, H=H)
+        # unused rows have y = 0 and no cross terms in S, so the full form is the joint NIS of the used ones
+        return float(kf.y @ kf.SI @ kf.y), int(used.sum())
+
+    def _seed(self, g: str, f: _Features) -> None:
+        """(Re)start a feature at its measurement, uncorrelated with the others."""
+        states, rows = _GROUPS[g]
+        kf, s = self.kf, self.s
+        P = kf.P
+        P[list(states), :] = 0.0
+        P[:, list(states)] = 0.0
+        for row in rows:
+            i = _ROW_STATE[row]
+            kf.x[i] = f.z[row]
+            P[i, i] = f.r[row]
+            if i in _RATE_STATES:
+                kf.x[i + 1] = 0.0
+                P[i + 1, i + 1] = s.init_rate_sigma**2
+        if self._init[g]:
+            self._counters["reinitialised"] += 1
+        self._init[g] = True
+        self._gated[g] = 0
+        self._hits[g] = 0
+        self._last[g] = self._t if self._t is not None else 0.0
+
+    def _repair_covariance(self) -> None:
+        s = self.s
+        P = self.kf.P
+        P = 0.5 * (P + P.T)
+        d = P.diagonal()
+        if d.max() > s.var_cap:
+            # congruence with a positive diagonal keeps P positive definite and caps it
+            scale = np.sqrt(np.minimum(1.0, s.var_cap / np.maximum(d, s.var_floor)))
+            P = P * scale[:, None] * scale[None, :]
+        try:
+            np.linalg.cholesky(P)
+        except np.linalg.LinAlgError:
+            self._counters["covariance_repaired"] += 1
+            P = np.where(np.isfinite(P), P, 0.0)
+            vals, vecs = np.linalg.eigh(P)
+            P = (vecs * np.clip(vals, s.var_floor, s.var_cap)) @ vecs.T
+            P = 0.5 * (P + P.T)
+        self.kf.P = P
+
+    def _stale(self, g: str, t: float) -> bool:
+        return t - self._last[g] > self.s.max_coast_s
+
+    def _open_confirmed(self, g: str) -> bool:
+        return self._open.get(g, 0) >= self.s.open_confirm_scans
+
+    # -------------------------------------------------------------- extraction
+    def _geometry(self, scan: RangeScan, n: int):
+        key = (scan.first_bearing_rad, scan.increment_rad, n)
+        if key != self._geom_key:
+            b = scan.first_bearing_rad + scan.increment_rad * np.arange(n)
+            full = scan.increment_rad * n >= 2.0 * math.pi - 1e-9
+            sec = tuple(int(np.argmin(np.abs(_wrap(b - th)))) for th in self._theta)
+            self._geom = (b, np.cos(b), np.sin(b), full, sec)
+            self._geom_key = key
+        return self._geom
+
+    def _extract(self, scan: RangeScan, ranges: np.ndarray) -> _Features:
+        s, c = self.s, self._counters
+        n = len(ranges)
+        b, cb, sb, full, (sec_l, sec_r) = self._geometry(scan, n)
+        nan = np.isnan(ranges)
+        nonfinite = np.isinf(ranges)
+        # comparisons with NaN are False (no warning), so NaN and inf never count as out of range here
+        out_of_range = ~nonfinite & ((ranges < max(scan.min_range_m, 0.0)) | (ranges > scan.max_range_m))
+        c["no_return"] += int(np.count_nonzero(nan))
+        c["rejected_nonfinite"] += int(np.count_nonzero(nonfinite))
+        c["rejected_out_of_range"] += int(np.count_nonzero(out_of_range))
+        good = ~(nan | nonfinite | out_of_range)
+        idx = np.flatnonzero(good)
+        z = np.full(_DIM_Z, np.nan)
+        r = np.full(_DIM_Z, s.range_sigma_m**2)
+        blind = len(idx) < max(s.min_returns_for_open, 1)
+        if blind:
+            c["blind_scans"] += 1
+        th_l, th_r = float(b[sec_l]), float(b[sec_r])
+        feats = _Features(z, r, False, False, False, False, th_l, th_r)
+        if len(idx) == 0:
+            return feats
+        rr = ranges[idx]
+        px, py = rr * cb[idx], rr * sb[idx]
+        label, starts = self._cluster(idx, rr, px, py, full, scan.increment_rad)
+        order = np.arange(len(idx)) if label is None else label
+        px, py, rr, ids = px[order], py[order], rr[order], idx[order]
+        xmin = np.minimum.reduceat(px, starts)
+        xmax = np.maximum.reduceat(px, starts)
+        ymin = np.minimum.reduceat(py, starts)
+        ymax = np.maximum.reduceat(py, starts)
+        ends = np.empty_like(starts)
+        ends[:-1] = starts[1:]
+        ends[-1] = len(px)
+        counts = ends - starts
+        xext, yext = xmax - xmin, ymax - ymin
+        boundary = (
+            (xmin <= 0.0)
+            | (np.maximum(ymax, -ymin) > s.corridor_half_width_m)
+            | ((xext >= 2.0 * yext) & (xext >= s.boundary_min_length_m))
+        )
+        obstacle = ~boundary & (counts >= s.obstacle_min_points) & (xmin <= s.lookahead_m)
+        c["clutter_clusters"] += int(np.count_nonzero(~(boundary | obstacle)))
+        point_cluster = np.repeat(np.arange(len(starts)), counts)
+        obs_sectors: set[int] = set()
+        ob = -1
+        if obstacle.any():
+            cand = np.flatnonzero(obstacle)
+            ob = int(cand[np.argmin(xmin[cand])])
+            lo, hi = starts[ob], starts[ob] + counts[ob] - 1
+            obs_sectors = set(ids[lo : hi + 1].tolist())
+            bsig = s.bearing_sigma_rad if s.bearing_sigma_rad is not None else scan.increment_rad / math.sqrt(12.0)
+            sig_S = s.range_sigma_m**2 + s.obstacle_range_sigma_m**2
+            # scan order is increasing bearing: the last point is the left end
+            z[2], z[3], z[4], z[5] = rr[hi], b[ids[hi]], rr[lo], b[ids[lo]]
+            r[2], r[3], r[4], r[5] = sig_S, bsig**2, sig_S, bsig**2
+        # boundaries at +/- theta
+        for row, sec, side in ((0, sec_l, "l"), (1, sec_r, "r")):
+            if good[sec]:
+                if int(sec) in obs_sectors:
+                    c["occluded"] += 1
+                else:
+                    z[row] = ranges[sec]
+            elif nan[sec] and not blind:
+                w = s.open_window_sectors
+                neigh = np.arange(sec - w, sec + w + 1) % n if full else np.arange(max(sec - w, 0), min(sec + w, n - 1) + 1)
+                if np.all(nan[neigh]):
+                    if side == "l":
+                        feats.open_l = True
+                    else:
+                        feats.open_r = True
+        if ob >= 0:
+            self._channels(feats, px, py, boundary[point_cluster], xmin[ob], xmax[ob], blind)
+        return feats
+
+    def _channels(self, f: _Features, px, py, is_boundary, x0: float, x1: float, blind: bool) -> None:
+        s = self.s
+        z, r = f.z, f.r
+        l1 = z[2] * math.sin(z[3])
+        l2 = z[4] * math.sin(z[5])
+        # var of l_1 = S_1 sin(theta_1) by first-order propagation
+        var_end = r[2] * math.sin(z[3]) ** 2 + (z[2] * math.cos(z[3])) ** 2 * r[3]
+        near = is_boundary & (px >= x0 - s.channel_x_margin_m) & (px <= x1 + s.channel_x_margin_m)
+        left = near & (py > l1)
+        right = near & (py < l2)
+        est = self._last_estimate
+        for row, mask, sign, end, tracked_ok, tracked, is_open in (
+            (6, left, 1.0, l1, est is not None and est.left_valid, est.l_l if est else math.nan, est is not None and est.left_open),
+            (7, right, -1.0, l2, est is not None and est.right_valid, -est.l_r if est else math.nan, est is not None and est.right_open),
+        ):
+            if mask.any():
+                wall = float(py[mask].min()) if sign > 0 else float(py[mask].max())
+                z[row] = sign * (wall - end)
+                r[row] = s.range_sigma_m**2 + var_end
+            elif is_open and not blind:
+                if row == 6:
+                    f.w1_open = True
+                else:
+                    f.w2_open = True
+            elif tracked_ok and math.isfinite(tracked):
+                z[row] = sign * (tracked - end)
+                r[row] = s.range_sigma_m**2 + var_end + 1.0  # literal l = S sin(theta): not beside the obstacle
+
+    def _cluster(self, idx, rr, px, py, full: bool, inc: float):
+        """Breakpoint clustering; returns (point order or None, start of each cluster)."""
+        s = self.s
+        m = len(idx)
+        if m == 1:
+            return None, np.zeros(1, dtype=int)
+        if full:  # pair every point with the next one around the circle
+            gaps = np.empty(m, dtype=int)
+            gaps[:-1] = idx[1:] - idx[:-1]
+            gaps[-1] = idx[0] + round(2.0 * math.pi / inc) - idx[-1]
+            nx = np.concatenate((px[1:], px[:1]))
+            ny = np.concatenate((py[1:], py[:1]))
+            nr = np.concatenate((rr[1:], rr[:1]))
+        else:
+            gaps = idx[1:] - idx[:-1]
+            nx, ny, nr = px[1:], py[1:], rr[1:]
+        k = len(gaps)
+        dist = np.hypot(nx - px[:k], ny - py[:k])
+        limit = np.minimum(nr, rr[:k]) * (gaps * (inc / self._sin_lambda)) + self._gap_const
+        brk = (gaps > s.max_missing_sectors + 1) | (dist > limit)
+        cuts = np.flatnonzero(brk)
+        if not full:
+            return None, np.concatenate(([0], cuts + 1))
+        if len(cuts) == 0:
+            return None, np.zeros(1, dtype=int)
+        # start just after the first break so the cluster across the seam is contiguous
+        first = int(cuts[0]) + 1
+        order = np.concatenate((np.arange(first, m), np.arange(first)))
+        starts = (cuts[1:] + 1 - first) % m
+        return order, np.concatenate(([0], starts))
+
+    # ------------------------------------------------------------------ output
+    def _estimate(self, t: float, f: _Features | None, nis: float, nis_dim: int) -> RoadEstimate:
+        x, P = self.kf.x, self.kf.P
+        th_l, th_r = (f.theta_l, f.theta_r) if f is not None else self._theta
+
+        def valid(g: str) -> bool:
+            return self._init[g] and not self._stale(g, t)
+
+        confirmed = self._hits["obstacle"] >= self.s.obstacle_confirm_updates
+
+        left_open = self._open_confirmed("left")
+        right_open = self._open_confirmed("right")
+        S_l = math.inf if left_open else float(x[_SL])
+        S_r = math.inf if right_open else float(x[_SR])
+        ob = valid("obstacle") and confirmed
+        w1_open, w2_open = self._open_confirmed("w1"), self._open_confirmed("w2")
+        S_1, th_1, S_2, th_2 = (float(x[i]) for i in (_S1, _TH1, _S2, _TH2))
+        if not ob:
+            S_1 = S_2 = th_1 = th_2 = math.nan
+        W_1 = math.inf if w1_open else float(x[_W1])
+        W_2 = math.inf if w2_open else float(x[_W2])
+        return RoadEstimate(
+            stamp_s=t,
+            theta_l_rad=th_l,
+            theta_r_rad=th_r,
+            S_l=S_l,
+            S_r=S_r,
+            var_S_l=math.inf if left_open else float(P[_SL, _SL]),
+            var_S_r=math.inf if right_open else float(P[_SR, _SR]),
+            l_l=S_l * math.sin(th_l) if not left_open else math.inf,
+            l_r=S_r * math.sin(-th_r) if not right_open else math.inf,
+            k_l=S_l * math.cos(th_l) if not left_open else math.inf,
+            k_r=S_r * math.cos(th_r) if not right_open else math.inf,
+            left_valid=left_open or valid("left"),
+            right_valid=right_open or valid("right"),
+            left_open=left_open,
+            right_open=right_open,
+            obstacle_valid=ob,
+            S_1=S_1,
+            theta_1=th_1,
+            S_2=S_2,
+            theta_2=th_2,
+            var_S_1=float(P[_S1, _S1]),
+            var_theta_1=float(P[_TH1, _TH1]),
+            var_S_2=float(P[_S2, _S2]),
+            var_theta_2=float(P[_TH2, _TH2]),
+            l_1=S_1 * math.sin(th_1) if ob else math.nan,
+            l_2=S_2 * math.sin(th_2) if ob else math.nan,
+            W_1=W_1,
+            W_2=W_2,
+            var_W_1=math.inf if w1_open else float(P[_W1, _W1]),
+            var_W_2=math.inf if w2_open else float(P[_W2, _W2]),
+            W_1_valid=ob and (w1_open or valid("w1")),
+            W_2_valid=ob and (w2_open or valid("w2")),
+            nis=nis,
+            nis_dim=nis_dim,
+            counters=dict(self._counters),
+        )
+
+
+def _wrap(a):
+    return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi

@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 
 MODES = ("router", "peer", "client")
 MAX_PAYLOAD_BYTES = 64 * 1024  # fleet messages are < 4 KiB; anything bigger is not ours
+_WILDCARD = re.compile(r"/(\[::\]|0\.0\.0\.0):")
 _ENDPOINT = re.compile(r"(tcp|udp|tls|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):\d{1,5}")
 
 
@@ -69,17 +70,30 @@ def session_config(mode: str, *, connect: Iterable[str] = (), listen: Iterable[s
 
 
 def check_config(cfg: zenoh.Config, source: str = "config") -> zenoh.Config:
-    """Refuse a config (e.g. from a file) that leaves multicast scouting on or names no endpoints."""
+    """Refuse a config (e.g. from a file) that scouts by multicast or has no explicit endpoints.
+
+    Zenoh's endpoint lists may be per mode (``{router: [...], peer: [...]}``)
+    and default to every interface for routers and peers, so the lists are
+    resolved for the config's mode and a wildcard listen address is refused.
+    """
     if json.loads(cfg.get_json("scouting/multicast/enabled")) is not False:
         raise ZenohConfigError(f"{source}: scouting.multicast.enabled must be false (explicit endpoints only)")
-    connect = json.loads(cfg.get_json("connect/endpoints"))
-    listen = json.loads(cfg.get_json("listen/endpoints"))
-    flat = lambda v: [e for vs in v.values() for e in vs] if isinstance(v, dict) else list(v)  # noqa: E731
-    if not flat(connect) and not flat(listen):
+    mode = json.loads(cfg.get_json("mode")) or "peer"  # Zenoh's default mode
+    connect = _for_mode(json.loads(cfg.get_json("connect/endpoints")), mode)
+    listen = _for_mode(json.loads(cfg.get_json("listen/endpoints")), mode) if mode != "client" else []
+    if not connect and not listen:
         raise ZenohConfigError(f"{source}: name connect and/or listen endpoints")
-    _check_endpoints(f"{source} connect", flat(connect))
-    _check_endpoints(f"{source} listen", flat(listen))
+    _check_endpoints(f"{source} connect", connect)
+    for ep in _check_endpoints(f"{source} listen", listen):
+        if _WILDCARD.search(ep):
+            raise ZenohConfigError(f"{source}: listen endpoint {ep} is every interface; name the address")
     return cfg
+
+
+def _for_mode(value, mode: str) -> list[str]:
+    if isinstance(value, dict):
+        return list(value.get(mode, []))
+    return list(value or [])
 
 
 def config_from_file(path: str | Path) -> zenoh.Config:

@@ -2,17 +2,52 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from fleetctl.core.decision import DecisionBrain
 from fleetctl.core.fleet import FleetBrain
+from fleetctl.core.formations import FormationLibrary, paper_library_path
+from fleetctl.core.frenet import Route
 from fleetctl.core.route import ScriptedRoute
 from fleetctl.scenario import Scenario
+from fleetctl.settings import SettingsError, load_toml
+
+BASELINES = ("traditional",)
 
 
-def build_brain(scenario: Scenario) -> FleetBrain:
-    """The scripted route brain (formation keeping). The decision layer plugs in here."""
-    r = scenario.route
-    return ScriptedRoute(
-        [(s.duration_s, s.v_mps, s.w_radps) for s in r.segments],
-        r.blend_s,
-        scenario.fleet.leader_speed_mps,
-        scenario.fleet.slots(),
+def build_brain(scenario: Scenario, baseline: str | None = None) -> FleetBrain:
+    """The decision layer where the scenario has one, else its scripted route.
+
+    ``baseline="traditional"`` runs the decision layer's leader on the same
+    route with no influence factor and no formation change (the paper's
+    comparison)."""
+    if baseline is not None and baseline not in BASELINES:
+        raise SettingsError("--baseline", "", f"unknown baseline {baseline!r} (have: {', '.join(BASELINES)})")
+    if scenario.decision is None:
+        r = scenario.route
+        return ScriptedRoute(
+            [(s.duration_s, s.v_mps, s.w_radps) for s in r.segments],
+            r.blend_s,
+            scenario.fleet.leader_speed_mps,
+            scenario.fleet.slots(),
+        )
+    library = load_library(scenario.decision.library, scenario)
+    return DecisionBrain(
+        library,
+        Route(scenario.mission.waypoints),
+        scenario.decision,
+        vehicle_width=scenario.vehicle.width_m,
+        guide_offset=scenario.vehicle.guide_offset_m,
+        baseline=baseline == "traditional",
     )
+
+
+def load_library(name: str, scenario: Scenario) -> FormationLibrary:
+    path = paper_library_path() if name == "paper" else Path(name)
+    source = str(path)
+    lib = FormationLibrary.from_table(load_toml(path), source=source)
+    if lib.spec.vehicles != scenario.vehicle_count:
+        raise SettingsError(source, "vehicles", f"library is for {lib.spec.vehicles} vehicles, scenario {scenario.name!r} has {scenario.vehicle_count}")
+    if abs(lib.spec.vehicle_width_m - scenario.vehicle.width_m) > 1e-9:
+        raise SettingsError(source, "vehicle_width_m", f"library vehicle width {lib.spec.vehicle_width_m} m differs from the scenario's {scenario.vehicle.width_m} m")
+    return lib

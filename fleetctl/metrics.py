@@ -14,13 +14,16 @@ from typing import Any
 import numpy as np
 
 
-def settling_time(t: np.ndarray, err: np.ndarray, tol: float) -> float | None:
-    """First time after which every follower's error stays within ``tol``.
+def settling_time(t: np.ndarray, err: np.ndarray, tol: float, in_transition: np.ndarray | None = None) -> float | None:
+    """First time after which every follower's error stays within ``tol``,
+    ticks of formation-change transitions (slots on the move) excepted.
 
     ``err[K, n]`` with NaN for vehicles that are not following at that tick.
     None if the fleet never settles (or is still outside at the last tick).
     """
     bad = np.nan_to_num(err, nan=0.0) > tol
+    if in_transition is not None:
+        bad &= ~in_transition[:, None]
     bad_any = bad.any(axis=1)
     if not bad_any.any():
         return float(t[0])
@@ -62,13 +65,24 @@ def _finite_or_none(x: float) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
 
+def transition_window(t: np.ndarray, in_transition: np.ndarray, grace_s: float) -> np.ndarray:
+    """Ticks of a formation change: while slots move, and ``grace_s`` after,
+    the time the followers need to close the last of the gap (3 / k)."""
+    out = in_transition.copy()
+    ends = np.flatnonzero(in_transition[:-1] & ~in_transition[1:])
+    for k in ends:
+        out |= (t > t[k]) & (t <= t[k] + grace_s)
+    return out
+
+
 def compute_metrics(result: Any) -> dict:
     """The metrics.json object for a :class:`sim_backend.lockstep.SimResult`."""
     sc = result.scenario
     err = result.slot_error
-    settle = settling_time(result.t, err, sc.sim.settle_tolerance_m)
+    changing = transition_window(result.t, result.in_transition, 3.0 / min(sc.controller.k1, sc.controller.k2))
+    settle = settling_time(result.t, err, sc.sim.settle_tolerance_m, changing)
     entry = first_entry_time(result.t, err, sc.sim.settle_tolerance_m)
-    rms, peak = formation_errors(result.t, err, result.in_transition, settle, entry)
+    rms, peak = formation_errors(result.t, err, changing, settle, entry)
     c = result.contacts
     return {
         "scenario": sc.name,

@@ -15,8 +15,12 @@ class Progress:
         self.width = width
         self.t0 = time.monotonic()
         self.shown = False
+        # a redrawn bar is for a terminal; in a log it would be thousands of lines
+        self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
 
     def __call__(self, fraction: float) -> None:
+        if not self.enabled:
+            return
         elapsed = time.monotonic() - self.t0
         if elapsed < self.delay_s and fraction < 1.0:
             return

@@ -18,8 +18,10 @@ from pathlib import Path
 import numpy as np
 
 from fleetctl.core.control import ControllerGains, VehicleLimits
+from fleetctl.core.decision import DecisionSettings
 from fleetctl.core.geometry import slot_pose_world
 from fleetctl.settings import SettingsError, field, from_table, load_toml
+from sim_backend.range_sensor import RangeSensorSpec
 from sim_backend.vehicle import ActuatorModel
 from sim_backend.world import WorldSpec
 
@@ -112,6 +114,11 @@ class FleetSpec:
 
 
 @dataclass(frozen=True)
+class MissionSpec:
+    waypoints: tuple[tuple[float, float], ...] = field(min_len=2, doc="the mission route [[x, y], ...]: coarse, along the road")
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str = field(doc="scenario name, reported in metrics.json")
     description: str = field("", doc="one line for `fleetctl sim --list`")
@@ -122,10 +129,15 @@ class Scenario:
     fleet: FleetSpec | None = field(None, doc="required")
     route: RouteSpec = field(default_factory=RouteSpec)
     world: WorldSpec = field(default_factory=WorldSpec)
+    mission: MissionSpec | None = field(None, doc="route of a leader driven by the decision layer")
+    sensor: RangeSensorSpec | None = field(None, doc="range scanner on every vehicle")
+    decision: DecisionSettings | None = field(None, doc="run the influence-factor decision layer instead of [route]")
 
     def __post_init__(self):
         if self.fleet is None:
             raise ValueError("missing required table [fleet]")
+        if self.decision is not None and (self.mission is None or self.sensor is None):
+            raise ValueError("a scenario with [decision] needs [mission] and [sensor] too")
 
     @property
     def vehicle_count(self) -> int:

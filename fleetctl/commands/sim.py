@@ -18,6 +18,7 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     p.add_argument("--vehicles", type=int, default=None, help="replace the fleet by a generated line abreast of N vehicles")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--baseline", choices=("traditional",), default=None, help="run the paper's comparison fleet: no influence factor, no formation change")
     p.set_defaults(func=run)
 
 
@@ -38,7 +39,7 @@ def run(args) -> int:
     seed = scenario.seed if args.seed is None else args.seed
     out = args.out or Path("out") / scenario.name
     out.mkdir(parents=True, exist_ok=True)
-    metrics = run_once(scenario, seed, out, plots=not args.no_plots)
+    metrics = run_once(scenario, seed, out, plots=not args.no_plots, baseline=args.baseline)
     verdict = "PASSED" if metrics["passed"] else "FAILED"
     print(
         f"{scenario.name} seed {seed}: {verdict}  collisions={metrics['collisions']}  "
@@ -48,7 +49,7 @@ def run(args) -> int:
     return 0 if metrics["passed"] else 1
 
 
-def run_once(scenario, seed: int, out: Path | None, plots: bool, progress_label: str | None = None) -> dict:
+def run_once(scenario, seed: int, out: Path | None, plots: bool, progress_label: str | None = None, baseline: str | None = None) -> dict:
     # imported here so `fleetctl sim --list` and bad-input errors stay fast
     from fleetctl.brains import build_brain
     from fleetctl.metrics import compute_metrics
@@ -56,7 +57,7 @@ def run_once(scenario, seed: int, out: Path | None, plots: bool, progress_label:
     from fleetctl.progress import Progress
     from sim_backend.lockstep import LockstepSim
 
-    sim = LockstepSim(scenario, build_brain(scenario), seed)
+    sim = LockstepSim(scenario, build_brain(scenario, baseline), seed, scan_fn=scanner_for(scenario))
     result = sim.run(progress=Progress(progress_label or scenario.name))
     metrics = compute_metrics(result)
     if out is not None:
@@ -67,6 +68,26 @@ def run_once(scenario, seed: int, out: Path | None, plots: bool, progress_label:
 
             write_plots(out, result)
     return metrics
+
+
+def scanner_for(scenario):
+    """The range scanner of every vehicle, at the sensor's rate (None if the scenario has none)."""
+    if scenario.sensor is None:
+        return None
+    from sim_backend.range_sensor import RangeSensor
+    from sim_backend.world import World
+
+    sensor, world = RangeSensor(scenario.sensor), World(scenario.world)
+    period = scenario.sensor.period_s
+    state = {"next": 0.0}
+
+    def scan(t, poses, rng):
+        if t + 1e-9 < state["next"]:
+            return {}
+        state["next"] = t + period
+        return dict(enumerate(sensor.scan_many(poses, world, t, rng)))
+
+    return scan
 
 
 def _fmt(x) -> str:

@@ -1,0 +1,393 @@
+"""The leader's decision layer (paper §2.2-2.3): a :class:`FleetBrain` that
+senses, picks formation changes from the library and steers.
+
+Each tick, for every (sub-)fleet:
+
+1. its leader's :class:`LeaderPerception` digests the leader's newest scan
+   (filtered road features + the free lane ahead);
+2. the library's change logic (:meth:`FormationLibrary.next_change`) decides
+   keep / scale / reshape / restore from the lane's width, and split when an
+   obstacle confirmed ahead leaves two channels wide enough for sub-fleets;
+   eq. 31 bounds the spacing too (whichever is smaller wins: the factor is the
+   paper's early warning, the measured width is the hard limit).  Widening
+   waits until it has been possible for ``restore_hold_s``;
+3. slots move towards the chosen formation, rate-limited and staged so paths
+   never cross (:func:`step_slots`), with their rate fed forward to the
+   followers' control law;
+4. the leader's (v, w) come from :func:`steer` (eqs. 25-30 with a damped
+   lateral law) along the mission route.
+
+Split sub-fleets each get their own leader (a promoted follower), their own
+perception and their own steering; they merge back into the base formation
+once both leaders see one common lane that fits it again.
+
+``baseline=True`` is the paper's "traditional" fleet: the same leader on the
+same route at the cruise speed, no influence factor, no formation change.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field as dc_field
+from typing import Mapping
+
+import numpy as np
+
+from fleetctl.core.corridor import CorridorSettings
+from fleetctl.core.estimation import EstimatorSettings
+from fleetctl.core.fleet import FleetPlan, FormationChange
+from fleetctl.core.formations import FormationLibrary, SlotTransition, step_slots
+from fleetctl.core.frenet import Route
+from fleetctl.core.geometry import relative_state
+from fleetctl.core.influence import (
+    InfluenceSettings,
+    alpha_limit,
+    calibrated_spacing_gain,
+    dynamic_spacing,
+    influence_distance,
+    lateral_factor,
+    obstacle_forward_factor,
+)
+from fleetctl.core.interfaces import RangeScan
+from fleetctl.core.perception import LeaderPerception
+from fleetctl.core.steering import CommandSmoother, SteeringSettings, steer
+from fleetctl.settings import field
+
+
+SPACING_STEP_M = 0.25  # smallest spacing change worth moving the slots for
+
+
+@dataclass(frozen=True)
+class DecisionSettings:
+    cruise_speed_mps: float = field(2.0, gt=0.0, le=50.0, doc="v_0 of eqs. 30 and 40: the fleet's speed on an open road")
+    library: str = field("paper", doc="formation library: 'paper', 'line-abreast' (generated for the fleet size) or a TOML path")
+    slot_speed_mps: float = field(1.0, gt=0.0, le=10.0, doc="fastest a slot moves in its leader's frame during a change")
+    obstacle_trigger_m: float = field(30.0, gt=0.0, le=200.0, doc="an obstacle confirmed this close ahead triggers the split decision")
+    restore_hold_s: float = field(2.0, ge=0.0, le=60.0, doc="a wider formation must fit this long before the fleet widens")
+    lane_min_width_m: float = field(2.5, gt=0.0, le=50.0, doc="free gaps narrower than this are not lanes")
+    use_eq31: bool = field(True, doc="bound the spacing by eq. 31 as well as by the measured width")
+    influence: InfluenceSettings = field(default_factory=lambda: InfluenceSettings(A=0.0062, B=20.0, B1=20.0))
+    corridor: CorridorSettings = field(default_factory=CorridorSettings)
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    steering: SteeringSettings = field(default_factory=SteeringSettings)
+
+
+@dataclass
+class SubFleet:
+    leader: int
+    members: list[int]
+    formation: str
+    spacing: float
+    side: str | None
+    perception: LeaderPerception
+    n_pref: float
+    smoother: CommandSmoother | None = None
+    widen_since: float | None = None
+    last_scale_spacing: float | None = None
+    telemetry: dict = dc_field(default_factory=dict)
+
+
+class DecisionBrain:
+    def __init__(
+        self,
+        library: FormationLibrary,
+        route: Route,
+        settings: DecisionSettings,
+        vehicle_width: float,
+        guide_offset: float,
+        baseline: bool = False,
+    ):
+        self.lib = library
+        self.route = route
+        self.s = settings
+        self.e = vehicle_width
+        self.d = guide_offset
+        self.baseline = baseline
+        n = library.spec.vehicles
+        self.n = n
+        base = library.base
+        self.leader_of = base.leader_of()
+        self.slots = base.vehicle_slots()
+        self.slot_rate = np.zeros_like(self.slots)
+        self.target = self.slots.copy()
+        self.tr: SlotTransition | None = None
+        self.t_last: float | None = None
+        self.groups = [SubFleet(0, list(range(1, n)), base.name, base.spec.spacing, None, self._perception(), math.nan)]
+        self.tan_theta = math.tan(math.radians(settings.estimator.theta_deg))
+        ist = settings.influence
+        l0 = base.half_widths()[0] + base.spec.spacing
+        self.alpha_m = alpha_limit(base.half_widths(library.spec.min_spacing_m)[0], l0, ist.K1)
+        self.C = ist.C if ist.C is not None else calibrated_spacing_gain(base.spec.spacing, library.spec.min_spacing_m, self.alpha_m, ist.spacing_rule)
+
+    def _perception(self) -> LeaderPerception:
+        return LeaderPerception(self.route, self.s.corridor, self.s.estimator)
+
+    # ------------------------------------------------------------------ plan
+    def plan(self, t: float, poses: np.ndarray, speeds: np.ndarray, scans: Mapping[int, RangeScan]) -> FleetPlan:
+        dt = 0.0 if self.t_last is None else t - self.t_last
+        self.t_last = t
+        changes: list[FormationChange] = []
+        for g in self.groups:
+            scan = scans.get(g.leader)
+            if scan is not None:
+                _, n_now, _ = self.route.heading_error(poses[g.leader])
+                if math.isnan(g.n_pref):
+                    g.n_pref = n_now
+                g.perception.update(scan, poses[g.leader], n_now if g.side is None else g.n_pref, g.side, self.s.lane_min_width_m)
+        if not self.baseline:
+            changes += self._decide(t, poses)
+        if self.tr is not None:
+            self.slots, self.slot_rate, done = step_slots(self.slots, self.tr, dt, self.s.slot_speed_mps)
+            if done:
+                self.tr = None
+                self.slot_rate = np.zeros_like(self.slots)
+        cmds = {}
+        telemetry: dict[str, float] = {}
+        for g in self.groups:
+            v, w = self._command(g, poses[g.leader])
+            if g.smoother is None:
+                g.smoother = CommandSmoother(self.s.steering)
+            cmds[g.leader] = g.smoother(v, w, dt, float(speeds[g.leader, 0]), float(speeds[g.leader, 1]))
+            for key, val in g.telemetry.items():
+                telemetry[f"{key}[{g.leader}]"] = val
+        telemetry["groups"] = float(len(self.groups))
+        name = "+".join(sorted({g.formation for g in self.groups}))
+        return FleetPlan(
+            leader_of=self.leader_of.copy(),
+            slots=self.slots.copy(),
+            slot_rate=self.slot_rate.copy(),
+            leader_cmd=cmds,
+            formation=name,
+            in_transition=self.tr is not None,
+            changes=tuple(changes),
+            telemetry=telemetry,
+        )
+
+    # -------------------------------------------------------------- steering
+    def _footprint(self, g: SubFleet) -> tuple[float, float]:
+        """(w_l, w_r): half-widths of the group as it is now and will be (the larger)."""
+        e2 = 0.5 * self.e
+        ly = np.concatenate([self.slots[g.members, 1], self.target[g.members, 1]]) if g.members else np.zeros(0)
+        w_l = max(float(ly.max()) if ly.size else 0.0, 0.0) + e2
+        w_r = max(float(-ly.min()) if ly.size else 0.0, 0.0) + e2
+        return w_l, w_r
+
+    def _command(self, g: SubFleet, pose: np.ndarray) -> tuple[float, float]:
+        s_now, n_now, psi = self.route.heading_error(pose)
+        v0 = self.s.cruise_speed_mps
+        ahead = self.route.heading_at(s_now + v0 * self.s.steering.lookahead_s)
+        turn = (ahead - self.route.heading_at(s_now) + math.pi) % (2 * math.pi) - math.pi
+        route_w = turn / max(self.s.steering.lookahead_s, 1e-3)
+        lane = g.perception.lane
+        if self.baseline or lane is None:
+            # no perception (baseline, or before the first scan): hold the lateral position
+            out = steer(n_now, psi, route_w, n_now - 1e3, n_now + 1e3, 1.0, 1.0, 1.0, v0, 0.0, self.s.influence, self.s.steering, self.tan_theta)
+            g.telemetry = {"n": n_now}
+            return out.v, out.w
+        w_l, w_r = self._footprint(g)
+        beta1 = 0.0
+        road = g.perception.road
+        if road is not None and road.obstacle_valid:
+            beta1 = min(obstacle_forward_factor(road.S_1, road.theta_1, self.s.influence.K2), obstacle_forward_factor(road.S_2, road.theta_2, self.s.influence.K2))
+        out = steer(n_now, psi, route_w, lane.n_lo, lane.n_hi, w_l, w_r, g.spacing, v0, beta1, self.s.influence, self.s.steering, self.tan_theta)
+        g.telemetry = {
+            "alpha_l": out.alpha_l, "alpha_r": out.alpha_r, "beta": out.beta, "spacing": g.spacing,
+            "lane_width": lane.width, "n": n_now, "n_target": out.n_target,
+        }
+        if road is not None:
+            g.telemetry.update({"W_1": road.W_1 if road.W_1_valid else math.nan, "W_2": road.W_2 if road.W_2_valid else math.nan})
+        return out.v, out.w
+
+    # -------------------------------------------------------------- decisions
+    def _decide(self, t: float, poses: np.ndarray) -> list[FormationChange]:
+        changes: list[FormationChange] = []
+        if len(self.groups) == 1:
+            g = self.groups[0]
+            lane = g.perception.lane
+            if lane is None:
+                return changes
+            split = self._maybe_split(t, g, poses)
+            if split is not None:
+                return [split]
+            changes += self._formation_change(t, g, lane.width)
+        else:
+            merged = self._maybe_merge(t, poses)
+            if merged is not None:
+                return [merged]
+            for g in self.groups:
+                if g.perception.lane is not None:
+                    changes += self._subfleet_scale(t, g, g.perception.lane.width)
+        return changes
+
+    def _factors(self, g: SubFleet, f) -> tuple[float, float]:
+        """alpha_l, alpha_r (eqs. 25-26) that formation ``f`` at its nominal spacing
+        would feel in the current lane: a candidate is judged by its own width."""
+        lane, n = g.perception.lane, g.telemetry.get("n", math.nan)
+        if lane is None or not math.isfinite(n):
+            return 0.0, 0.0
+        w_l, w_r = f.half_widths(f.max_spacing)
+        k1 = self.s.influence.K1
+        a_l = lateral_factor(lane.n_hi - n, influence_distance(w_l, f.max_spacing), k1)
+        a_r = lateral_factor(n - lane.n_lo, influence_distance(w_r, f.max_spacing), k1)
+        return a_l, a_r
+
+    def _formation_change(self, t: float, g: SubFleet, width: float) -> list[FormationChange]:
+        dec = self.lib.next_change(g.formation, g.spacing, width)
+        f = self.lib.get(dec.formation)
+        a_l, a_r = self._factors(g, f)
+        spacing = dec.spacing
+        if self.s.use_eq31:
+            spacing = min(spacing, dynamic_spacing(f.max_spacing, a_l, a_r, self.C, f.min_spacing, self.s.influence.spacing_rule))
+        spacing = f.clamp_spacing(spacing)
+        if dec.formation == g.formation:
+            # Measured widths jitter by tens of centimetres: spacing follows them
+            # only in steps of SPACING_STEP_M, except that a spacing which no
+            # longer fits is cut at once (safety before smoothness).
+            unsafe = dec.spacing < g.spacing - 0.02
+            if unsafe:
+                spacing = f.clamp_spacing(min(spacing, dec.spacing - 0.1))
+            elif abs(spacing - g.spacing) < SPACING_STEP_M:
+                g.widen_since = None
+                return []
+            widening = spacing > g.spacing
+        else:
+            widening = self._rank(dec.formation) < self._rank(g.formation)
+        if widening:
+            if g.widen_since is None:
+                g.widen_since = t
+            if t - g.widen_since < self.s.restore_hold_s:
+                return []
+        g.widen_since = None
+        base = self.lib.spec.base
+        if dec.formation != g.formation:
+            kind = "restore" if dec.formation == base else "reshape"
+        else:
+            kind = "scale"
+        factors = {"alpha_l": round(a_l, 4), "alpha_r": round(a_r, 4), "alpha_m": round(self.alpha_m, 4), "lane_width_m": round(width, 3), "spacing_m": round(spacing, 3)}
+        # a scaling episode is reported when it starts and every metre after; changes of shape always
+        out = []
+        if kind != "scale" or g.last_scale_spacing is None or abs(spacing - g.last_scale_spacing) >= 1.0:
+            out.append(FormationChange(round(t, 3), kind, dec.formation, dec.reason, factors))
+            g.last_scale_spacing = spacing if kind == "scale" else None
+        self._retarget(g, dec.formation, spacing)
+        return out
+
+    def _rank(self, name: str) -> int:
+        order = self.lib.spec.reshape_order
+        return order.index(name) if name in order else len(order)
+
+    def _retarget(self, g: SubFleet, formation: str, spacing: float) -> None:
+        src = self.lib.get(g.formation)
+        dst = self.lib.get(formation)
+        target = dst.vehicle_slots(spacing)
+        if src.name == dst.name and self.tr is not None:
+            # re-scaling while a reshape is still under way: keep its staging and
+            # paths (only the end points move), or followers would cut corners
+            stages, path = self.tr.stages, self.tr.path
+        else:
+            tr = self.lib.transition(src.name, g.spacing, dst.name, spacing)
+            stages, path = tuple(tuple(r + 1 for r in st) for st in tr.stages), tr.path
+        self.target = target
+        self.tr = SlotTransition(start=self.slots.copy(), target=target, stages=stages, path=path)
+        g.formation, g.spacing = formation, spacing
+
+    # ---------------------------------------------------------- split / merge
+    def _maybe_split(self, t: float, g: SubFleet, poses: np.ndarray) -> FormationChange | None:
+        p = g.perception
+        if not self.lib.spec.split_order or not p.obstacle_ahead(self.s.obstacle_trigger_m) or len(p.gaps) < 2:
+            return None
+        road = p.road
+        _, n_now, _ = self.route.heading_error(poses[g.leader])
+        ob_hi = n_now + max(road.l_1, road.l_2)
+        ob_lo = n_now + min(road.l_1, road.l_2)
+        left = [q for q in p.gaps if q.n_lo >= ob_hi - 1.5]
+        right = [q for q in p.gaps if q.n_hi <= ob_lo + 1.5]
+        if not left or not right:
+            return None
+        w1 = min(left, key=lambda q: q.n_lo).width
+        w2 = max(right, key=lambda q: q.n_hi).width
+        hit = self.lib.split_fitting(w1, w2)
+        if hit is None:
+            return None  # the formation logic narrows the fleet into one channel instead
+        f, spacing = hit
+        self.leader_of = f.leader_of()
+        # re-anchor every follower's slot on its new leader where it is now: no jump
+        new_slots = self.slots.copy()
+        for i in range(1, self.n):
+            lead = self.leader_of[i]
+            if lead > 0:
+                lx, ly, _ = relative_state(poses[i], poses[lead], self.d)
+                new_slots[i] = (float(lx), float(ly))
+        new_slots[self.leader_of < 0] = 0.0
+        self.slots = new_slots
+        self.target = f.vehicle_slots(spacing)
+        self.tr = SlotTransition(start=self.slots.copy(), target=self.target, stages=(), path="straight")
+        self.groups = []
+        for sf in f.spec.subfleet:
+            per = g.perception if sf.leader == g.leader else self._perception()
+            _, n_sf, _ = self.route.heading_error(poses[sf.leader])
+            self.groups.append(SubFleet(sf.leader, list(sf.members), f.name, spacing, sf.side, per, n_sf))
+        factors = {"W_1": round(w1, 3), "W_2": round(w2, 3), "S_1": round(road.S_1, 3), "S_2": round(road.S_2, 3)}
+        return FormationChange(round(t, 3), "split", f.name, f"obstacle ahead, channels {w1:.1f} / {w2:.1f} m", factors)
+
+    def _subfleet_scale(self, t: float, g: SubFleet, width: float) -> list[FormationChange]:
+        f = self.lib.get(g.formation)
+        sf = next(s for s in f.spec.subfleet if s.leader == g.leader)
+        ly = np.asarray(sf.ly) / f.spec.spacing
+        span = float(ly.max(initial=0.0) - ly.min(initial=0.0))
+        if span <= 0.0:
+            return []
+        room = width - 2.0 * self.lib.spec.width_margin_m - self.e
+        spacing = min(max(room / span, f.min_spacing), f.max_spacing)
+        if spacing > g.spacing + 0.05:
+            spacing = min(spacing, max(g.spacing, (room - self.lib.spec.hysteresis_m) / span))
+        if abs(spacing - g.spacing) < 0.05:
+            return []
+        k = spacing / f.spec.spacing
+        self.target[sf.members] = np.stack([sf.lx, sf.ly], axis=1) * k
+        self.tr = SlotTransition(start=self.slots.copy(), target=self.target.copy(), stages=(), path="straight")
+        out = []
+        if g.last_scale_spacing is None or abs(spacing - g.last_scale_spacing) >= 1.0:
+            out.append(FormationChange(round(t, 3), "scale", f.name, f"sub-fleet {g.leader} lane {width:.1f} m", {"spacing_m": round(spacing, 3)}))
+            g.last_scale_spacing = spacing
+        g.spacing = spacing
+        return out
+
+    def _maybe_merge(self, t: float, poses: np.ndarray) -> FormationChange | None:
+        main = next(g for g in self.groups if g.leader == 0)
+        lane = main.perception.lane
+        if lane is None:
+            return None
+        others = [g for g in self.groups if g is not main]
+        for g in others:
+            _, n_g, _ = self.route.heading_error(poses[g.leader])
+            if not (lane.n_lo <= n_g <= lane.n_hi) or g.perception.lane is None:
+                return self._hold(main)
+            _, n_0, _ = self.route.heading_error(poses[0])
+            if not (g.perception.lane.n_lo <= n_0 <= g.perception.lane.n_hi):
+                return self._hold(main)
+            if main.perception.obstacle_ahead(self.s.obstacle_trigger_m) or g.perception.obstacle_ahead(self.s.obstacle_trigger_m):
+                return self._hold(main)
+        best = self.lib.widest_fitting(lane.width - self.lib.spec.hysteresis_m)
+        if best is None:
+            return self._hold(main)
+        if main.widen_since is None:
+            main.widen_since = t
+        if t - main.widen_since < self.s.restore_hold_s:
+            return None
+        f, spacing = best
+        self.leader_of = f.leader_of()
+        cur = self.slots.copy()
+        for i in range(1, self.n):
+            lx, ly, _ = relative_state(poses[i], poses[0], self.d)
+            cur[i] = (float(lx), float(ly))
+        cur[0] = 0.0
+        self.slots = cur
+        self.target = f.vehicle_slots(spacing)
+        self.tr = SlotTransition(start=cur.copy(), target=self.target.copy(), stages=(), path="straight")
+        self.groups = [SubFleet(0, list(range(1, self.n)), f.name, spacing, None, main.perception, math.nan)]
+        return FormationChange(round(t, 3), "merge", f.name, f"one lane of {lane.width:.1f} m again", {"lane_width_m": round(lane.width, 3), "spacing_m": round(spacing, 3)})
+
+    def _hold(self, g: SubFleet) -> None:
+        g.widen_since = None
+        return None

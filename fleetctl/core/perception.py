@@ -1,0 +1,134 @@
+"""What one (sub-)leader knows of the road: the paper's filtered features plus
+the free corridor it is driving in.
+
+Two views of the same scan, each for what it is good at:
+
+* :class:`~fleetctl.core.estimation.RoadEstimator` (filterpy, NIS gating) gives
+  the paper's quantities: S_l, S_r and their projections, the obstacle ends
+  S_1, theta_1, S_2, theta_2 and the channels W_1, W_2 (eqs. 25-28, 33-36).
+  The decision layer uses it to *confirm* an obstacle ahead before it splits
+  the fleet, and reports the features as telemetry.
+* :func:`~fleetctl.core.corridor.free_gaps` gives the free width over the whole
+  look-ahead in the route frame, which is what "does the formation fit" and
+  "where in the road should the fleet be" need.  The bounds of the gap the
+  fleet drives in are Kalman-filtered (constant position, NIS-gated, re-seeded
+  when the scene really changes, e.g. an obstacle comes into the window).
+
+The filter runs on the absolute route-frame bounds, which are constant on a
+straight wall whatever the leader does, so the leader's own weaving cannot
+leak into the estimate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from fleetctl.core.corridor import CorridorSettings, Gap, free_gaps
+from fleetctl.core.estimation import EstimatorSettings, RoadEstimate, RoadEstimator
+from fleetctl.core.frenet import Route
+from fleetctl.core.interfaces import RangeScan
+
+GATE_CHI2_2DOF = 13.8  # 99.9 % of a chi-square with 2 degrees of freedom
+# Random-walk intensity of a lane bound as the look-ahead window slides along
+# the road.  Small, so sensor noise is smoothed; a real change larger than the
+# gate (a taper, an obstacle entering the window) re-seeds the filter within
+# two scans instead of being tracked slowly.
+LANE_DRIFT_M2_PER_S = 0.02
+
+
+@dataclass(frozen=True)
+class Lane:
+    """The filtered free gap a (sub-)fleet drives in, route frame."""
+
+    n_lo: float
+    n_hi: float
+    stamp_s: float
+
+    @property
+    def width(self) -> float:
+        return self.n_hi - self.n_lo
+
+
+class LeaderPerception:
+    def __init__(self, route: Route, corridor: CorridorSettings, estimator: EstimatorSettings, sigma_m: float = 0.15):
+        self.route = route
+        self.cfg = corridor
+        self.estimator = RoadEstimator(estimator)
+        self.kf = KalmanFilter(dim_x=2, dim_z=2)
+        self.kf.H = np.eye(2)
+        self.kf.R = np.eye(2) * sigma_m**2
+        self.sigma = sigma_m
+        self.seeded = False
+        self.t_last = -math.inf
+        self.gated_in_row = 0
+        self.counters = {"scans": 0, "lane_gated": 0, "lane_reseeded": 0, "no_gap": 0}
+        self.road: RoadEstimate | None = None
+        self.gaps: list[Gap] = []
+        self.lane: Lane | None = None
+
+    def update(self, scan: RangeScan, pose: np.ndarray, n_pref: float, side: str | None, min_width: float) -> None:
+        """Digest one scan. ``n_pref``: where in the road the fleet wants to be
+        (route frame); ``side``: "left"/"right" to take the outermost channel on
+        that side (a sub-fleet passing an obstacle), else the gap nearest n_pref."""
+        self.counters["scans"] += 1
+        self.road = self.estimator.update(scan)
+        s, n, _ = self.route.project(pose[None, :2])
+        self.gaps = [g for g in free_gaps(scan, pose, self.route, float(s[0]), float(n[0]), self.cfg) if g.width >= min_width]
+        gap = choose_gap(self.gaps, n_pref, side)
+        if gap is None:
+            self.counters["no_gap"] += 1
+            return
+        self._filter(scan.stamp_s, np.array([gap.n_lo, gap.n_hi]), speed=1.0)
+
+    def _filter(self, t: float, z: np.ndarray, speed: float) -> None:
+        kf = self.kf
+        if not self.seeded:
+            kf.x = z.reshape(2, 1).astype(float)
+            kf.P = np.eye(2) * self.sigma**2
+            self.seeded = True
+        else:
+            dt = max(t - self.t_last, 0.0)
+            # bounds drift as the window slides along a changing road
+            kf.Q = np.eye(2) * (LANE_DRIFT_M2_PER_S * dt + 1e-6)
+            kf.predict()
+            y = z.reshape(2, 1) - kf.H @ kf.x
+            S = kf.H @ kf.P @ kf.H.T + kf.R
+            nis = float((y.T @ np.linalg.solve(S, y))[0, 0])
+            if nis > GATE_CHI2_2DOF:
+                self.counters["lane_gated"] += 1
+                self.gated_in_row += 1
+                if self.gated_in_row >= 2:  # two scans agree: the scene changed, not noise
+                    self.counters["lane_reseeded"] += 1
+                    kf.x = z.reshape(2, 1).astype(float)
+                    kf.P = np.eye(2) * self.sigma**2
+                    self.gated_in_row = 0
+            else:
+                self.gated_in_row = 0
+                kf.update(z.reshape(2, 1))
+                kf.P = 0.5 * (kf.P + kf.P.T)
+        self.t_last = t
+        self.lane = Lane(float(kf.x[0, 0]), float(kf.x[1, 0]), t)
+
+    def obstacle_ahead(self, within_m: float) -> bool:
+        r = self.road
+        if r is None or not r.obstacle_valid:
+            return False
+        near = min(r.S_1 * math.cos(r.theta_1), r.S_2 * math.cos(r.theta_2))
+        return 0.0 < near <= within_m
+
+
+def choose_gap(gaps: list[Gap], n_pref: float, side: str | None) -> Gap | None:
+    if not gaps:
+        return None
+    if side == "left":
+        return max(gaps, key=lambda g: g.n_hi)
+    if side == "right":
+        return min(gaps, key=lambda g: g.n_lo)
+    inside = [g for g in gaps if g.n_lo <= n_pref <= g.n_hi]
+    if inside:
+        return inside[0]
+    return min(gaps, key=lambda g: min(abs(g.n_lo - n_pref), abs(g.n_hi - n_pref)))

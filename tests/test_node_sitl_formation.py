@@ -17,6 +17,8 @@ RMS <= 0.10 m and max <= 0.30 m.  The lockstep run holds 0.01 m RMS; real time
 adds what lockstep does not have: 10 Hz MAVLink telemetry (own pose up to
 0.1 s old), dead-reckoned odometry, 20 Hz loops that are not phase-locked to
 the 50 Hz physics, and scheduling jitter of seven threads on two cores.
+Measured on a 2-core machine: settled in ~2.3 s, RMS 0.021 m, max 0.15 m
+(see docs/runtime.md).
 """
 
 from __future__ import annotations

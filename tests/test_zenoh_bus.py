@@ -46,10 +46,10 @@ def test_deploy_configs_load_with_multicast_off_and_explicit_endpoints(name):
 
 
 def test_built_configs_never_scout_by_multicast():
-    cfg = session_config("peer", connect=["tcp/127.0.0.1:7447"])
+    cfg = session_config("client", connect=["tcp/127.0.0.1:7447"])
     assert _json(cfg, "scouting/multicast/enabled") is False
     assert _json(cfg, "listen/endpoints") == []  # not Zenoh's default of every interface
-    assert _json(cfg, "mode") == "peer"
+    assert _json(cfg, "mode") == "client"
 
 
 @pytest.mark.parametrize(
@@ -57,6 +57,7 @@ def test_built_configs_never_scout_by_multicast():
     [
         ("bogus", {"connect": ["tcp/127.0.0.1:7447"]}),
         ("peer", {}),  # without scouting, nothing to connect to
+        ("peer", {"connect": ["tcp/127.0.0.1:7447"]}),  # other peers could never reach it
         ("client", {"connect": ["tcp/127.0.0.1:7447"], "listen": ["tcp/127.0.0.1:0"]}),
         ("peer", {"connect": ["127.0.0.1:7447"]}),
         ("router", {"listen": ["tcp/127.0.0.1:7447 ; rm"]}),

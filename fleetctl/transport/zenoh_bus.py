@@ -33,6 +33,12 @@ _WILDCARD = re.compile(r"/(\[::\]|0\.0\.0\.0):")
 _ENDPOINT = re.compile(r"(tcp|udp|tls|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):\d{1,5}")
 
 
+# Found on zenoh 1.x: a router does not forward between two peers; peers learn
+# each other's locators by gossip and connect directly, so a peer with nothing
+# to listen on receives nothing from other peers (clients are routed normally).
+_PEER_LISTEN = "a peer must listen on an explicit endpoint (e.g. tcp/127.0.0.1:0) so other peers can reach it; or use mode client"
+
+
 class ZenohConfigError(ValueError):
     pass
 
@@ -60,6 +66,8 @@ def session_config(mode: str, *, connect: Iterable[str] = (), listen: Iterable[s
         raise ZenohConfigError("a client does not listen; use mode 'peer' to accept connections")
     if mode != "router" and not connect_eps:
         raise ZenohConfigError(f"a {mode} without multicast scouting needs at least one connect endpoint")
+    if mode == "peer" and not listen_eps:
+        raise ZenohConfigError(_PEER_LISTEN)
     cfg = zenoh.Config()
     cfg.insert_json5("mode", json.dumps(mode))
     cfg.insert_json5("connect/endpoints", json.dumps(connect_eps))
@@ -83,6 +91,8 @@ def check_config(cfg: zenoh.Config, source: str = "config") -> zenoh.Config:
     listen = _for_mode(json.loads(cfg.get_json("listen/endpoints")), mode) if mode != "client" else []
     if not connect and not listen:
         raise ZenohConfigError(f"{source}: name connect and/or listen endpoints")
+    if mode == "peer" and not listen:
+        raise ZenohConfigError(f"{source}: {_PEER_LISTEN}")
     _check_endpoints(f"{source} connect", connect)
     for ep in _check_endpoints(f"{source} listen", listen):
         if _WILDCARD.search(ep):

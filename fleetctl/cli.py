@@ -15,6 +15,7 @@ COMMAND_MODULES = (
     "fleetctl.commands.sim",
     "fleetctl.commands.bench",
     "fleetctl.commands.sitl",
+    "fleetctl.commands.node",
 )
 
 

@@ -75,6 +75,62 @@ def transition_window(t: np.ndarray, in_transition: np.ndarray, grace_s: float) 
     return out
 
 
+OSC_ENTRY_S = 10.0  # entry transient skipped at the start of each narrow-section window
+OSC_SMOOTH_S = 10.0
+OSC_TARGET_MOVE_M = 0.5  # a lateral target that moved this much in OSC_ENTRY_S is a new entry  # centred moving average that defines a leader's "own smoothed path"
+
+
+def leader_oscillation(t: np.ndarray, pose: np.ndarray, leader_of: np.ndarray, telemetry: dict, changing: np.ndarray) -> dict[int, float]:
+    """Peak-to-peak lateral deviation of each (sub-)leader from its own smoothed path
+    inside a narrow section: where a road boundary influences it (alpha_l or
+    alpha_r > 0, the paper's own definition of "narrow"), outside formation
+    changes, after an entry transient of OSC_ENTRY_S."""
+    if len(t) < 3:
+        return {}
+    dt = float(t[1] - t[0])
+    half = max(1, int(round(OSC_SMOOTH_S / (2.0 * dt))))
+    kernel = np.ones(2 * half + 1) / (2 * half + 1)
+    out: dict[int, float] = {}
+    for i in np.flatnonzero((leader_of < 0).any(axis=0)):
+        a_l, a_r = telemetry.get(f"alpha_l[{i}]"), telemetry.get(f"alpha_r[{i}]")
+        if a_l is None or a_r is None:
+            continue
+        narrow = (np.nan_to_num(a_l) > 0.0) | (np.nan_to_num(a_r) > 0.0)
+        mask = narrow & ~changing & (leader_of[:, i] < 0)
+        target = telemetry.get(f"n_target[{i}]")
+        if target is not None:
+            # a new lateral target (entering a channel, leaving it) starts a new
+            # entry transient: a lane change is a manoeuvre, not an oscillation
+            lag = int(round(OSC_ENTRY_S / dt))
+            moved = np.zeros(len(t), dtype=bool)
+            tt = np.nan_to_num(target)
+            for j in range(1, lag + 1):
+                moved[j:] |= np.abs(tt[j:] - tt[:-j]) > OSC_TARGET_MOVE_M
+            mask &= ~moved
+        starts = np.flatnonzero(mask & ~np.concatenate([[False], mask[:-1]]))
+        ends = np.flatnonzero(mask & ~np.concatenate([mask[1:], [False]]))
+        worst = None
+        for a, b in zip(starts, ends):
+            a2 = a + int(round(OSC_ENTRY_S / dt))
+            if b - a2 < 2 * half + 2:
+                continue  # too short to separate weaving from the path itself
+            xy = pose[a:b + 1, i, :2]
+            smooth = np.column_stack([np.convolve(xy[:, 0], kernel, "same"), np.convolve(xy[:, 1], kernel, "same")])
+            tangent = np.gradient(smooth, axis=0)
+            norm = np.linalg.norm(tangent, axis=1)
+            ok = norm > 1e-9
+            rel = xy - smooth
+            cross = (tangent[:, 0] * rel[:, 1] - tangent[:, 1] * rel[:, 0]) / np.where(ok, norm, 1.0)
+            lo, hi = a2 - a, b - a - half  # skip the entry transient and the filter's tail
+            seg = cross[lo:hi][ok[lo:hi]]
+            if seg.size:
+                p2p = float(seg.max() - seg.min())
+                worst = p2p if worst is None else max(worst, p2p)
+        if worst is not None:
+            out[int(i)] = worst
+    return out
+
+
 def compute_metrics(result: Any) -> dict:
     """The metrics.json object for a :class:`sim_backend.lockstep.SimResult`."""
     sc = result.scenario
@@ -84,6 +140,7 @@ def compute_metrics(result: Any) -> dict:
     entry = first_entry_time(result.t, err, sc.sim.settle_tolerance_m)
     rms, peak = formation_errors(result.t, err, changing, settle, entry)
     c = result.contacts
+    osc = leader_oscillation(result.t, result.pose, result.leader_of, result.telemetry, changing)
     return {
         "scenario": sc.name,
         "seed": result.seed,
@@ -99,6 +156,8 @@ def compute_metrics(result: Any) -> dict:
         "formation_max_error_m": peak,
         "settling_time_s": settle,
         "stale_follower_commands": result.stale_commands,
+        "leader_lateral_oscillation_m": max(osc.values()) if osc else None,
+        "leader_lateral_oscillation_by_leader_m": {str(k): round(v, 4) for k, v in osc.items()},
         "formation_changes": [ch.as_dict() for ch in result.changes],
         "events": result.events,
     }

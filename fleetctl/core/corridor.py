@@ -40,7 +40,7 @@ from fleetctl.settings import field
 
 @dataclass(frozen=True)
 class CorridorSettings:
-    lookahead_m: float = field(35.0, gt=0.0, le=200.0, doc="how far ahead along the route the free width is taken")
+    lookahead_m: float = field(45.0, gt=0.0, le=200.0, doc="how far ahead along the route the free width is taken")
     behind_m: float = field(8.0, ge=0.0, le=100.0, doc="how far behind the leader points still count (the fleet's flanks and rear)")
     bin_m: float = field(0.25, gt=0.0, le=5.0, doc="lateral resolution")
     max_lateral_m: float = field(45.0, gt=0.0, le=500.0, doc="half-width of the lateral window; beyond it is 'open'")

@@ -133,7 +133,9 @@ class DecisionBrain:
                 _, n_now, _ = self.route.heading_error(poses[g.leader])
                 if math.isnan(g.n_pref):
                     g.n_pref = n_now
-                g.perception.update(scan, poses[g.leader], n_now if g.side is None else g.n_pref, g.side, self.s.lane_min_width_m)
+                w_l, w_r = self._footprint(g)
+                fit = w_l + w_r + 2.0 * self.lib.spec.width_margin_m
+                g.perception.update(scan, poses[g.leader], n_now if g.side is None else g.n_pref, g.side, self.s.lane_min_width_m, fit)
         if not self.baseline:
             changes += self._decide(t, poses)
         if self.tr is not None:
@@ -187,7 +189,9 @@ class DecisionBrain:
         w_l, w_r = self._footprint(g)
         beta1 = 0.0
         road = g.perception.road
-        if road is not None and road.obstacle_valid:
+        if road is not None and road.obstacle_valid and road.l_2 < w_l and road.l_1 > -w_r:
+            # eq. 38 while the obstacle is in this (sub-)fleet's path; once the
+            # fleet is beside it, in its own channel, it no longer slows it
             beta1 = min(obstacle_forward_factor(road.S_1, road.theta_1, self.s.influence.K2), obstacle_forward_factor(road.S_2, road.theta_2, self.s.influence.K2))
         out = steer(n_now, psi, route_w, lane.n_lo, lane.n_hi, w_l, w_r, g.spacing, v0, beta1, self.s.influence, self.s.steering, self.tan_theta)
         g.telemetry = {
@@ -221,15 +225,15 @@ class DecisionBrain:
 
     def _factors(self, g: SubFleet, f) -> tuple[float, float]:
         """alpha_l, alpha_r (eqs. 25-26) that formation ``f`` at its nominal spacing
-        would feel in the current lane: a candidate is judged by its own width."""
+        would feel centred where the fleet is now: a candidate is judged by its
+        own width (measured from its centre, as in :func:`steer`)."""
         lane, n = g.perception.lane, g.telemetry.get("n", math.nan)
         if lane is None or not math.isfinite(n):
             return 0.0, 0.0
         w_l, w_r = f.half_widths(f.max_spacing)
+        centre, l0 = n + 0.5 * (w_l - w_r), influence_distance(0.5 * (w_l + w_r), f.max_spacing)
         k1 = self.s.influence.K1
-        a_l = lateral_factor(lane.n_hi - n, influence_distance(w_l, f.max_spacing), k1)
-        a_r = lateral_factor(n - lane.n_lo, influence_distance(w_r, f.max_spacing), k1)
-        return a_l, a_r
+        return lateral_factor(lane.n_hi - centre, l0, k1), lateral_factor(centre - lane.n_lo, l0, k1)
 
     def _formation_change(self, t: float, g: SubFleet, width: float) -> list[FormationChange]:
         dec = self.lib.next_change(g.formation, g.spacing, width)
@@ -293,19 +297,26 @@ class DecisionBrain:
 
     # ---------------------------------------------------------- split / merge
     def _maybe_split(self, t: float, g: SubFleet, poses: np.ndarray) -> FormationChange | None:
+        """Split when something stands in the fleet's path with a channel on each side.
+
+        "In the path" is read off the free gaps over the look-ahead (the
+        paper's safety zone): the fleet's footprint fits in no single gap, and
+        an occupied stretch between two gaps overlaps it.  The estimator's
+        S_1, theta_1, S_2, theta_2 and W_1, W_2 are reported with the change."""
         p = g.perception
-        if not self.lib.spec.split_order or not p.obstacle_ahead(self.s.obstacle_trigger_m) or len(p.gaps) < 2:
+        if not self.lib.spec.split_order or len(p.gaps) < 2:
             return None
-        road = p.road
         _, n_now, _ = self.route.heading_error(poses[g.leader])
-        ob_hi = n_now + max(road.l_1, road.l_2)
-        ob_lo = n_now + min(road.l_1, road.l_2)
-        left = [q for q in p.gaps if q.n_lo >= ob_hi - 1.5]
-        right = [q for q in p.gaps if q.n_hi <= ob_lo + 1.5]
-        if not left or not right:
+        w_l, w_r = self._footprint(g)
+        lo, hi = n_now - w_r, n_now + w_l
+        if any(q.n_lo <= lo and hi <= q.n_hi for q in p.gaps):
+            return None  # the fleet's own lane is clear: scaling handles the rest
+        pairs = [(a, b) for a, b in zip(p.gaps[:-1], p.gaps[1:]) if a.n_hi < hi and b.n_lo > lo]
+        if not pairs:
             return None
-        w1 = min(left, key=lambda q: q.n_lo).width
-        w2 = max(right, key=lambda q: q.n_hi).width
+        right_gap, left_gap = min(pairs, key=lambda ab: abs(0.5 * (ab[0].n_hi + ab[1].n_lo) - n_now))
+        w1, w2 = left_gap.width, right_gap.width
+        road = p.road
         hit = self.lib.split_fitting(w1, w2)
         if hit is None:
             return None  # the formation logic narrows the fleet into one channel instead
@@ -327,7 +338,11 @@ class DecisionBrain:
             per = g.perception if sf.leader == g.leader else self._perception()
             _, n_sf, _ = self.route.heading_error(poses[sf.leader])
             self.groups.append(SubFleet(sf.leader, list(sf.members), f.name, spacing, sf.side, per, n_sf))
-        factors = {"W_1": round(w1, 3), "W_2": round(w2, 3), "S_1": round(road.S_1, 3), "S_2": round(road.S_2, 3)}
+        factors = {"W_1": round(w1, 3), "W_2": round(w2, 3)}
+        if road is not None and road.obstacle_valid:
+            factors.update({"S_1": round(road.S_1, 3), "theta_1": round(road.theta_1, 4), "S_2": round(road.S_2, 3), "theta_2": round(road.theta_2, 4)})
+            if road.W_1_valid and road.W_2_valid:
+                factors.update({"estimator_W_1": round(road.W_1, 3), "estimator_W_2": round(road.W_2, 3)})
         return FormationChange(round(t, 3), "split", f.name, f"obstacle ahead, channels {w1:.1f} / {w2:.1f} m", factors)
 
     def _subfleet_scale(self, t: float, g: SubFleet, width: float) -> list[FormationChange]:
@@ -338,11 +353,21 @@ class DecisionBrain:
         if span <= 0.0:
             return []
         room = width - 2.0 * self.lib.spec.width_margin_m - self.e
-        spacing = min(max(room / span, f.min_spacing), f.max_spacing)
-        if spacing > g.spacing + 0.05:
-            spacing = min(spacing, max(g.spacing, (room - self.lib.spec.hysteresis_m) / span))
-        if abs(spacing - g.spacing) < 0.05:
-            return []
+        fit = min(max(room / span, f.min_spacing), f.max_spacing)
+        if fit < g.spacing - 0.02:  # no longer fits: shrink now, with a little to spare
+            spacing = f.clamp_spacing(fit - 0.1)
+            g.widen_since = None
+        else:
+            grow = f.clamp_spacing((room - self.lib.spec.hysteresis_m) / span)
+            if grow < g.spacing + SPACING_STEP_M:
+                g.widen_since = None
+                return []
+            if g.widen_since is None:
+                g.widen_since = t
+            if t - g.widen_since < self.s.restore_hold_s:
+                return []
+            g.widen_since = None
+            spacing = grow
         k = spacing / f.spec.spacing
         self.target[sf.members] = np.stack([sf.lx, sf.ly], axis=1) * k
         self.tr = SlotTransition(start=self.slots.copy(), target=self.target.copy(), stages=(), path="straight")

@@ -70,7 +70,7 @@ class LeaderPerception:
         self.gaps: list[Gap] = []
         self.lane: Lane | None = None
 
-    def update(self, scan: RangeScan, pose: np.ndarray, n_pref: float, side: str | None, min_width: float) -> None:
+    def update(self, scan: RangeScan, pose: np.ndarray, n_pref: float, side: str | None, min_width: float, fit_width: float = 0.0) -> None:
         """Digest one scan. ``n_pref``: where in the road the fleet wants to be
         (route frame); ``side``: "left"/"right" to take the outermost channel on
         that side (a sub-fleet passing an obstacle), else the gap nearest n_pref."""
@@ -78,7 +78,7 @@ class LeaderPerception:
         self.road = self.estimator.update(scan)
         s, n, _ = self.route.project(pose[None, :2])
         self.gaps = [g for g in free_gaps(scan, pose, self.route, float(s[0]), float(n[0]), self.cfg) if g.width >= min_width]
-        gap = choose_gap(self.gaps, n_pref, side)
+        gap = choose_gap(self.gaps, n_pref, side, fit_width)
         if gap is None:
             self.counters["no_gap"] += 1
             return
@@ -121,13 +121,15 @@ class LeaderPerception:
         return 0.0 < near <= within_m
 
 
-def choose_gap(gaps: list[Gap], n_pref: float, side: str | None) -> Gap | None:
+def choose_gap(gaps: list[Gap], n_pref: float, side: str | None, fit_width: float = 0.0) -> Gap | None:
+    """The lane: for a sub-fleet passing on ``side``, the outermost gap on that
+    side that the sub-fleet fits in (slivers of free space are not channels);
+    otherwise the gap at, or nearest to, ``n_pref``."""
     if not gaps:
         return None
-    if side == "left":
-        return max(gaps, key=lambda g: g.n_hi)
-    if side == "right":
-        return min(gaps, key=lambda g: g.n_lo)
+    if side in ("left", "right"):
+        fits = [g for g in gaps if g.width >= fit_width] or [max(gaps, key=lambda g: g.width)]
+        return max(fits, key=lambda g: g.n_hi) if side == "left" else min(fits, key=lambda g: g.n_lo)
     inside = [g for g in gaps if g.n_lo <= n_pref <= g.n_hi]
     if inside:
         return inside[0]

@@ -35,7 +35,7 @@ from fleetctl.settings import field
 class SteeringSettings:
     lateral_gain: float = field(0.15, gt=0.0, le=5.0, doc="k_n: rate at which the lateral error closes (1/s)")
     heading_gain: float = field(1.5, gt=0.0, le=20.0, doc="k_psi: heading loop gain (1/s)")
-    max_heading_offset_deg: float = field(8.0, gt=0.0, le=60.0, doc="largest heading off the route while moving laterally")
+    max_heading_offset_deg: float = field(15.0, gt=0.0, le=60.0, doc="largest heading off the route while moving laterally")
     lookahead_s: float = field(1.0, ge=0.0, le=10.0, doc="route heading taken this far ahead (anticipates bends)")
     deadband_m: float = field(0.05, ge=0.0, le=1.0, doc="lateral errors below this are not steered (noise)")
     accel_mps2: float = field(0.3, gt=0.0, le=10.0, doc="the fleet's speed changes at most this fast: followers with lagging actuators keep up")
@@ -102,13 +102,23 @@ def steer(
 ) -> SteeringOutput:
     """(v, w) of a leader at lateral ``n`` with heading error ``heading_err`` (rad,
     relative to the route) in lane [n_lo, n_hi]."""
-    l_l, l_r = n_hi - n, n - n_lo  # eqs. 25-28: lateral distances to the boundaries
-    l0_l, l0_r = influence.influence_distance(w_l, spacing), influence.influence_distance(w_r, spacing)
-    a_l = influence.lateral_factor(l_l, l0_l, ist.K1)
-    a_r = influence.lateral_factor(l_r, l0_r, ist.K1)
+    # eqs. 25-28 measure l from the leader, who in the paper sits at the centre
+    # of a symmetric fleet.  A sub-fleet is not symmetric about its leader, so we
+    # measure from the centre of its footprint and use its half-width W: the
+    # same numbers for the paper's fleet, the right ones for a sub-fleet.
+    centre, half = n + 0.5 * (w_l - w_r), 0.5 * (w_l + w_r)
+    l_l, l_r = n_hi - centre, centre - n_lo
+    # A fleet still moving into its lane (a sub-fleet heading for its channel)
+    # can have a bound on the wrong side of its centre: that is a manoeuvre, not
+    # a road pressing in, so it exerts no factor (inf: "no boundary").
+    l_l = l_l if l_l > 0.0 else math.inf
+    l_r = l_r if l_r > 0.0 else math.inf
+    l0 = influence.influence_distance(half, spacing)
+    a_l = influence.lateral_factor(l_l, l0, ist.K1)
+    a_r = influence.lateral_factor(l_r, l0, ist.K1)
     # k: forward projection of the +/-theta ray that meets a boundary at lateral l
-    b_l = influence.forward_factor(l_l / tan_theta, l_l, l0_l, ist.K2)
-    b_r = influence.forward_factor(l_r / tan_theta, l_r, l0_r, ist.K2)
+    b_l = influence.forward_factor(l_l / tan_theta, l_l, l0, ist.K2)
+    b_r = influence.forward_factor(l_r / tan_theta, l_r, l0, ist.K2)
     v = min(max(v0 + ist.B * (b_l + b_r) + ist.B1 * beta_extra, ist.v_min), ist.v_max)
     target = lateral_target(n, n_lo, n_hi, w_l, w_r, spacing)
     err = target - n

@@ -83,6 +83,7 @@ class SubFleet:
     n_pref: float
     smoother: CommandSmoother | None = None
     widen_since: float | None = None
+    merge_since: float | None = None
     last_scale_spacing: float | None = None
     telemetry: dict = dc_field(default_factory=dict)
 
@@ -396,9 +397,9 @@ class DecisionBrain:
         best = self.lib.widest_fitting(lane.width - self.lib.spec.hysteresis_m)
         if best is None:
             return self._hold(main)
-        if main.widen_since is None:
-            main.widen_since = t
-        if t - main.widen_since < self.s.restore_hold_s:
+        if main.merge_since is None:
+            main.merge_since = t
+        if t - main.merge_since < self.s.restore_hold_s:
             return None
         f, spacing = best
         self.leader_of = f.leader_of()
@@ -414,5 +415,5 @@ class DecisionBrain:
         return FormationChange(round(t, 3), "merge", f.name, f"one lane of {lane.width:.1f} m again", {"lane_width_m": round(lane.width, 3), "spacing_m": round(spacing, 3)})
 
     def _hold(self, g: SubFleet) -> None:
-        g.widen_since = None
+        g.merge_since = None
         return None

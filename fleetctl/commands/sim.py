@@ -18,6 +18,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, default=None, help="random seed (default: the scenario's)")
     p.add_argument("--vehicles", type=int, default=None, help="replace the fleet by a generated line abreast of N vehicles")
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
+    p.add_argument("--runs", type=int, default=None, help="Monte Carlo: N seeded runs (seeds S, S+1, ...); writes DIR/summary.json")
+    p.add_argument("--jobs", type=int, default=None, help="worker processes for --runs (default: all cores)")
     p.add_argument("--baseline", choices=("traditional",), default=None, help="run the paper's comparison fleet: no influence factor, no formation change")
     p.set_defaults(func=run)
 
@@ -39,6 +41,17 @@ def run(args) -> int:
     seed = scenario.seed if args.seed is None else args.seed
     out = args.out or Path("out") / scenario.name
     out.mkdir(parents=True, exist_ok=True)
+    if args.runs is not None:
+        from fleetctl.montecarlo import run_many
+
+        if not 1 <= args.runs <= 100000:
+            raise SettingsError("fleetctl sim", "--runs", "must be between 1 and 100000")
+        summary = run_many(scenario, seed, args.runs, out, baseline=args.baseline, jobs=args.jobs)
+        print(
+            f"{scenario.name}: {summary['runs']} runs, pass_rate={summary['pass_rate']:.3f}, collisions_total={summary['collisions_total']}, "
+            f"worst_min_clearance={_fmt(summary['worst_min_clearance_m'])} m, worst_min_vehicle_distance={_fmt(summary['worst_min_vehicle_distance_m'])} m -> {out}/summary.json"
+        )
+        return 0 if summary["pass_rate"] == 1.0 else 1
     metrics = run_once(scenario, seed, out, plots=not args.no_plots, baseline=args.baseline)
     verdict = "PASSED" if metrics["passed"] else "FAILED"
     print(

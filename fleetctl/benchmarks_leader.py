@@ -1,45 +1,85 @@
-"""Leader-cycle benchmark: estimation over one 72-sector scan + influence factors.
+"""Leader-cycle benchmarks: the decision layer's per-scan work on a 72-sector scan.
 
-``bench_leader_cycle(args, decide=None)`` times, per cycle, the road estimator
-update on a fresh noisy scan of the paper's obstruction geometry and the
-factors of eqs. 25-30 and 37-40.  The decision layer plugs in as ``decide``
-(called with the estimate and the factors); until it exists only the
-estimation figure is reported.  Scans are generated before timing starts, so
-the figure is the leader's work only, not the simulator's.
+``bench_leader_cycle(args)`` reports
+
+* ``leader_cycle_us_median`` / ``_p99``: one full leader cycle, i.e. one call of
+  ``DecisionBrain.plan(t, poses, speeds, {0: scan})`` for the built-in
+  ``narrowing`` scenario's brain (built as ``fleetctl sim`` builds it): the
+  leader's perception (road estimator, free corridor, lane filter), the
+  formation decision and the steering of that tick.  The scans are the
+  scenario's own sensor on the scenario's world, along the leader's path
+  (y = 40 from x = 20 to x = 150 at the cruise speed and the sensor's rate:
+  the wide road, the taper and the narrow part), with the followers on their
+  current slots;
+* ``leader_estimation_us_median`` / ``_p99``: the road estimator update alone
+  on a noisy scan of the paper's obstruction geometry.
+
+Scans are generated before timing starts, so the figures are the leader's
+work only, not the simulator's.  Medians are taken after a warm-up.
 """
 
 from __future__ import annotations
 
-import math
 import time
-from typing import Callable
 
 import numpy as np
 
-from fleetctl.core import influence as inf
-from fleetctl.core.estimation import RoadEstimate, RoadEstimator
+from fleetctl.core.estimation import RoadEstimator
+from fleetctl.core.geometry import slot_pose_world
 from sim_backend.range_sensor import RangeSensor, RangeSensorSpec
 from sim_backend.world import Polyline, World, WorldSpec
 
+CYCLE_SCENARIO = "narrowing"
+CYCLE_X = (20.0, 150.0)  # leader's path along y = 40 in that scenario's world
+CYCLE_WARMUP = 50
 
-def _factors(e: RoadEstimate, s: inf.InfluenceSettings, l0: float) -> dict[str, float]:
-    a_l = inf.lateral_factor(e.l_l, l0, s.K1)
-    a_r = inf.lateral_factor(e.l_r, l0, s.K1)
-    b_l = inf.forward_factor(e.k_l, e.l_l, l0, s.K2)
-    b_r = inf.forward_factor(e.k_r, e.l_r, l0, s.K2)
-    l1 = e.l_1 if e.obstacle_valid else math.nan
+
+def bench_leader_cycle(args) -> dict:
+    quick = bool(getattr(args, "quick", False))
+    out = _bench_estimation(300 if quick else 3000)
+    out.update(_bench_cycle(1 if quick else 3))
+    return out
+
+
+def _bench_cycle(passes: int) -> dict:
+    from fleetctl.brains import build_brain
+    from fleetctl.scenario import load_scenario
+
+    sc = load_scenario(CYCLE_SCENARIO)
+    sensor = RangeSensor(sc.sensor)
+    world = World(sc.world)
+    period = sc.sensor.period_s
+    v = sc.decision.cruise_speed_mps
+    ticks = int(round((CYCLE_X[1] - CYCLE_X[0]) / (v * period))) + 1
+    xs = np.linspace(CYCLE_X[0], CYCLE_X[1], ticks)
+    y0 = sc.fleet.leader_start[1]
+    times = []
+    for k in range(passes):
+        rng = np.random.default_rng(sc.seed + k)
+        leaders = np.column_stack([xs, np.full(ticks, y0), np.zeros(ticks)])
+        leaders[:, :2] += sc.sim.pose_noise_m * rng.standard_normal((ticks, 2))
+        leaders[:, 2] += sc.sim.heading_noise_rad * rng.standard_normal(ticks)
+        scans = [sensor.scan(p, world, i * period, rng) for i, p in enumerate(leaders)]
+        brain = build_brain(sc)
+        n = sc.vehicle_count
+        slots = np.vstack([np.zeros((1, 2)), sc.fleet.slots()])
+        speeds = np.tile([v, 0.0], (n, 1))
+        d = sc.vehicle.guide_offset_m
+        for i, (lead, scan) in enumerate(zip(leaders, scans)):
+            poses = np.vstack([lead[None], slot_pose_world(slots[1:], lead, d).reshape(-1, 3)])
+            t0 = time.perf_counter()
+            plan = brain.plan(i * period, poses, speeds, {0: scan})
+            t1 = time.perf_counter()
+            slots = plan.slots  # followers keep their (moving) slots exactly
+            if i >= CYCLE_WARMUP:
+                times.append(t1 - t0)
     return {
-        "w": inf.fleet_yaw_rate(0.0, a_l, a_r, s),
-        "v": inf.fleet_speed(2.0, b_l, b_r, s),
-        "d": inf.dynamic_spacing(5.0, a_l, a_r, 7.0, s.d_m, s.spacing_rule),
-        "alpha_1": inf.obstacle_lateral_factor(l1, 1, s.K3),
-        "beta_1": inf.obstacle_forward_factor(e.S_1, e.theta_1, s.K2) if e.obstacle_valid else 0.0,
+        "leader_cycle_us_median": float(np.median(times) * 1e6),
+        "leader_cycle_us_p99": float(np.percentile(times, 99) * 1e6),
     }
 
 
-def bench_leader_cycle(args, decide: Callable[[RoadEstimate, dict], object] | None = None) -> dict:
-    quick = bool(getattr(args, "quick", False))
-    n = 300 if quick else 3000
+def _bench_estimation(n: int) -> dict:
     world = World(
         WorldSpec(
             boundaries=(Polyline(((0, 60), (400, 60))), Polyline(((0, 20), (400, 20)))),
@@ -51,24 +91,12 @@ def bench_leader_cycle(args, decide: Callable[[RoadEstimate, dict], object] | No
     xs = np.linspace(30.0, 75.0, n)
     scans = [sensor.scan(np.array([x, 40.0, 0.0]), world, 0.1 * i, rng) for i, x in enumerate(xs)]
     est = RoadEstimator()
-    s = inf.InfluenceSettings()
-    l0 = inf.influence_distance(inf.abreast_half_width(2, 5.0, 2.0), 5.0)
-    t_est, t_cycle = [], []
+    times = []
     for scan in scans:
         t0 = time.perf_counter()
-        e = est.update(scan)
-        t1 = time.perf_counter()
-        f = _factors(e, s, l0)
-        if decide is not None:
-            decide(e, f)
-        t2 = time.perf_counter()
-        t_est.append(t1 - t0)
-        t_cycle.append(t2 - t0)
-    out = {
-        "leader_estimation_us_median": float(np.median(t_est) * 1e6),
-        "leader_estimation_us_p99": float(np.percentile(t_est, 99) * 1e6),
-        "leader_estimation_factors_us_median": float(np.median(t_cycle) * 1e6),
+        est.update(scan)
+        times.append(time.perf_counter() - t0)
+    return {
+        "leader_estimation_us_median": float(np.median(times) * 1e6),
+        "leader_estimation_us_p99": float(np.percentile(times, 99) * 1e6),
     }
-    if decide is not None:
-        out["leader_cycle_us_median"] = out.pop("leader_estimation_factors_us_median")
-    return out

@@ -78,70 +78,83 @@ def scan_points(scan: RangeScan, pose: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def free_gaps(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, n_leader: float, cfg: CorridorSettings) -> list[Gap]:
     """Free lateral gaps over the look-ahead window, sorted right to left."""
-    pts, idx = scan_points(scan, pose)
-    half = cfg.max_lateral_m
-    nbins = int(math.ceil(2.0 * half / cfg.bin_m))
-    occupied = np.zeros(nbins + 1, dtype=int)
-    if len(pts):
-        s, n, _ = route.project(pts)
-        rng = np.hypot(pts[:, 0] - pose[0], pts[:, 1] - pose[1])
-        # segments between consecutive returns of the same surface (wrap around a full circle)
-        full = scan.increment_rad * len(scan.ranges_m) >= 2.0 * math.pi - 1e-9
-        nxt = np.roll(np.arange(len(idx)), -1)
-        gaps = (idx[nxt] - idx) % len(scan.ranges_m) if full else np.append(idx[1:] - idx[:-1], 0)
-        limit = np.minimum(rng, rng[nxt]) * cfg.join_range_ratio + cfg.join_min_m
-        join = (gaps >= 1) & (gaps <= cfg.max_missing_sectors + 1) & (np.abs(rng[nxt] - rng) <= limit)
-        if not full and len(join):
-            join[-1] = False
-        s0, s1 = s - s_leader, s[nxt] - s_leader
-        n0, n1 = n - n_leader, n[nxt] - n_leader
-        # single points, and joined segments clipped to the window along s
-        seg_lo_n, seg_hi_n = _clip_segments(s0, np.where(join, s1, s0), n0, np.where(join, n1, n0), -cfg.behind_m, cfg.lookahead_m)
-        keep = np.isfinite(seg_lo_n)
-        lo = np.clip(np.floor((seg_lo_n[keep] + half) / cfg.bin_m).astype(int), 0, nbins)
-        hi = np.clip(np.floor((seg_hi_n[keep] + half) / cfg.bin_m).astype(int), 0, nbins)
-        inside = (seg_hi_n[keep] >= -half) & (seg_lo_n[keep] <= half)
-        np.add.at(occupied, lo[inside], 1)
-        np.add.at(occupied, np.minimum(hi[inside] + 1, nbins), -1)
-        beside = (s0 >= -cfg.behind_m) & (s0 <= cfg.near_ahead_m)
-        left, right = n0[beside & (n0 > 0.0)], n0[beside & (n0 < 0.0)]
-        if len(left):
-            k = int(np.clip(np.floor((left.min() + half) / cfg.bin_m), 0, nbins))
-            occupied[k] += 1
-            occupied[nbins] -= 1
-        if len(right):
-            k = int(np.clip(np.floor((right.max() + half) / cfg.bin_m), 0, nbins))
-            occupied[0] += 1
-            occupied[k + 1 if k < nbins else nbins] -= 1
-    occ = np.cumsum(occupied)[:nbins] > 0
-    return _runs(occ, -half, cfg.bin_m, n_leader)
+    # ~70 points: the cost is the number of numpy calls, not their size, so
+    # every step below is a handful of whole-array operations
+    half, step = cfg.max_lateral_m, cfg.bin_m
+    nbins = int(math.ceil(2.0 * half / step))
+    r = np.asarray(scan.ranges_m, dtype=float)
+    n_sect = len(r)
+    idx = np.flatnonzero(np.isfinite(r) & (r >= scan.min_range_m) & (r <= scan.max_range_m))
+    m = len(idx)
+    if m == 0:
+        return [Gap(-half + n_leader, -half + nbins * step + n_leader, open_lo=True, open_hi=True)]
+    px0, py0 = float(pose[0]), float(pose[1])
+    ri = r[idx]
+    bearing = scan.first_bearing_rad + scan.increment_rad * idx + pose[2]
+    pts = np.empty((m, 2))
+    pts[:, 0] = px0 + ri * np.cos(bearing)
+    pts[:, 1] = py0 + ri * np.sin(bearing)
+    s, n, _ = route.project(pts)
+    rng = np.hypot(pts[:, 0] - px0, pts[:, 1] - py0)
+    s0 = s - s_leader
+    n0 = n - n_leader
+    # each return paired with the next one (around the circle for a full scan)
+    full = scan.increment_rad * n_sect >= 2.0 * math.pi - 1e-9
+    gaps = np.empty(m, dtype=idx.dtype)
+    gaps[:-1] = idx[1:] - idx[:-1]
+    gaps[-1] = (idx[0] - idx[-1]) % n_sect if full else 0
+    rng_n = np.concatenate((rng[1:], rng[:1]))
+    limit = np.minimum(rng, rng_n) * cfg.join_range_ratio + cfg.join_min_m
+    join = (gaps >= 1) & (gaps <= cfg.max_missing_sectors + 1) & (np.abs(rng_n - rng) <= limit)
+    if not full:
+        join[-1] = False
+    s1 = np.where(join, np.concatenate((s[1:], s[:1])) - s_leader, s0)
+    n1 = np.where(join, np.concatenate((n[1:], n[:1])) - n_leader, n0)
+    # single points, and joined segments clipped to the window along s
+    seg_lo_n, seg_hi_n, valid = _clip_segments(s0, s1, n0, n1, -cfg.behind_m, cfg.lookahead_m)
+    mark = valid & (seg_hi_n >= -half) & (seg_lo_n <= half)
+    lo = np.minimum(np.maximum(np.floor((seg_lo_n[mark] + half) / step), 0), nbins).astype(np.intp)
+    hi = np.minimum(np.maximum(np.floor((seg_hi_n[mark] + half) / step), 0), nbins).astype(np.intp)
+    occupied = np.bincount(lo, minlength=nbins + 1) - np.bincount(np.minimum(hi + 1, nbins), minlength=nbins + 1)
+    beside = (s0 >= -cfg.behind_m) & (s0 <= cfg.near_ahead_m)
+    left = np.where(beside & (n0 > 0.0), n0, np.inf).min()
+    right = np.where(beside & (n0 < 0.0), n0, -np.inf).max()
+    if left != np.inf:
+        k = min(max(math.floor((float(left) + half) / step), 0), nbins)
+        occupied[k] += 1
+        occupied[nbins] -= 1
+    if right != -np.inf:
+        k = min(max(math.floor((float(right) + half) / step), 0), nbins)
+        occupied[0] += 1
+        occupied[k + 1 if k < nbins else nbins] -= 1
+    return _runs(np.cumsum(occupied[:nbins]) > 0, -half, step, n_leader)
 
 
 def _clip_segments(sa, sb, na, nb, s_min, s_max):
-    """Lateral extent (n_lo, n_hi) of the part of each segment with s in [s_min, s_max]; NaN if none."""
+    """Lateral extent (n_lo, n_hi) of the part of each segment with s in [s_min, s_max], and
+    whether there is such a part (extent NaN where not)."""
     ds = sb - sa
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t_enter = np.where(ds != 0.0, (np.where(ds > 0, s_min, s_max) - sa) / ds, -np.inf)
-        t_exit = np.where(ds != 0.0, (np.where(ds > 0, s_max, s_min) - sa) / ds, np.inf)
-    t0 = np.maximum(t_enter, 0.0)
-    t1 = np.minimum(t_exit, 1.0)
-    flat_in = (ds == 0.0) & (sa >= s_min) & (sa <= s_max)
-    t0 = np.where(ds == 0.0, 0.0, t0)
-    t1 = np.where(ds == 0.0, 1.0, t1)
-    valid = np.where(ds == 0.0, flat_in, t1 >= t0)
-    pa = na + t0 * (nb - na)
-    pb = na + t1 * (nb - na)
+    flat = ds == 0.0
+    pos = ds > 0.0
+    dsafe = np.where(flat, 1.0, ds)  # flat segments take t in [0, 1] below, no division by zero
+    t0 = np.where(flat, 0.0, np.maximum((np.where(pos, s_min, s_max) - sa) / dsafe, 0.0))
+    t1 = np.where(flat, 1.0, np.minimum((np.where(pos, s_max, s_min) - sa) / dsafe, 1.0))
+    valid = np.where(flat, (sa >= s_min) & (sa <= s_max), t1 >= t0)
+    dn = nb - na
+    pa = na + t0 * dn
+    pb = na + t1 * dn
     lo = np.where(valid, np.minimum(pa, pb), np.nan)
     hi = np.where(valid, np.maximum(pa, pb), np.nan)
-    return lo, hi
+    return lo, hi, valid
 
 
 def _runs(occ: np.ndarray, origin: float, step: float, n_leader: float) -> list[Gap]:
     # free runs start where free goes 0 -> 1 and end where it goes 1 -> 0
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], (~occ).astype(np.int8), [0]])))
+    free = np.zeros(len(occ) + 2, dtype=bool)
+    free[1:-1] = ~occ
+    edges = np.flatnonzero(free[1:] != free[:-1]).tolist()
+    nb = len(occ)
     out = []
     for a, b in zip(edges[0::2], edges[1::2]):
-        lo = origin + a * step + n_leader
-        hi = origin + b * step + n_leader
-        out.append(Gap(lo, hi, open_lo=(a == 0), open_hi=(b == len(occ))))
+        out.append(Gap(origin + a * step + n_leader, origin + b * step + n_leader, open_lo=a == 0, open_hi=b == nb))
     return out

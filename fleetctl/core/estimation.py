@@ -46,8 +46,9 @@ against ``nis_gate``; ``reinit_after_gated`` gated scans in a row re-seed that
 feature (the scene really changed, e.g. a step in the road edge).  A feature
 not updated for ``max_coast_s`` is invalid; its covariance keeps growing but
 is capped.  After every step P is symmetrised and, if not positive definite
-or beyond the cap, its eigenvalues are clipped (filterpy already updates in
-Joseph form).
+or beyond the cap, its eigenvalues are clipped (the update is in Joseph form:
+filterpy's predict/update arithmetic, op for op, on the filter's x and P,
+without its per-call deep copies).
 """
 
 from __future__ import annotations
@@ -185,6 +186,7 @@ class RoadEstimator:
         kf.P = np.eye(_DIM_X) * self.s.var_cap
         self.kf = kf
         self._H = np.zeros((_DIM_Z, _DIM_X))
+        self._eye = np.eye(_DIM_X)
         self._R = np.zeros((_DIM_Z, _DIM_Z))
         self._t: float | None = None
         self._init = {g: False for g in _GROUPS}
@@ -240,7 +242,10 @@ class RoadEstimator:
             self._fq = self._transition(dt)
             self._fq_dt = dt
         F, Q = self._fq
-        self.kf.predict(F=F, Q=Q)
+        # KalmanFilter.predict's arithmetic (alpha = 1), without its bookkeeping copies
+        kf = self.kf
+        kf.x = np.dot(F, kf.x)
+        kf.P = np.dot(np.dot(F, kf.P), F.T) + Q
 
     def _transition(self, dt: float) -> tuple[np.ndarray, np.ndarray]:
         s = self.s
@@ -288,9 +293,23 @@ class RoadEstimator:
         H, R = self._H, self._R
         H[_ROWS, _ROW_STATE] = used  # a zero row of H is exactly "no information"
         R[_ROWS, _ROWS] = np.where(used, f.r, 1.0)
-        kf.update(np.where(used, f.z, 0.0), R=R, H=H)
+        self._update(np.where(used, f.z, 0.0), R, H)
         # unused rows have y = 0 and no cross terms in S, so the full form is the joint NIS of the used ones
         return float(kf.y @ kf.SI @ kf.y), int(used.sum())
+
+    def _update(self, z: np.ndarray, R: np.ndarray, H: np.ndarray) -> None:
+        """KalmanFilter.update's arithmetic (Joseph form), op for op, without its
+        deep copies (the filter holds x, P, y, S, SI, K; x_post/P_post are not kept)."""
+        kf = self.kf
+        kf.y = z - np.dot(H, kf.x)
+        PHT = np.dot(kf.P, H.T)
+        kf.S = np.dot(H, PHT) + R
+        kf.SI = np.linalg.inv(kf.S)
+        kf.K = np.dot(PHT, kf.SI)
+        kf.x = kf.x + np.dot(kf.K, kf.y)
+        I_KH = self._eye - np.dot(kf.K, H)
+        kf.P = np.dot(np.dot(I_KH, kf.P), I_KH.T) + np.dot(np.dot(kf.K, R), kf.K.T)
+        kf.z = z
 
     def _seed(self, g: str, f: _Features) -> None:
         """(Re)start a feature at its measurement, uncorrelated with the others."""
@@ -485,7 +504,9 @@ class RoadEstimator:
 
     # ------------------------------------------------------------------ output
     def _estimate(self, t: float, f: _Features | None, nis: float, nis_dim: int) -> RoadEstimate:
-        x, P = self.kf.x, self.kf.P
+        # plain floats once: indexing numpy arrays element by element is the slow part here
+        x = self.kf.x.tolist()
+        P = self.kf.P.diagonal().tolist()
         th_l, th_r = (f.theta_l, f.theta_r) if f is not None else self._theta
 
         def valid(g: str) -> bool:
@@ -495,23 +516,23 @@ class RoadEstimator:
 
         left_open = self._open_confirmed("left")
         right_open = self._open_confirmed("right")
-        S_l = math.inf if left_open else float(x[_SL])
-        S_r = math.inf if right_open else float(x[_SR])
+        S_l = math.inf if left_open else x[_SL]
+        S_r = math.inf if right_open else x[_SR]
         ob = valid("obstacle") and confirmed
         w1_open, w2_open = self._open_confirmed("w1"), self._open_confirmed("w2")
-        S_1, th_1, S_2, th_2 = (float(x[i]) for i in (_S1, _TH1, _S2, _TH2))
+        S_1, th_1, S_2, th_2 = x[_S1], x[_TH1], x[_S2], x[_TH2]
         if not ob:
             S_1 = S_2 = th_1 = th_2 = math.nan
-        W_1 = math.inf if w1_open else float(x[_W1])
-        W_2 = math.inf if w2_open else float(x[_W2])
+        W_1 = math.inf if w1_open else x[_W1]
+        W_2 = math.inf if w2_open else x[_W2]
         return RoadEstimate(
             stamp_s=t,
             theta_l_rad=th_l,
             theta_r_rad=th_r,
             S_l=S_l,
             S_r=S_r,
-            var_S_l=math.inf if left_open else float(P[_SL, _SL]),
-            var_S_r=math.inf if right_open else float(P[_SR, _SR]),
+            var_S_l=math.inf if left_open else P[_SL],
+            var_S_r=math.inf if right_open else P[_SR],
             l_l=S_l * math.sin(th_l) if not left_open else math.inf,
             l_r=S_r * math.sin(-th_r) if not right_open else math.inf,
             k_l=S_l * math.cos(th_l) if not left_open else math.inf,
@@ -525,16 +546,16 @@ class RoadEstimator:
             theta_1=th_1,
             S_2=S_2,
             theta_2=th_2,
-            var_S_1=float(P[_S1, _S1]),
-            var_theta_1=float(P[_TH1, _TH1]),
-            var_S_2=float(P[_S2, _S2]),
-            var_theta_2=float(P[_TH2, _TH2]),
+            var_S_1=P[_S1],
+            var_theta_1=P[_TH1],
+            var_S_2=P[_S2],
+            var_theta_2=P[_TH2],
             l_1=S_1 * math.sin(th_1) if ob else math.nan,
             l_2=S_2 * math.sin(th_2) if ob else math.nan,
             W_1=W_1,
             W_2=W_2,
-            var_W_1=math.inf if w1_open else float(P[_W1, _W1]),
-            var_W_2=math.inf if w2_open else float(P[_W2, _W2]),
+            var_W_1=math.inf if w1_open else P[_W1],
+            var_W_2=math.inf if w2_open else P[_W2],
             W_1_valid=ob and (w1_open or valid("w1")),
             W_2_valid=ob and (w2_open or valid("w2")),
             nis=nis,

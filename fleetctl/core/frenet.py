@@ -9,9 +9,12 @@ lateral steering do not need to know about curvature.
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
+
+_PRUNE_SEGMENTS = 8  # beyond this many segments, points are projected on the candidates only
 
 
 class Route:
@@ -34,29 +37,81 @@ class Route:
         self._lo = np.zeros(len(length))
         self._hi = length.copy()
         self._lo[0], self._hi[-1] = -np.inf, np.inf
+        # flat copies for the fast paths (same arithmetic as the (m x segments) form)
+        self._ax, self._ay = self.a[:, 0].copy(), self.a[:, 1].copy()
+        self._ux, self._uy = self.u[:, 0].copy(), self.u[:, 1].copy()
+        self._nuy = -self._uy
+        self._seg = [tuple(map(float, r)) for r in zip(self._ax, self._ay, self._ux, self._uy, self._lo, self._hi, self.s0)]
+        self._s0_list = self.s0.tolist()
+        self._heading_list = self.heading.tolist()
 
     def project(self, xy: np.ndarray, hint: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(s, n, segment index) of points ``xy[m, 2]``; the last segment is
-        extended beyond its end (and the first before its start)."""
+        extended beyond its end (and the first before its start).  Each point
+        takes its nearest segment (the first one on a tie)."""
         q = np.asarray(xy, dtype=float).reshape(-1, 2)
-        rel = q[:, None, :] - self.a[None]
-        t = np.einsum("msk,sk->ms", rel, self.u)
-        t_clip = np.clip(t, self._lo, self._hi)
-        foot = self.a[None] + t_clip[..., None] * self.u[None]
-        d2 = ((q[:, None, :] - foot) ** 2).sum(-1)
-        k = d2.argmin(axis=1)
-        idx = np.arange(len(q))
-        rel_k = rel[idx, k]
-        n = rel_k[:, 0] * -self.u[k, 1] + rel_k[:, 1] * self.u[k, 0]
-        s = self.s0[k] + t_clip[idx, k]
+        if len(q) == 1:
+            s, n, k = self.project_point(float(q[0, 0]), float(q[0, 1]))
+            return np.array([s]), np.array([n]), np.array([k])
+        qx, qy = q[:, 0], q[:, 1]
+        nseg = len(self.length)
+        if nseg == 1:  # one line, unbounded both ways: no choice and no clipping
+            rx, ry = qx - self._ax[0], qy - self._ay[0]
+            t = rx * self._ux[0] + ry * self._uy[0]
+            return self.s0[0] + t, rx * self._nuy[0] + ry * self._ux[0], np.zeros(len(q), dtype=np.intp)
+        seg = None
+        if nseg > _PRUNE_SEGMENTS and len(q) > 1:
+            seg = self._candidates(qx, qy)
+        ax, ay, ux, uy, lo, hi = (self._ax, self._ay, self._ux, self._uy, self._lo, self._hi) if seg is None else (
+            self._ax[seg], self._ay[seg], self._ux[seg], self._uy[seg], self._lo[seg], self._hi[seg])
+        rx = qx[:, None] - ax
+        ry = qy[:, None] - ay
+        t = rx * ux + ry * uy
+        tc = np.minimum(np.maximum(t, lo), hi)
+        dx = qx[:, None] - (ax + tc * ux)
+        dy = qy[:, None] - (ay + tc * uy)
+        j = (dx * dx + dy * dy).argmin(axis=1)
+        k = j if seg is None else seg[j]
+        rows = np.arange(len(q))
+        n = rx[rows, j] * self._nuy[k] + ry[rows, j] * self._ux[k]
+        s = self.s0[k] + tc[rows, j]
         return s, n, k
 
+    def _candidates(self, qx: np.ndarray, qy: np.ndarray) -> np.ndarray:
+        """Segments that can be the nearest of some point: all points lie within
+        ``rad`` of ``c``, so a segment more than ``2 rad`` (plus a metre against
+        rounding) farther from ``c`` than the nearest one never is."""
+        x0, x1, y0, y1 = qx.min(), qx.max(), qy.min(), qy.max()
+        cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+        rad = 0.5 * math.hypot(x1 - x0, y1 - y0)
+        rx, ry = cx - self._ax, cy - self._ay
+        tc = np.minimum(np.maximum(rx * self._ux + ry * self._uy, self._lo), self._hi)
+        dx, dy = rx - tc * self._ux, ry - tc * self._uy
+        d = np.sqrt(dx * dx + dy * dy)
+        return np.flatnonzero(d <= d.min() + 2.0 * rad + 1.0)
+
+    def project_point(self, x: float, y: float) -> tuple[float, float, int]:
+        """:meth:`project` of one point, as plain floats (no arrays: ~1 us a segment)."""
+        best, bk, btc = math.inf, 0, math.nan
+        for k, (ax, ay, ux, uy, lo, hi, _s0) in enumerate(self._seg):
+            rx, ry = x - ax, y - ay
+            t = rx * ux + ry * uy
+            tc = min(max(t, lo), hi)
+            dx, dy = x - (ax + tc * ux), y - (ay + tc * uy)
+            d2 = dx * dx + dy * dy
+            if d2 < best:
+                best, bk, btc = d2, k, tc
+        ax, ay, ux, uy, lo, hi, s0 = self._seg[bk]
+        if best == math.inf:  # non-finite input: the first segment, as argmin over NaN does
+            btc = min(max((x - ax) * ux + (y - ay) * uy, lo), hi)
+        return s0 + btc, (x - ax) * -uy + (y - ay) * ux, bk
+
     def heading_at(self, s: float) -> float:
-        k = int(np.clip(np.searchsorted(self.s0, s, side="right") - 1, 0, len(self.s0) - 1))
-        return float(self.heading[k])
+        k = min(max(bisect.bisect_right(self._s0_list, s) - 1, 0), len(self._s0_list) - 1)
+        return self._heading_list[k]
 
     def heading_error(self, pose: np.ndarray) -> tuple[float, float, float]:
         """(s, n, heading - route heading) of one pose (x, y, theta)."""
-        s, n, _ = self.project(np.asarray(pose[:2])[None])
-        err = (pose[2] - self.heading_at(float(s[0])) + math.pi) % (2.0 * math.pi) - math.pi
-        return float(s[0]), float(n[0]), float(err)
+        s, n, _ = self.project_point(float(pose[0]), float(pose[1]))
+        err = (float(pose[2]) - self.heading_at(s) + math.pi) % (2.0 * math.pi) - math.pi
+        return s, n, err

@@ -9,7 +9,7 @@ import numpy as np
 
 from fleetctl.core.control import ControllerGains, VehicleLimits, follower_law
 
-RTF_SCENARIOS = ("formation-keeping", "formation-keeping-realistic", "fleet-100")
+RTF_SCENARIOS = ("formation-keeping", "formation-keeping-realistic", "fleet-100", "narrowing", "obstruction")
 
 
 def _median_us(fn, iterations: int) -> float:
@@ -42,6 +42,7 @@ def bench_sim_rtf(args) -> dict:
     (median of 3 runs; 1 with --quick). Brain, physics, contacts and recording
     included; file output and plots excluded."""
     from fleetctl.brains import build_brain
+    from fleetctl.commands.sim import scanner_for
     from fleetctl.scenario import load_scenario
     from sim_backend.lockstep import LockstepSim
 
@@ -50,7 +51,7 @@ def bench_sim_rtf(args) -> dict:
         sc = load_scenario(name)
         runs = []
         for _ in range(1 if args.quick else 3):
-            res = LockstepSim(sc, build_brain(sc), sc.seed).run()
+            res = LockstepSim(sc, build_brain(sc), sc.seed, scan_fn=scanner_for(sc)).run()
             runs.append(res.t[-1] / res.wall_time_s)
         rtf[name] = round(statistics.median(runs), 1)
     return {"sim_rtf": rtf}

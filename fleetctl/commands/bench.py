@@ -17,6 +17,7 @@ import time
 BENCHMARKS = (
     "fleetctl.benchmarks:bench_follower_law",
     "fleetctl.benchmarks:bench_sim_rtf",
+    "fleetctl.benchmarks_leader:bench_leader_cycle",
     "drivers.mavlink.bench:bench_mavlink_follower_cycle",
     "drivers.odrive_can.bench:bench_can_follower_cycle",
 )

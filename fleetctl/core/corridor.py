@@ -46,7 +46,8 @@ class CorridorSettings:
     max_lateral_m: float = field(45.0, gt=0.0, le=500.0, doc="half-width of the lateral window; beyond it is 'open'")
     join_range_ratio: float = field(0.15, ge=0.0, le=1.0, doc="neighbours whose ranges differ by less than this fraction (plus join_min_m) are one surface")
     join_min_m: float = field(0.5, ge=0.0, le=10.0, doc="constant part of the join range difference")
-    max_missing_sectors: int = field(2, ge=0, le=20, doc="empty sectors a surface may bridge")
+    max_missing_sectors: int = field(0, ge=0, le=20, doc="empty sectors a surface may bridge (0: a face is only joined across neighbouring sectors; two returns with nothing between them are more likely two walls than one face)")
+    min_gap_m: float = field(1.0, ge=0.0, le=20.0, doc="free runs narrower than this are holes between sparse returns, not passages")
     near_ahead_m: float = field(4.0, ge=0.0, le=50.0, doc="surfaces up to this far ahead, beside the leader, bound the road")
 
 
@@ -105,7 +106,13 @@ def free_gaps(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, 
     gaps[-1] = (idx[0] - idx[-1]) % n_sect if full else 0
     rng_n = np.concatenate((rng[1:], rng[:1]))
     limit = np.minimum(rng, rng_n) * cfg.join_range_ratio + cfg.join_min_m
-    join = (gaps >= 1) & (gaps <= cfg.max_missing_sectors + 1) & (np.abs(rng_n - rng) <= limit)
+    # A face seen by the scanner has neighbouring returns about r * dphi apart.
+    # Without this bound two grazing returns from *opposite* walls far ahead, at
+    # similar ranges a sector or two apart, were joined into a fake face across
+    # the road.
+    chord = np.hypot(np.concatenate((pts[1:, 0], pts[:1, 0])) - pts[:, 0], np.concatenate((pts[1:, 1], pts[:1, 1])) - pts[:, 1])
+    face = chord <= np.minimum(rng, rng_n) * scan.increment_rad * gaps * 1.5 + cfg.join_min_m
+    join = (gaps >= 1) & (gaps <= cfg.max_missing_sectors + 1) & (np.abs(rng_n - rng) <= limit) & face
     if not full:
         join[-1] = False
     s1 = np.where(join, np.concatenate((s[1:], s[:1])) - s_leader, s0)
@@ -127,7 +134,7 @@ def free_gaps(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, 
         k = min(max(math.floor((float(right) + half) / step), 0), nbins)
         occupied[0] += 1
         occupied[k + 1 if k < nbins else nbins] -= 1
-    return _runs(np.cumsum(occupied[:nbins]) > 0, -half, step, n_leader)
+    return [g for g in _runs(np.cumsum(occupied[:nbins]) > 0, -half, step, n_leader) if g.width >= cfg.min_gap_m]
 
 
 def _clip_segments(sa, sb, na, nb, s_min, s_max):

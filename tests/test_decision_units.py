@@ -1,0 +1,85 @@
+"""Unit and property tests of the decision layer's pieces: lane choice,
+the lateral equilibrium and steering, the command smoother, the route frame."""
+
+import math
+
+import numpy as np
+from hypothesis import given
+from hypothesis import strategies as st
+
+from fleetctl.core.corridor import Gap
+from fleetctl.core.frenet import Route
+from fleetctl.core.influence import InfluenceSettings
+from fleetctl.core.perception import choose_gap
+from fleetctl.core.steering import CommandSmoother, SteeringSettings, lateral_target, steer
+
+
+@given(st.floats(-20, 20), st.floats(-30, 0), st.floats(1, 40), st.floats(0.5, 12), st.floats(0.5, 12), st.floats(0, 6))
+def test_lateral_target_keeps_footprint_inside_when_possible(n, lo, width, w_l, w_r, keep):
+    hi = lo + width
+    tgt = lateral_target(n, lo, hi, w_l, w_r, keep)
+    if width >= w_l + w_r:  # the footprint fits: the target puts it inside the lane
+        assert tgt - w_r >= lo - 1e-9 and tgt + w_l <= hi + 1e-9
+    if width >= w_l + w_r + 2 * keep and lo + w_r + keep <= n <= hi - w_l - keep:
+        assert tgt == n  # far enough from both boundaries: no influence, hold the line
+
+
+def test_steer_turns_away_from_the_closer_boundary_and_slows_in_narrow_lanes():
+    ist, st_ = InfluenceSettings(A=0.0062, B=20.0, B1=20.0), SteeringSettings()
+    tan = math.tan(math.radians(30))
+    # lane [-3, 9]: the right boundary is closer to a 4 m-wide fleet at n = 0
+    out = steer(0.0, 0.0, 0.0, -3.0, 9.0, 2.0, 2.0, 3.0, 2.0, 0.0, ist, st_, tan)
+    assert out.w > 0.0 and out.n_target > 0.0 and out.alpha_r > out.alpha_l
+    wide = steer(0.0, 0.0, 0.0, -40.0, 40.0, 2.0, 2.0, 3.0, 2.0, 0.0, ist, st_, tan)
+    assert wide.alpha_l == wide.alpha_r == 0.0 and wide.v == 2.0 and wide.w == 0.0
+    narrow = steer(0.0, 0.0, 0.0, -4.0, 4.0, 2.0, 2.0, 3.0, 2.0, 0.0, ist, st_, tan)
+    assert ist.v_min <= narrow.v < 2.0
+
+
+def test_steering_converges_without_overshoot():
+    """Closed loop on a straight route: the lateral error decays monotonically."""
+    ist, st_ = InfluenceSettings(A=0.0062, B=20.0, B1=20.0), SteeringSettings()
+    tan = math.tan(math.radians(30))
+    n, psi, dt = 0.0, 0.0, 0.05
+    errs = []
+    for _ in range(1200):
+        out = steer(n, psi, 0.0, -2.0, 14.0, 3.0, 3.0, 5.0, 2.0, 0.0, ist, st_, tan)
+        psi += out.w * dt
+        n += out.v * math.sin(psi) * dt
+        errs.append(abs(out.n_target - n))
+    errs = np.array(errs)
+    assert errs[-1] < 0.06
+    assert np.all(np.diff(errs) <= 1e-6 + 0.002)  # no overshoot beyond noise-free rounding
+
+
+@given(st.lists(st.tuples(st.floats(0, 3), st.floats(-1, 1)), min_size=2, max_size=50))
+def test_smoother_limits_acceleration(cmds):
+    st_ = SteeringSettings()
+    sm = CommandSmoother(st_)
+    last_v = 0.0
+    sm(0.0, 0.0, 0.05, 0.0, 0.0)
+    for v, w in cmds:
+        out_v, out_w = sm(v, w, 0.05, 0.0, 0.0)
+        assert abs(out_v - last_v) <= st_.accel_mps2 * 0.05 + 1e-12
+        last_v = out_v
+
+
+def test_choose_gap_by_side_and_preference():
+    gaps = [Gap(-20, -6, True, False), Gap(-5, -4, False, False), Gap(3, 20, False, True)]
+    assert choose_gap(gaps, 0.0, "left", 5.0).n_lo == 3
+    assert choose_gap(gaps, 0.0, "right", 5.0).n_lo == -20  # the sliver at -5..-4 is no channel
+    assert choose_gap(gaps, 10.0, None).n_lo == 3
+    assert choose_gap(gaps, -4.5, None).n_lo == -5
+    assert choose_gap([], 0.0, None) is None
+
+
+@given(st.floats(-50, 150), st.floats(-30, 30))
+def test_route_frame_round_trip_on_a_bend(s, n):
+    route = Route(np.array([[0.0, 0.0], [50.0, 0.0], [100.0, 50.0]]))
+    # a point built from (s, n) on the first segment projects back to (s, n)
+    if 0.0 <= s <= 45.0 and abs(n) < 5.0:
+        ps, pn, _ = route.project(np.array([[s, n]]))
+        assert abs(ps[0] - s) < 1e-9 and abs(pn[0] - n) < 1e-9
+    x = np.array([[s, n]])
+    ps, pn, _ = route.project(x)
+    assert np.isfinite(ps[0]) and np.isfinite(pn[0])

@@ -1,0 +1,181 @@
+"""Road layouts beyond the paper's: does the decision layer generalise?
+
+Each layout in tests/data/layouts/ runs once with the decision layer and once
+as the paper's "traditional" fleet.  The decision layer must get through
+without a contact and with the formation changes the layout calls for; the
+traditional fleet must not (otherwise the layout tests nothing).  The
+seven-vehicle layout uses fleetctl/formations/line7.toml, whose transitions
+are checked here too.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import itertools
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fleetctl.core.formations import FormationLibrary, segments_cross, step_slots, transition_paths
+from fleetctl.settings import load_toml
+
+REPO = Path(__file__).resolve().parents[1]
+LAYOUTS = REPO / "tests" / "data" / "layouts"
+LINE7 = REPO / "fleetctl" / "formations" / "line7.toml"
+NARROWINGS = ["asymmetric-narrowing", "curved-road", "seven-vehicle-narrowing"]
+OBSTACLES = ["off-centre-obstacle"]
+SHAPE_CHANGES = ("reshape", "restore", "split", "merge")
+
+
+@functools.cache
+def _run(name: str, baseline: str | None = None):
+    """(SimResult, metrics) of one seed-0 run, as fleetctl.commands.sim.run_once makes them."""
+    from fleetctl.brains import build_brain
+    from fleetctl.commands.sim import scanner_for
+    from fleetctl.metrics import compute_metrics
+    from fleetctl.scenario import load_scenario
+    from sim_backend.lockstep import LockstepSim
+
+    # a library path in a scenario is resolved against the current directory
+    with contextlib.chdir(REPO):
+        scenario = load_scenario(str(LAYOUTS / f"{name}.toml"))
+        result = LockstepSim(scenario, build_brain(scenario, baseline), 0, scan_fn=scanner_for(scenario)).run()
+    return result, compute_metrics(result)
+
+
+@functools.cache
+def _metrics(name: str, baseline: str | None = None) -> dict:
+    from fleetctl.commands.sim import run_once
+    from fleetctl.scenario import load_scenario
+
+    if name in OBSTACLES and baseline is None:
+        return _run(name)[1]  # the side test needs the trajectories: one run serves both
+    with contextlib.chdir(REPO):
+        return run_once(load_scenario(str(LAYOUTS / f"{name}.toml")), 0, None, plots=False, baseline=baseline)
+
+
+def _kinds(metrics: dict) -> list[str]:
+    return [c["kind"] for c in metrics["formation_changes"]]
+
+
+def _summary(metrics: dict) -> str:
+    keys = ("passed", "collisions", "min_clearance_m", "min_vehicle_distance_m")
+    changes = [(c["t"], c["kind"], c["formation"]) for c in metrics["formation_changes"]]
+    return f"{ {k: metrics[k] for k in keys} } changes={changes} events={metrics.get('events', [])[:4]}"
+
+
+# ------------------------------------------------------------- the runs
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NARROWINGS + OBSTACLES)
+def test_layout_passes_without_contact(name):
+    m = _metrics(name)
+    assert m["passed"], _summary(m)
+    assert m["collisions"] == 0, _summary(m)
+    assert m["min_clearance_m"] is not None and m["min_clearance_m"] >= 0.5, _summary(m)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NARROWINGS)
+def test_narrowing_scales_reshapes_and_restores(name):
+    m = _metrics(name)
+    kinds = _kinds(m)
+    assert m["min_vehicle_distance_m"] >= 2.5, _summary(m)
+    assert "reshape" in kinds and "scale" in kinds[: kinds.index("reshape")], _summary(m)
+    shapes = [k for k in kinds if k in SHAPE_CHANGES]
+    assert shapes and shapes[-1] == "restore", _summary(m)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", OBSTACLES)
+def test_obstacle_splits_passes_on_both_sides_and_merges(name):
+    result, m = _run(name)
+    kinds = _kinds(m)
+    assert "split" in kinds and "merge" in kinds[kinds.index("split") :], _summary(m)
+    shapes = [k for k in kinds if k in SHAPE_CHANGES]
+    assert shapes[-1] in ("merge", "restore"), _summary(m)
+    # the two sub-fleet leaders: vehicle 0 and the follower promoted at the split
+    split = int(np.flatnonzero((result.leader_of < 0).sum(axis=1) >= 2)[0])
+    sub_leaders = [int(i) for i in np.flatnonzero(result.leader_of[split] < 0)]
+    assert len(sub_leaders) == 2 and 0 in sub_leaders
+    ob = np.asarray(result.scenario.world.obstacles[0].points, dtype=float)
+    x_mid = 0.5 * (ob[:, 0].min() + ob[:, 0].max())
+    sides = {}
+    for v in sub_leaders:
+        xy = result.pose[split:, v, :2]
+        k = int(np.flatnonzero(xy[:, 0] >= x_mid)[0])  # where it is abeam the obstacle's middle
+        y = xy[k, 1]
+        sides[v] = "left" if y > ob[:, 1].max() else "right" if y < ob[:, 1].min() else f"through the obstacle (y = {y:.2f})"
+    assert sorted(sides.values()) == ["left", "right"], f"{sides} {_summary(m)}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", NARROWINGS + OBSTACLES)
+def test_traditional_fleet_does_not_get_through(name):
+    m = _metrics(name, "traditional")
+    assert not m["passed"] and m["collisions"] > 0, _summary(m)
+
+
+# ----------------------------------------------------- the 7-vehicle library
+def _line7() -> FormationLibrary:
+    return FormationLibrary.from_table(load_toml(LINE7), source=str(LINE7))
+
+
+def _crossings(tr) -> list[tuple[int, int]]:
+    paths = transition_paths(tr)
+    out = []
+    for i, j in itertools.combinations(range(len(paths)), 2):
+        for a, b in itertools.product(range(len(paths[i]) - 1), range(len(paths[j]) - 1)):
+            if segments_cross(paths[i][a], paths[i][a + 1], paths[j][b], paths[j][b + 1]):
+                out.append((i + 1, j + 1))
+    return sorted(set(out))
+
+
+def _min_gap(slots: np.ndarray) -> float:
+    pts = np.vstack([[0.0, 0.0], slots])
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+    return float(d[np.triu_indices(len(pts), 1)].min())
+
+
+def _closest_approach(tr, speed: float = 1.0, dt: float = 0.1) -> float:
+    """Smallest distance between any two slots (leader at the origin included) along a staged transition."""
+    cur, best = np.array(tr.start, dtype=float), np.inf
+    for _ in range(200_000):
+        best = min(best, _min_gap(cur))
+        cur, _, done = step_slots(cur, tr, dt, speed)
+        if done:
+            return min(best, _min_gap(cur))
+    raise AssertionError("transition never finished")
+
+
+def test_line7_library_loads_for_seven_vehicles():
+    lib = _line7()
+    assert lib.spec.vehicles == 7
+    assert lib.base.width() == pytest.approx(32.0)
+    assert lib.get("narrowed").width(3.0) == pytest.approx(8.0)
+    split = lib.get("split_4_3")
+    assert sorted(split.leader_of().tolist()) == [-1, -1, 0, 0, 0, 1, 1]
+    # fits the Table 3 channels (18 / 15 m) either way round at the nominal spacing
+    assert lib.split_fitting(18.0, 15.0) is not None and lib.split_fitting(15.0, 18.0) is not None
+
+
+SPACINGS = [(a, b) for a in (3.0, 4.0, 5.0) for b in (3.0, 4.0, 5.0)]
+
+
+@pytest.mark.parametrize("shape", ["narrowed", "column"])
+def test_line7_paths_between_base_and_shape_never_cross(shape):
+    lib = _line7()
+    for s_base, s_shape in SPACINGS:
+        for tr in (lib.transition("line_abreast", s_base, shape, s_shape), lib.transition(shape, s_shape, "line_abreast", s_base)):
+            assert _crossings(tr) == [], (s_base, s_shape)
+            assert _closest_approach(tr) >= lib.spec.min_spacing_m - 1e-6, (s_base, s_shape)
+
+
+def test_line7_narrowed_to_column_keeps_min_spacing():
+    # two columns into one: the paths do cross as lines (they do in paper.toml
+    # too); the staging keeps the followers apart in time
+    lib = _line7()
+    for s_a, s_b in SPACINGS:
+        for tr in (lib.transition("narrowed", s_a, "column", s_b), lib.transition("column", s_b, "narrowed", s_a)):
+            assert _closest_approach(tr) >= lib.spec.min_spacing_m - 1e-6, (s_a, s_b)

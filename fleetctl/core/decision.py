@@ -190,7 +190,8 @@ class DecisionBrain:
         w_l, w_r = self._footprint(g)
         beta1 = 0.0
         road = g.perception.road
-        if road is not None and road.obstacle_valid and road.l_2 < w_l and road.l_1 > -w_r:
+        clear = 2.0 * self.lib.spec.width_margin_m  # keep slowing until the fleet clears it with margin
+        if road is not None and road.obstacle_valid and road.l_2 < w_l + clear and road.l_1 > -(w_r + clear):
             # eq. 38 while the obstacle is in this (sub-)fleet's path; once the
             # fleet is beside it, in its own channel, it no longer slows it
             beta1 = min(obstacle_forward_factor(road.S_1, road.theta_1, self.s.influence.K2), obstacle_forward_factor(road.S_2, road.theta_2, self.s.influence.K2))
@@ -370,7 +371,7 @@ class DecisionBrain:
             g.widen_since = None
             spacing = grow
         k = spacing / f.spec.spacing
-        self.target[sf.members] = np.stack([sf.lx, sf.ly], axis=1) * k
+        self.target[list(sf.members)] = np.stack([sf.lx, sf.ly], axis=1) * k
         self.tr = SlotTransition(start=self.slots.copy(), target=self.target.copy(), stages=(), path="straight")
         out = []
         if g.last_scale_spacing is None or abs(spacing - g.last_scale_spacing) >= 1.0:

@@ -42,8 +42,20 @@ def build_brain(scenario: Scenario, baseline: str | None = None) -> FleetBrain:
     )
 
 
+def library_path(name: str, scenario: Scenario) -> Path:
+    """A bare name ("paper", "line7") is a library shipped in fleetctl/formations;
+    anything else is a file path, relative paths taken from the scenario file's
+    folder (so a scenario and its library travel together)."""
+    if "/" not in name and not name.endswith(".toml"):
+        return paper_library_path().with_name(f"{name}.toml")
+    path = Path(name)
+    return path if path.is_absolute() else Path(scenario.source_dir or ".") / path
+
+
 def load_library(name: str, scenario: Scenario) -> FormationLibrary:
-    path = paper_library_path() if name == "paper" else Path(name)
+    path = library_path(name, scenario)
+    if not path.exists():
+        raise SettingsError(scenario.name, "decision.library", f"no formation library {name!r} (looked for {path})")
     source = str(path)
     lib = FormationLibrary.from_table(load_toml(path), source=source)
     if lib.spec.vehicles != scenario.vehicle_count:

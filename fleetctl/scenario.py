@@ -132,6 +132,8 @@ class Scenario:
     mission: MissionSpec | None = field(None, doc="route of a leader driven by the decision layer")
     sensor: RangeSensorSpec | None = field(None, doc="range scanner on every vehicle")
     decision: DecisionSettings | None = field(None, doc="run the influence-factor decision layer instead of [route]")
+    # where the file came from, for paths inside it; set by load_scenario, not a key
+    source_dir: str = dataclasses.field(default="", init=False, repr=False, compare=False)
 
     def __post_init__(self):
         if self.fleet is None:
@@ -167,7 +169,9 @@ def load_scenario(name_or_path: str) -> Scenario:
     """A built-in scenario by name, or a scenario file by path."""
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
-        return parse_scenario(load_toml(path), source=str(path))
+        sc = parse_scenario(load_toml(path), source=str(path))
+        object.__setattr__(sc, "source_dir", str(path.resolve().parent))
+        return sc
     if name_or_path in builtin_names():
         ref = resources.files(BUILTIN_PACKAGE) / f"{name_or_path}.toml"
         with resources.as_file(ref) as p:

@@ -10,7 +10,6 @@ are checked here too.
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import itertools
 from pathlib import Path
@@ -38,10 +37,8 @@ def _run(name: str, baseline: str | None = None):
     from fleetctl.scenario import load_scenario
     from sim_backend.lockstep import LockstepSim
 
-    # a library path in a scenario is resolved against the current directory
-    with contextlib.chdir(REPO):
-        scenario = load_scenario(str(LAYOUTS / f"{name}.toml"))
-        result = LockstepSim(scenario, build_brain(scenario, baseline), 0, scan_fn=scanner_for(scenario)).run()
+    scenario = load_scenario(str(LAYOUTS / f"{name}.toml"))
+    result = LockstepSim(scenario, build_brain(scenario, baseline), 0, scan_fn=scanner_for(scenario)).run()
     return result, compute_metrics(result)
 
 
@@ -52,8 +49,7 @@ def _metrics(name: str, baseline: str | None = None) -> dict:
 
     if name in OBSTACLES and baseline is None:
         return _run(name)[1]  # the side test needs the trajectories: one run serves both
-    with contextlib.chdir(REPO):
-        return run_once(load_scenario(str(LAYOUTS / f"{name}.toml")), 0, None, plots=False, baseline=baseline)
+    return run_once(load_scenario(str(LAYOUTS / f"{name}.toml")), 0, None, plots=False, baseline=baseline)
 
 
 def _kinds(metrics: dict) -> list[str]:

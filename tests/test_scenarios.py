@@ -77,3 +77,19 @@ def test_generated_fleet_layout():
     sc = parse_scenario({"name": "g", "fleet": {"leader_start": [0.0, 0.0, 0.0], "vehicles": 6, "spacing_m": 4.0}})
     assert np.array_equal(sc.fleet.slots()[:, 1], [-4, 4, -8, 8, -12])
     assert sc.initial_poses().shape == (6, 3)
+
+
+def test_library_names_resolve_to_shipped_files_and_paths_to_the_scenario_folder(tmp_path):
+    import shutil
+
+    from fleetctl.brains import build_brain
+    from fleetctl.core.formations import paper_library_path
+
+    text = (resources.files("fleetctl.scenarios") / "narrowing.toml").read_text()
+    shutil.copy(paper_library_path(), tmp_path / "mine.toml")
+    for lib in ('"paper"', '"mine.toml"'):
+        p = write(tmp_path, text.replace('library = "paper"', f"library = {lib}"), "n.toml")
+        assert build_brain(load_scenario(str(p))).lib.spec.vehicles == 5
+    p = write(tmp_path, text.replace('library = "paper"', 'library = "nope"'), "n.toml")
+    with pytest.raises(SettingsError, match="decision.library"):
+        build_brain(load_scenario(str(p)))

@@ -12,7 +12,8 @@ Two views of the same scan, each for what it is good at:
   look-ahead in the route frame, which is what "does the formation fit" and
   "where in the road should the fleet be" need.  The bounds of the gap the
   fleet drives in are Kalman-filtered (constant position, NIS-gated, re-seeded
-  when the scene really changes, e.g. an obstacle comes into the window).
+  when the scene really changes, e.g. an obstacle comes into the window); the
+  paper's features above go through filterpy.
 
 The filter runs on the absolute route-frame bounds, which are constant on a
 straight wall whatever the leader does, so the leader's own weaving cannot
@@ -25,7 +26,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
 
 from fleetctl.core.corridor import CorridorSettings, Gap, free_gaps
 from fleetctl.core.estimation import EstimatorSettings, RoadEstimate, RoadEstimator
@@ -58,10 +58,9 @@ class LeaderPerception:
         self.route = route
         self.cfg = corridor
         self.estimator = RoadEstimator(estimator)
-        self.kf = KalmanFilter(dim_x=2, dim_z=2)
-        self.kf.H = np.eye(2)
-        self.kf.R = np.eye(2) * sigma_m**2
         self.sigma = sigma_m
+        self.x = [0.0, 0.0]  # filtered (n_lo, n_hi), route frame
+        self.p = [0.0, 0.0]  # their variances
         self.seeded = False
         self.t_last = -math.inf
         self.gated_in_row = 0
@@ -82,36 +81,39 @@ class LeaderPerception:
         if gap is None:
             self.counters["no_gap"] += 1
             return
-        self._filter(scan.stamp_s, np.array([gap.n_lo, gap.n_hi]), speed=1.0)
+        self._filter(scan.stamp_s, (gap.n_lo, gap.n_hi))
 
-    def _filter(self, t: float, z: np.ndarray, speed: float) -> None:
-        kf = self.kf
+    def _filter(self, t: float, z: np.ndarray) -> None:
+        """Constant-position Kalman filter of the two bounds (independent, H = I).
+
+        Written out per bound rather than through filterpy: with diagonal
+        matrices it is three lines of arithmetic, and filterpy's general
+        update cost ~50 us of the leader's 300 us cycle."""
+        r2 = self.sigma**2
         if not self.seeded:
-            kf.x = z.reshape(2, 1).astype(float)
-            kf.P = np.eye(2) * self.sigma**2
+            self.x = [float(z[0]), float(z[1])]
+            self.p = [r2, r2]
             self.seeded = True
         else:
-            dt = max(t - self.t_last, 0.0)
-            # bounds drift as the window slides along a changing road
-            kf.Q = np.eye(2) * (LANE_DRIFT_M2_PER_S * dt + 1e-6)
-            kf.predict()
-            y = z.reshape(2, 1) - kf.H @ kf.x
-            S = kf.H @ kf.P @ kf.H.T + kf.R
-            nis = float((y.T @ np.linalg.solve(S, y))[0, 0])
+            q = LANE_DRIFT_M2_PER_S * max(t - self.t_last, 0.0) + 1e-6
+            p = [self.p[0] + q, self.p[1] + q]
+            y = [float(z[0]) - self.x[0], float(z[1]) - self.x[1]]
+            nis = y[0] * y[0] / (p[0] + r2) + y[1] * y[1] / (p[1] + r2)
             if nis > GATE_CHI2_2DOF:
                 self.counters["lane_gated"] += 1
                 self.gated_in_row += 1
+                self.p = p
                 if self.gated_in_row >= 2:  # two scans agree: the scene changed, not noise
                     self.counters["lane_reseeded"] += 1
-                    kf.x = z.reshape(2, 1).astype(float)
-                    kf.P = np.eye(2) * self.sigma**2
+                    self.x, self.p = [float(z[0]), float(z[1])], [r2, r2]
                     self.gated_in_row = 0
             else:
                 self.gated_in_row = 0
-                kf.update(z.reshape(2, 1))
-                kf.P = 0.5 * (kf.P + kf.P.T)
+                k = [p[0] / (p[0] + r2), p[1] / (p[1] + r2)]
+                self.x = [self.x[0] + k[0] * y[0], self.x[1] + k[1] * y[1]]
+                self.p = [(1.0 - k[0]) * p[0], (1.0 - k[1]) * p[1]]
         self.t_last = t
-        self.lane = Lane(float(kf.x[0, 0]), float(kf.x[1, 0]), t)
+        self.lane = Lane(self.x[0], self.x[1], t)
 
     def obstacle_ahead(self, within_m: float) -> bool:
         r = self.road

@@ -64,6 +64,7 @@ class DecisionSettings:
     slot_speed_mps: float = field(1.0, gt=0.0, le=10.0, doc="fastest a slot moves in its leader's frame during a change")
     obstacle_trigger_m: float = field(30.0, gt=0.0, le=200.0, doc="an obstacle confirmed this close ahead triggers the split decision")
     restore_hold_s: float = field(2.0, ge=0.0, le=60.0, doc="a wider formation must fit this long before the fleet widens")
+    widen_dwell_s: float = field(6.0, ge=0.0, le=120.0, doc="no widening this soon after a narrowing change (lane estimates on a bend fluctuate)")
     lane_min_width_m: float = field(2.5, gt=0.0, le=50.0, doc="free gaps narrower than this are not lanes")
     use_eq31: bool = field(True, doc="bound the spacing by eq. 31 as well as by the measured width")
     influence: InfluenceSettings = field(default_factory=lambda: InfluenceSettings(A=0.0062, B=20.0, B1=20.0))
@@ -84,6 +85,7 @@ class SubFleet:
     smoother: CommandSmoother | None = None
     widen_since: float | None = None
     merge_since: float | None = None
+    narrowed_at: float = -math.inf
     last_scale_spacing: float | None = None
     telemetry: dict = dc_field(default_factory=dict)
 
@@ -261,8 +263,10 @@ class DecisionBrain:
         if widening:
             if g.widen_since is None:
                 g.widen_since = t
-            if t - g.widen_since < self.s.restore_hold_s:
+            if t - g.widen_since < self.s.restore_hold_s or t - g.narrowed_at < self.s.widen_dwell_s:
                 return []
+        else:
+            g.narrowed_at = t
         g.widen_since = None
         base = self.lib.spec.base
         if dec.formation != g.formation:

@@ -60,7 +60,7 @@ SPACING_STEP_M = 0.25  # smallest spacing change worth moving the slots for
 @dataclass(frozen=True)
 class DecisionSettings:
     cruise_speed_mps: float = field(2.0, gt=0.0, le=50.0, doc="v_0 of eqs. 30 and 40: the fleet's speed on an open road")
-    library: str = field("paper", doc="formation library: 'paper', 'line-abreast' (generated for the fleet size) or a TOML path")
+    library: str = field("paper", doc="formation library: a shipped name ('paper', 'line7') or a TOML path relative to the scenario file")
     slot_speed_mps: float = field(1.0, gt=0.0, le=10.0, doc="fastest a slot moves in its leader's frame during a change")
     obstacle_trigger_m: float = field(30.0, gt=0.0, le=200.0, doc="an obstacle confirmed this close ahead triggers the split decision")
     restore_hold_s: float = field(2.0, ge=0.0, le=60.0, doc="a wider formation must fit this long before the fleet widens")

@@ -112,8 +112,19 @@ class Formation:
         return np.stack([np.asarray(self.spec.lx), np.asarray(self.spec.ly)], axis=1) * k
 
     def half_widths(self, spacing: float | None = None) -> tuple[float, float]:
-        """(left, right) half-widths from the leader's centre line, incl. e/2."""
-        return _half_widths(self.slots(spacing)[:, 1], self.vehicle_width)
+        """(left, right) half-widths from the leader's centre line, incl. e/2.
+
+        Slots scale linearly with the spacing, so the extremes at nominal
+        spacing, scaled, are the extremes at any spacing: no array work on the
+        decision layer's hot path (it asks several times a tick)."""
+        k = self._k(spacing)
+        left, right = self._unit_extent
+        return left * k + self.vehicle_width / 2.0, right * k + self.vehicle_width / 2.0
+
+    @property
+    def _unit_extent(self) -> tuple[float, float]:
+        ly = self.spec.ly
+        return max(max(ly, default=0.0), 0.0), max(-min(ly, default=0.0), 0.0)
 
     def width(self, spacing: float | None = None) -> float:
         left, right = self.half_widths(spacing)

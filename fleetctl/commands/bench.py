@@ -39,8 +39,16 @@ def run(args) -> int:
         t0 = time.perf_counter()
         out.update(getattr(importlib.import_module(mod), fn)(args))
         print(f"bench: {fn} took {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    out["peak_rss_mib"] = round(_peak_rss_mib(), 1)
     print(json.dumps(out, indent=2, sort_keys=True))
     return 0
+
+
+def _peak_rss_mib() -> float:
+    """Peak resident memory of this process (all benchmarks so far)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
 
 
 def _cpus() -> int:

@@ -140,7 +140,10 @@ class ContactMonitor:
 
     def _rising(self, t: float, now: np.ndarray, before: np.ndarray, describe) -> int:
         """Record and count the contacts that started at this step."""
-        new = np.flatnonzero(now & ~before)
+        started = now & ~before
+        if not started.any():
+            return 0
+        new = np.flatnonzero(started)
         for k in new:
             self.events.append({"t": round(t, 6), "kind": "collision", "detail": describe(k)})
         return len(new)

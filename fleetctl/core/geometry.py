@@ -58,8 +58,13 @@ def relative_state(follower_pose: ArrayLike, leader_pose: ArrayLike, d: float) -
     """
     fp = np.asarray(follower_pose, dtype=float)
     lp = np.asarray(leader_pose, dtype=float)
-    local = world_to_leader(guide_point(fp, d), lp)
-    return local[..., 0], local[..., 1], wrap_angle(fp[..., 2] - lp[..., 2])
+    # guide_point then world_to_leader, written out: this runs every control
+    # tick for every follower, and the intermediate stacks were half its cost
+    thf, thl = fp[..., 2], lp[..., 2]
+    dx = fp[..., 0] + d * np.cos(thf) - lp[..., 0]
+    dy = fp[..., 1] + d * np.sin(thf) - lp[..., 1]
+    c, s = np.cos(thl), np.sin(thl)
+    return dx * c + dy * s, -dx * s + dy * c, wrap_angle(thf - thl)
 
 
 def slot_pose_world(slots: ArrayLike, leader_pose: ArrayLike, d: float) -> Array:

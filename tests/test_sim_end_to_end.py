@@ -35,10 +35,6 @@ def test_same_seed_same_metrics_to_the_last_digit():
 
 
 def test_cli_writes_metrics_csv_and_plots(tmp_path):
-    table = load_toml(resources.files("fleetctl.scenarios") / "formation-keeping.toml")
-    table["sim"]["duration_s"] = 12.0
-    import tomllib  # noqa: F401  (the file is written by hand below)
-
     text = (resources.files("fleetctl.scenarios") / "formation-keeping.toml").read_text().replace("duration_s = 100.0", "duration_s = 12.0")
     path = tmp_path / "short.toml"
     path.write_text(text)

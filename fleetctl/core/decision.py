@@ -157,10 +157,11 @@ class DecisionBrain:
                 telemetry[f"{key}[{g.leader}]"] = val
         telemetry["groups"] = float(len(self.groups))
         name = "+".join(sorted({g.formation for g in self.groups}))
+        # no copies: these arrays are replaced, never written in place, once handed out
         return FleetPlan(
-            leader_of=self.leader_of.copy(),
-            slots=self.slots.copy(),
-            slot_rate=self.slot_rate.copy(),
+            leader_of=self.leader_of,
+            slots=self.slots,
+            slot_rate=self.slot_rate,
             leader_cmd=cmds,
             formation=name,
             in_transition=self.tr is not None,
@@ -171,11 +172,11 @@ class DecisionBrain:
     # -------------------------------------------------------------- steering
     def _footprint(self, g: SubFleet) -> tuple[float, float]:
         """(w_l, w_r): half-widths of the group as it is now and will be (the larger)."""
+        # a handful of members: plain Python beats numpy's fancy indexing here
+        now, then = self.slots[:, 1].tolist(), self.target[:, 1].tolist()
+        ly = [now[i] for i in g.members] + [then[i] for i in g.members]
         e2 = 0.5 * self.e
-        ly = np.concatenate([self.slots[g.members, 1], self.target[g.members, 1]]) if g.members else np.zeros(0)
-        w_l = max(float(ly.max()) if ly.size else 0.0, 0.0) + e2
-        w_r = max(float(-ly.min()) if ly.size else 0.0, 0.0) + e2
-        return w_l, w_r
+        return max(max(ly, default=0.0), 0.0) + e2, max(-min(ly, default=0.0), 0.0) + e2
 
     def _command(self, g: SubFleet, pose: np.ndarray) -> tuple[float, float]:
         s_now, n_now, psi = self.route.heading_error(pose)

@@ -85,7 +85,8 @@ def free_gaps(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, 
     nbins = int(math.ceil(2.0 * half / step))
     r = np.asarray(scan.ranges_m, dtype=float)
     n_sect = len(r)
-    idx = np.flatnonzero(np.isfinite(r) & (r >= scan.min_range_m) & (r <= scan.max_range_m))
+    # NaN fails both comparisons and inf the second: no isfinite needed
+    idx = np.flatnonzero((r >= scan.min_range_m) & (r <= scan.max_range_m))
     m = len(idx)
     if m == 0:
         return [Gap(-half + n_leader, -half + nbins * step + n_leader, open_lo=True, open_hi=True)]
@@ -96,7 +97,7 @@ def free_gaps(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, 
     pts[:, 0] = px0 + ri * np.cos(bearing)
     pts[:, 1] = py0 + ri * np.sin(bearing)
     s, n, _ = route.project(pts)
-    rng = np.hypot(pts[:, 0] - px0, pts[:, 1] - py0)
+    rng = ri  # distance from the scanner to each point is its range
     s0 = s - s_leader
     n0 = n - n_leader
     # each return paired with the next one (around the circle for a full scan)

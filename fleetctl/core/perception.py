@@ -75,8 +75,8 @@ class LeaderPerception:
         that side (a sub-fleet passing an obstacle), else the gap nearest n_pref."""
         self.counters["scans"] += 1
         self.road = self.estimator.update(scan)
-        s, n, _ = self.route.project(pose[None, :2])
-        self.gaps = [g for g in free_gaps(scan, pose, self.route, float(s[0]), float(n[0]), self.cfg) if g.width >= min_width]
+        s, n, _ = self.route.project_point(float(pose[0]), float(pose[1]))
+        self.gaps = [g for g in free_gaps(scan, pose, self.route, s, n, self.cfg) if g.width >= min_width]
         gap = choose_gap(self.gaps, n_pref, side, fit_width)
         if gap is None:
             self.counters["no_gap"] += 1

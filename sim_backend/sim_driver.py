@@ -1,0 +1,141 @@
+"""The `sim` driver: a simulated vehicle behind the same interfaces as the
+MAVLink and CAN drivers, for runs that need no wire protocol (in-process SITL,
+node tests, `fleetctl launch` later).
+
+It behaves like hardware where that matters to a node:
+
+* it says CONNECTING until it has been ticked once, never OK by default;
+* a command watchdog: when commands stop for ``command_timeout_s`` it stops the
+  vehicle and reports FAULT until commands resume (the autopilot's guided
+  timeout, the ODrive's axis watchdog);
+* its pose is stamped and noisy like a localisation source's;
+* faults can be injected: drop commands, freeze the pose, raise an error.
+
+It drives one vehicle of a :class:`~sim_backend.vehicle.FleetPhysics`; the
+owner of the physics steps it (lockstep or real time) and calls :meth:`tick`
+with the current time, so the driver has no clock of its own.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fleetctl.core.interfaces import Health, HealthState, PoseEstimate, RangeScan
+from fleetctl.settings import field, from_table
+from sim_backend.vehicle import FleetPhysics
+
+
+@dataclass(frozen=True)
+class SimDriverConfig:
+    command_timeout_s: float = field(0.3, gt=0.0, le=10.0, doc="no command for this long: stop and report FAULT")
+    pose_noise_m: float = field(0.0, ge=0.0, le=5.0, doc="std dev of the reported position")
+    heading_noise_rad: float = field(0.0, ge=0.0, le=1.0, doc="std dev of the reported heading")
+    max_speed_mps: float = field(5.0, gt=0.0, le=50.0, doc="commands beyond this are clipped and counted")
+    max_yaw_rate_radps: float = field(2.0, gt=0.0, le=20.0, doc="yaw-rate commands beyond this are clipped and counted")
+
+
+@dataclass
+class SimFaults:
+    """Switches a test flips to make the vehicle misbehave."""
+
+    drop_commands: bool = False  # commands are lost on the way (the watchdog will bite)
+    freeze_pose: bool = False  # the localisation source stops updating
+    hardware_error: str = ""  # non-empty: the vehicle reports this error and will not move
+
+
+class SimDriver:
+    name = "sim"
+
+    def __init__(self, physics: FleetPhysics, index: int, config: SimDriverConfig | None = None, seed: int = 0):
+        if not 0 <= index < physics.n:
+            raise ValueError(f"vehicle index {index} outside the fleet of {physics.n}")
+        self.physics = physics
+        self.index = index
+        self.cfg = config or SimDriverConfig()
+        self.faults = SimFaults()
+        self.rng = np.random.default_rng(seed)
+        self.now: float | None = None
+        self.last_command_s: float | None = None
+        self.closed = False
+        self._pose: PoseEstimate | None = None
+        self._scan: RangeScan | None = None
+        self.counters = {"commands": 0, "rejected_nonfinite": 0, "clipped": 0, "watchdog_stops": 0, "dropped": 0}
+
+    @classmethod
+    def from_table(cls, table: dict, physics: FleetPhysics, index: int, *, source: str = "") -> "SimDriver":
+        return cls(physics, index, from_table(SimDriverConfig, table, source=source))
+
+    # --------------------------------------------------------------- driver
+    def command(self, v: float, w: float, stamp_s: float) -> None:
+        if self.closed:
+            return
+        if not (math.isfinite(v) and math.isfinite(w) and math.isfinite(stamp_s)):
+            self.counters["rejected_nonfinite"] += 1
+            return
+        if self.faults.drop_commands:
+            self.counters["dropped"] += 1
+            return
+        self.counters["commands"] += 1
+        vc = min(max(v, -self.cfg.max_speed_mps), self.cfg.max_speed_mps)
+        wc = min(max(w, -self.cfg.max_yaw_rate_radps), self.cfg.max_yaw_rate_radps)
+        if (vc, wc) != (v, w):
+            self.counters["clipped"] += 1
+        self.last_command_s = self.now if self.now is not None else stamp_s
+        if not self.faults.hardware_error:
+            self.physics.command(self.index, vc, wc)
+
+    def stop(self) -> None:
+        self.physics.command(self.index, 0.0, 0.0)
+
+    def health(self) -> Health:
+        counters = dict(self.counters)
+        if self.closed:
+            return Health(HealthState.STOPPED, "closed", counters)
+        if self.now is None:
+            return Health(HealthState.CONNECTING, "not ticked yet", counters)
+        if self.faults.hardware_error:
+            return Health(HealthState.FAULT, self.faults.hardware_error, counters)
+        if self._watchdog_expired():
+            return Health(HealthState.FAULT, f"no command for {self.cfg.command_timeout_s} s: stopped", counters)
+        if counters["rejected_nonfinite"] or counters["dropped"]:
+            return Health(HealthState.DEGRADED, "rejected or lost commands", counters)
+        return Health(HealthState.OK, "", counters)
+
+    def close(self) -> None:
+        self.stop()
+        self.closed = True
+
+    # --------------------------------------------------------------- sources
+    def pose(self) -> PoseEstimate | None:
+        return self._pose
+
+    def scan(self) -> RangeScan | None:
+        return self._scan
+
+    def set_scan(self, scan: RangeScan) -> None:
+        """The simulator hands the vehicle's newest scan over (its range sensor)."""
+        self._scan = scan
+
+    # --------------------------------------------------------------- the owner's side
+    def tick(self, now_s: float) -> None:
+        """Called by whoever steps the physics, after each step."""
+        self.now = now_s
+        if self.last_command_s is None:
+            self.last_command_s = now_s  # the watchdog starts with the first tick
+        if self._watchdog_expired() or self.faults.hardware_error:
+            if self._watchdog_expired() and (self.physics.v_cmd[self.index] != 0.0 or self.physics.w_cmd[self.index] != 0.0):
+                self.counters["watchdog_stops"] += 1
+            self.stop()
+        if not self.faults.freeze_pose:
+            p = self.physics.pose[self.index]
+            noise = self.rng.normal(0.0, 1.0, 3) * (self.cfg.pose_noise_m, self.cfg.pose_noise_m, self.cfg.heading_noise_rad)
+            self._pose = PoseEstimate(
+                now_s, float(p[0] + noise[0]), float(p[1] + noise[1]), float(p[2] + noise[2]),
+                float(self.physics.v[self.index]), float(self.physics.w[self.index]),
+            )
+
+    def _watchdog_expired(self) -> bool:
+        return self.now is not None and self.last_command_s is not None and self.now - self.last_command_s > self.cfg.command_timeout_s

@@ -47,8 +47,10 @@ feature (the scene really changed, e.g. a step in the road edge).  A feature
 not updated for ``max_coast_s`` is invalid; its covariance keeps growing but
 is capped.  After every step P is symmetrised and, if not positive definite
 or beyond the cap, its eigenvalues are clipped (the update is in Joseph form:
-filterpy's predict/update arithmetic, op for op, on the filter's x and P,
-without its per-call deep copies).
+filterpy's predict/update arithmetic on the filter's x and P, without its
+per-call deep copies; H's rows are unit vectors, so H is applied as a column
+selection, and while P is exactly block diagonal the innovation covariance is
+diagonal and is inverted per row).
 """
 
 from __future__ import annotations
@@ -139,10 +141,19 @@ class RoadEstimate:
 _SL, _SR, _S1, _TH1, _S2, _TH2, _W1, _W2 = 0, 2, 4, 6, 7, 9, 10, 11
 _DIM_X = 12
 # measurement rows -> state index
-_ROW_STATE = np.array([_SL, _SR, _S1, _TH1, _S2, _TH2, _W1, _W2])
+_ROW_STATE_T = (_SL, _SR, _S1, _TH1, _S2, _TH2, _W1, _W2)
+_ROW_STATE = np.array(_ROW_STATE_T)
 _DIM_Z = len(_ROW_STATE)
 _ROWS = np.arange(_DIM_Z)
 _RATE_STATES = (_SL, _SR, _S1, _S2)  # followed by their rate
+# P's blocks: F, Q, the seeds and (given those) the updates only ever couple a
+# range with its rate, so P is exactly block diagonal with these 2x2 blocks
+# and 1x1 blocks for the other states
+_PAIRS = tuple((i, i + 1) for i in _RATE_STATES)
+_SINGLES = (_TH1, _TH2, _W1, _W2)
+# a 2x2 block [[a, b], [b, c]] with a, c > 0 and a c - b^2 > _DET_MARGIN a c is
+# positive definite beyond any rounding of this test (and of a Cholesky of it)
+_DET_MARGIN = 1e-12
 # feature groups: name -> (states, rows)
 _GROUPS = {
     "left": ((0, 1), (0,)),
@@ -188,6 +199,13 @@ class RoadEstimator:
         self._H = np.zeros((_DIM_Z, _DIM_X))
         self._eye = np.eye(_DIM_X)
         self._R = np.zeros((_DIM_Z, _DIM_Z))
+        # True while every entry of P outside the blocks of _PAIRS / _SINGLES is
+        # exactly 0.0 (see _repair_covariance); then S is diagonal
+        self._block_diag = True
+        self._pair_rows = np.array([i for i, _ in _PAIRS])
+        self._pair_cols = np.array([j for _, j in _PAIRS])
+        # per set of used rows: (H of those rows, H^T, rows, their states)
+        self._sel: dict[tuple[bool, ...], tuple[np.ndarray, np.ndarray, list[int], list[int]]] = {}
         self._t: float | None = None
         self._init = {g: False for g in _GROUPS}
         self._last = {g: -math.inf for g in _GROUPS}
@@ -196,8 +214,8 @@ class RoadEstimator:
         self._open = {"left": 0, "right": 0, "w1": 0, "w2": 0}
         self._counters = {c: 0 for c in _COUNTERS}
         self._geom_key = None
-        self._fq_dt = math.nan
-        self._fq: tuple[np.ndarray, np.ndarray] | None = None
+        # F, Q per dt: stamps like 0.1 * i give a few distinct rounded differences
+        self._fq: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         self._last_estimate: RoadEstimate | None = None
         self._theta = (math.radians(self.s.theta_deg), -math.radians(self.s.theta_deg))
         self._sin_lambda = math.sin(math.radians(self.s.cluster_incidence_deg))
@@ -238,10 +256,12 @@ class RoadEstimator:
 
     # --------------------------------------------------------------- filtering
     def _predict(self, dt: float) -> None:
-        if dt != self._fq_dt:  # scans come at a fixed rate: build F and Q once per distinct dt
-            self._fq = self._transition(dt)
-            self._fq_dt = dt
-        F, Q = self._fq
+        fq = self._fq.get(dt)
+        if fq is None:  # scans come at a fixed rate: build F and Q once per distinct dt
+            if len(self._fq) >= 16:
+                self._fq.clear()  # jittery stamps: keep the cache small
+            fq = self._fq[dt] = self._transition(dt)
+        F, Q = fq
         # KalmanFilter.predict's arithmetic (alpha = 1), without its bookkeeping copies
         kf = self.kf
         kf.x = np.dot(F, kf.x)
@@ -261,22 +281,30 @@ class RoadEstimator:
 
     def _correct(self, t: float, f: _Features) -> tuple[float, int]:
         s, kf, c = self.s, self.kf, self._counters
-        x, P = kf.x, kf.P
         flags = {"left": f.open_l, "right": f.open_r, "w1": f.w1_open, "w2": f.w2_open}
         for g, is_open in flags.items():
             self._open[g] = self._open[g] + 1 if is_open else 0
-        # scalar NIS of every row at once; NaN rows (absent readings) compare False
-        y = f.z - x[_ROW_STATE]
-        gated = (y * y / (P[_ROW_STATE, _ROW_STATE] + f.r) > s.nis_gate).tolist()
-        present = np.isfinite(f.z).tolist()
+        # scalar NIS of every row, in plain floats; NaN rows (absent readings) compare False.
+        # Seeding below only touches the seeded group's states, whose rows are then not
+        # used, so xs / Pd stay exact for the rows the update uses.
+        xs = kf.x.tolist()
+        Pd = kf.P.diagonal().tolist()
+        z, r = f.z, f.r
+        gate = s.nis_gate
         use = [False] * _DIM_Z
         for g, (_states, rows) in _GROUPS.items():
-            if not all(present[i] for i in rows):
+            if not all(z[i] == z[i] for i in rows):
                 continue  # feature absent this scan: carried by prediction
             if not self._init[g] or self._stale(g, t):
                 self._seed(g, f)
                 continue
-            if any(gated[i] for i in rows):
+            gated = False
+            for i in rows:
+                j = _ROW_STATE_T[i]
+                y = z[i] - xs[j]
+                if y * y / (Pd[j] + r[i]) > gate:
+                    gated = True
+            if gated:
                 c["gated_out"] += 1
                 self._gated[g] += 1
                 if self._gated[g] >= s.reinit_after_gated:
@@ -289,17 +317,65 @@ class RoadEstimator:
                 use[i] = True
         if not any(use):
             return 0.0, 0
+        if self._block_diag:
+            return self._update_rows(use, f, xs, Pd)
         used = np.array(use)
+        zz = np.asarray(z, dtype=float)
         H, R = self._H, self._R
         H[_ROWS, _ROW_STATE] = used  # a zero row of H is exactly "no information"
-        R[_ROWS, _ROWS] = np.where(used, f.r, 1.0)
-        self._update(np.where(used, f.z, 0.0), R, H)
+        R[_ROWS, _ROWS] = np.where(used, np.asarray(r, dtype=float), 1.0)
+        self._update(np.where(used, zz, 0.0), R, H)
         # unused rows have y = 0 and no cross terms in S, so the full form is the joint NIS of the used ones
         return float(kf.y @ kf.SI @ kf.y), int(used.sum())
 
+    def _update_rows(self, use: list[bool], f: _Features, xs: list[float], Pd: list[float]) -> tuple[float, int]:
+        """The Joseph-form update of _update for a block-diagonal P, with the same numbers.
+
+        H's used rows are unit vectors e_u, so H x = x[u], P H^T = P[:, u] and
+        S = P[u, u] + R, which is diagonal because no two used states share a block
+        of P (one measured state per block); its inverse is 1 / S per row, exactly
+        what LU inversion of a diagonal matrix gives.  K = P[:, u] / S column by
+        column, K H is K scattered into the columns u, and K R K^T = (K r) K^T.
+        Every sum _update's matrix products form over the zero entries of H, SI and
+        the off-block zeros of P collapses to the same single products here.
+        """
+        key = tuple(use)
+        sel = self._sel.get(key)
+        if sel is None:  # at most 2^5 sets (groups are used whole)
+            rows = [i for i in range(_DIM_Z) if use[i]]
+            states = [_ROW_STATE_T[i] for i in rows]
+            Hu = np.zeros((len(rows), _DIM_X))
+            Hu[np.arange(len(rows)), states] = 1.0
+            sel = self._sel[key] = (Hu, Hu.T.copy(), rows, states)
+        Hu, HuT, rows, states = sel
+        z, r = f.z, f.r
+        y = [z[i] - xs[j] for i, j in zip(rows, states)]
+        si = [1.0 / (Pd[j] + r[i]) for i, j in zip(rows, states)]
+        if not all(math.isfinite(v) for v in y):
+            # x is not finite: the dense form spreads that to every state; keep its numbers
+            self._block_diag = False
+            used = np.array(use)
+            H, R = self._H, self._R
+            H[_ROWS, _ROW_STATE] = used
+            R[_ROWS, _ROWS] = np.where(used, np.asarray(r, dtype=float), 1.0)
+            self._update(np.where(used, np.asarray(z, dtype=float), 0.0), R, H)
+            return float(self.kf.y @ self.kf.SI @ self.kf.y), int(used.sum())
+        kf = self.kf
+        P = kf.P
+        # products with unit vectors select / scatter exactly (1.0 * v plus exact zeros)
+        K = np.dot(P, HuT) * np.array(si)
+        kf.x = kf.x + np.dot(K, np.array(y))
+        I_KH = self._eye - np.dot(K, Hu)
+        kf.P = np.dot(np.dot(I_KH, P), I_KH.T) + np.dot(K * np.array([r[i] for i in rows]), K.T)
+        nis = 0.0
+        for a, b in zip(y, si):
+            nis += a * b * a
+        return float(nis), len(rows)
+
     def _update(self, z: np.ndarray, R: np.ndarray, H: np.ndarray) -> None:
         """KalmanFilter.update's arithmetic (Joseph form), op for op, without its
-        deep copies (the filter holds x, P, y, S, SI, K; x_post/P_post are not kept)."""
+        deep copies (the filter holds x, P, y, S, SI, K; x_post/P_post are not kept).
+        Used while P is not known to be block diagonal; _update_rows otherwise."""
         kf = self.kf
         kf.y = z - np.dot(H, kf.x)
         PHT = np.dot(kf.P, H.T)
@@ -336,20 +412,62 @@ class RoadEstimator:
         s = self.s
         P = self.kf.P
         P = 0.5 * (P + P.T)
-        d = P.diagonal()
-        if d.max() > s.var_cap:
+        d = P.diagonal().tolist()
+        # np.max would return NaN (not above the cap) if any diagonal is NaN
+        if all(v == v for v in d) and max(d) > s.var_cap:
             # congruence with a positive diagonal keeps P positive definite and caps it
-            scale = np.sqrt(np.minimum(1.0, s.var_cap / np.maximum(d, s.var_floor)))
+            dd = P.diagonal()
+            scale = np.sqrt(np.minimum(1.0, s.var_cap / np.maximum(dd, s.var_floor)))
             P = P * scale[:, None] * scale[None, :]
-        try:
-            np.linalg.cholesky(P)
-        except np.linalg.LinAlgError:
-            self._counters["covariance_repaired"] += 1
-            P = np.where(np.isfinite(P), P, 0.0)
-            vals, vecs = np.linalg.eigh(P)
-            P = (vecs * np.clip(vals, s.var_floor, s.var_cap)) @ vecs.T
-            P = 0.5 * (P + P.T)
+            d = P.diagonal().tolist()
+        if not (self._block_diag and self._blocks_pd(P, d)):
+            try:
+                np.linalg.cholesky(P)
+            except np.linalg.LinAlgError:
+                self._counters["covariance_repaired"] += 1
+                P = np.where(np.isfinite(P), P, 0.0)
+                vals, vecs = np.linalg.eigh(P)
+                P = (vecs * np.clip(vals, s.var_floor, s.var_cap)) @ vecs.T
+                P = 0.5 * (P + P.T)
+                self._block_diag = False  # eigenvectors mix blocks: rounding leaves tiny off-block terms
+            if self._block_diag and not np.all(np.isfinite(P)):
+                self._block_diag = False  # 0 * inf in the products would not stay 0
         self.kf.P = P
+
+    def _blocks_pd(self, P: np.ndarray, d: list[float]) -> bool:
+        """Sufficient test that the (exactly) block-diagonal P is positive definite.
+
+        Why P stays block diagonal: it starts diagonal; F and Q only couple a range
+        with its rate; a seed zeroes its states' rows and columns and sets a
+        diagonal; the used rows of an update measure at most one state per block, so
+        S is diagonal and K = P H^T S^-1 and every product of the Joseph form only
+        combine entries within a block (all other terms are products with an exact
+        0.0, which stay exact zeros for finite P); symmetrising and the congruence
+        cap scale entries in place.  Only the eigenvalue repair (and non-finite
+        entries) can break this, and they clear ``_block_diag``.
+
+        Why it is (mathematically) SPD after an update: (I - KH) P (I - KH)^T is
+        PSD for an SPD prior P, and K R K^T with R > 0 is PD on the range of K;
+        together with the unobserved directions, where (I - KH) is the identity,
+        the sum is PD.  The test below does not rely on that (rounding, tiny R):
+        a block-diagonal symmetric matrix is PD iff every block is; a 1x1 block iff
+        it is > 0; [[a, b], [b, c]] iff a > 0 and a c - b^2 > 0, checked with a
+        relative margin far above the rounding of the test, so that Cholesky would
+        succeed as well.  Any doubt (NaN, inf, a thin block) returns False, and the
+        caller falls back to the Cholesky test.
+        """
+        for i in _SINGLES:
+            if not 0.0 < d[i] < math.inf:
+                return False
+        off = P[self._pair_rows, self._pair_cols].tolist()
+        for (i, j), b in zip(_PAIRS, off):
+            a, c = d[i], d[j]
+            if not (0.0 < a < math.inf and 0.0 < c < math.inf):
+                return False
+            ac = a * c
+            if not (ac < math.inf and ac - b * b > _DET_MARGIN * ac):
+                return False
+        return True
 
     def _stale(self, g: str, t: float) -> bool:
         return t - self._last[g] > self.s.max_coast_s
@@ -364,83 +482,100 @@ class RoadEstimator:
             b = scan.first_bearing_rad + scan.increment_rad * np.arange(n)
             full = scan.increment_rad * n >= 2.0 * math.pi - 1e-9
             sec = tuple(int(np.argmin(np.abs(_wrap(b - th)))) for th in self._theta)
-            self._geom = (b, np.cos(b), np.sin(b), full, sec)
+            # rows x, y, r of a point: r * (cos, sin, 1) (times 1.0 is exact)
+            csr = np.vstack((np.cos(b), np.sin(b), np.ones(n)))
+            self._geom = (b.tolist(), csr, full, sec, round(2.0 * math.pi / scan.increment_rad))
             self._geom_key = key
         return self._geom
 
     def _extract(self, scan: RangeScan, ranges: np.ndarray) -> _Features:
+        # ~70 sectors: the cost is the number of numpy calls, not their size
         s, c = self.s, self._counters
         n = len(ranges)
-        b, cb, sb, full, (sec_l, sec_r) = self._geometry(scan, n)
+        bl, csr, full, (sec_l, sec_r), n_circle = self._geometry(scan, n)
+        lo_r, hi_r = max(scan.min_range_m, 0.0), scan.max_range_m
         nan = np.isnan(ranges)
-        nonfinite = np.isinf(ranges)
-        # comparisons with NaN are False (no warning), so NaN and inf never count as out of range here
-        out_of_range = ~nonfinite & ((ranges < max(scan.min_range_m, 0.0)) | (ranges > scan.max_range_m))
-        c["no_return"] += int(np.count_nonzero(nan))
-        c["rejected_nonfinite"] += int(np.count_nonzero(nonfinite))
-        c["rejected_out_of_range"] += int(np.count_nonzero(out_of_range))
-        good = ~(nan | nonfinite | out_of_range)
-        idx = np.flatnonzero(good)
-        z = np.full(_DIM_Z, np.nan)
-        r = np.full(_DIM_Z, s.range_sigma_m**2)
-        blind = len(idx) < max(s.min_returns_for_open, 1)
+        n_nan = int(np.count_nonzero(nan))
+        if math.isfinite(lo_r) and math.isfinite(hi_r):
+            # finite bounds: NaN fails both comparisons and +/-inf one, so this is
+            # "not NaN, not inf, not out of range"; the rejected ones are split only if any
+            good = (ranges >= lo_r) & (ranges <= hi_r)
+            idx = good.nonzero()[0]
+            rejected = n - n_nan - len(idx)
+            n_inf = int(np.count_nonzero(np.isinf(ranges))) if rejected else 0
+            n_oor = rejected - n_inf
+        else:
+            nonfinite = np.isinf(ranges)
+            # comparisons with NaN are False (no warning), so NaN and inf never count as out of range here
+            out_of_range = ~nonfinite & ((ranges < lo_r) | (ranges > hi_r))
+            good = ~(nan | nonfinite | out_of_range)
+            idx = good.nonzero()[0]
+            n_inf = int(np.count_nonzero(nonfinite))
+            n_oor = int(np.count_nonzero(out_of_range))
+        c["no_return"] += n_nan
+        c["rejected_nonfinite"] += n_inf
+        c["rejected_out_of_range"] += n_oor
+        m = len(idx)
+        z = [math.nan] * _DIM_Z
+        r = [s.range_sigma_m**2] * _DIM_Z
+        blind = m < max(s.min_returns_for_open, 1)
         if blind:
             c["blind_scans"] += 1
-        th_l, th_r = float(b[sec_l]), float(b[sec_r])
-        feats = _Features(z, r, False, False, False, False, th_l, th_r)
-        if len(idx) == 0:
+        feats = _Features(z, r, False, False, False, False, bl[sec_l], bl[sec_r])
+        if m == 0:
             return feats
-        rr = ranges[idx]
-        px, py = rr * cb[idx], rr * sb[idx]
-        label, starts = self._cluster(idx, rr, px, py, full, scan.increment_rad)
-        order = np.arange(len(idx)) if label is None else label
-        px, py, rr, ids = px[order], py[order], rr[order], idx[order]
-        xmin = np.minimum.reduceat(px, starts)
-        xmax = np.maximum.reduceat(px, starts)
-        ymin = np.minimum.reduceat(py, starts)
-        ymax = np.maximum.reduceat(py, starts)
-        ends = np.empty_like(starts)
-        ends[:-1] = starts[1:]
-        ends[-1] = len(px)
-        counts = ends - starts
-        xext, yext = xmax - xmin, ymax - ymin
+        # points in scan order; a full circle repeats the first one at the end (its seam pair)
+        ie = np.concatenate((idx, idx[:1])) if full and m > 1 else idx
+        pts = ranges[ie] * csr[:, ie]
+        pts, ids, starts, counts = self._cluster(ie, pts, m, full, scan.increment_rad, n_circle)
+        px, py, rr = pts
+        mn = np.minimum.reduceat(pts[:2], starts, axis=1)
+        mx = np.maximum.reduceat(pts[:2], starts, axis=1)
+        xmin, ymin = mn
+        xext, yext = mx - mn
+        k = len(starts)
+        # x >= max(2 y, L) is x >= 2 y and x >= L (no NaN here)
         boundary = (
             (xmin <= 0.0)
-            | (np.maximum(ymax, -ymin) > s.corridor_half_width_m)
-            | ((xext >= 2.0 * yext) & (xext >= s.boundary_min_length_m))
+            | (np.maximum(mx[1], -ymin) > s.corridor_half_width_m)
+            | (xext >= np.maximum(2.0 * yext, s.boundary_min_length_m))
         )
-        obstacle = ~boundary & (counts >= s.obstacle_min_points) & (xmin <= s.lookahead_m)
-        c["clutter_clusters"] += int(np.count_nonzero(~(boundary | obstacle)))
-        point_cluster = np.repeat(np.arange(len(starts)), counts)
+        obstacle = (counts >= s.obstacle_min_points) & (xmin <= s.lookahead_m) & ~boundary
+        cand = obstacle.nonzero()[0]
+        # boundary and obstacle are disjoint: the rest is clutter
+        c["clutter_clusters"] += k - int(np.count_nonzero(boundary)) - len(cand)
         obs_sectors: set[int] = set()
         ob = -1
-        if obstacle.any():
-            cand = np.flatnonzero(obstacle)
-            ob = int(cand[np.argmin(xmin[cand])])
-            lo, hi = starts[ob], starts[ob] + counts[ob] - 1
-            obs_sectors = set(ids[lo : hi + 1].tolist())
+        if len(cand):
+            ob = int(cand[xmin[cand].argmin()]) if len(cand) > 1 else int(cand[0])
+            lo = int(starts[ob])
+            hi = lo + int(counts[ob]) - 1
+            ends_ids = ids[lo : hi + 1].tolist()
+            obs_sectors = set(ends_ids)
             bsig = s.bearing_sigma_rad if s.bearing_sigma_rad is not None else scan.increment_rad / math.sqrt(12.0)
             sig_S = s.range_sigma_m**2 + s.obstacle_range_sigma_m**2
             # scan order is increasing bearing: the last point is the left end
-            z[2], z[3], z[4], z[5] = rr[hi], b[ids[hi]], rr[lo], b[ids[lo]]
+            z[2], z[3], z[4], z[5] = float(rr[hi]), bl[ends_ids[-1]], float(rr[lo]), bl[ends_ids[0]]
             r[2], r[3], r[4], r[5] = sig_S, bsig**2, sig_S, bsig**2
         # boundaries at +/- theta
-        for row, sec, side in ((0, sec_l, "l"), (1, sec_r, "r")):
+        for row, sec in ((0, sec_l), (1, sec_r)):
             if good[sec]:
-                if int(sec) in obs_sectors:
+                if sec in obs_sectors:
                     c["occluded"] += 1
                 else:
-                    z[row] = ranges[sec]
+                    z[row] = float(ranges[sec])
             elif nan[sec] and not blind:
                 w = s.open_window_sectors
-                neigh = np.arange(sec - w, sec + w + 1) % n if full else np.arange(max(sec - w, 0), min(sec + w, n - 1) + 1)
-                if np.all(nan[neigh]):
-                    if side == "l":
+                neigh = (
+                    [j % n for j in range(sec - w, sec + w + 1)] if full else range(max(sec - w, 0), min(sec + w, n - 1) + 1)
+                )
+                if all(nan[j] for j in neigh):
+                    if row == 0:
                         feats.open_l = True
                     else:
                         feats.open_r = True
         if ob >= 0:
-            self._channels(feats, px, py, boundary[point_cluster], xmin[ob], xmax[ob], blind)
+            self._channels(feats, px, py, np.repeat(boundary, counts), xmin[ob], mx[0, ob], blind)
         return feats
 
     def _channels(self, f: _Features, px, py, is_boundary, x0: float, x1: float, blind: bool) -> None:
@@ -450,16 +585,14 @@ class RoadEstimator:
         l2 = z[4] * math.sin(z[5])
         # var of l_1 = S_1 sin(theta_1) by first-order propagation
         var_end = r[2] * math.sin(z[3]) ** 2 + (z[2] * math.cos(z[3])) ** 2 * r[3]
-        near = is_boundary & (px >= x0 - s.channel_x_margin_m) & (px <= x1 + s.channel_x_margin_m)
-        left = near & (py > l1)
-        right = near & (py < l2)
+        near = py[is_boundary & (px >= x0 - s.channel_x_margin_m) & (px <= x1 + s.channel_x_margin_m)].tolist()
         est = self._last_estimate
-        for row, mask, sign, end, tracked_ok, tracked, is_open in (
-            (6, left, 1.0, l1, est is not None and est.left_valid, est.l_l if est else math.nan, est is not None and est.left_open),
-            (7, right, -1.0, l2, est is not None and est.right_valid, -est.l_r if est else math.nan, est is not None and est.right_open),
+        for row, side, sign, end, tracked_ok, tracked, is_open in (
+            (6, [v for v in near if v > l1], 1.0, l1, est is not None and est.left_valid, est.l_l if est else math.nan, est is not None and est.left_open),
+            (7, [v for v in near if v < l2], -1.0, l2, est is not None and est.right_valid, -est.l_r if est else math.nan, est is not None and est.right_open),
         ):
-            if mask.any():
-                wall = float(py[mask].min()) if sign > 0 else float(py[mask].max())
+            if side:
+                wall = min(side) if sign > 0 else max(side)
                 z[row] = sign * (wall - end)
                 r[row] = s.range_sigma_m**2 + var_end
             elif is_open and not blind:
@@ -471,36 +604,34 @@ class RoadEstimator:
                 z[row] = sign * (tracked - end)
                 r[row] = s.range_sigma_m**2 + var_end + 1.0  # literal l = S sin(theta): not beside the obstacle
 
-    def _cluster(self, idx, rr, px, py, full: bool, inc: float):
-        """Breakpoint clustering; returns (point order or None, start of each cluster)."""
+    def _cluster(self, ie, pts, m: int, full: bool, inc: float, n_circle: int):
+        """Breakpoint clustering of the m points (rows x, y, r; a full circle has the
+        first point again at the end).  Returns the points, their sectors, the start
+        and size of each cluster, in cluster order (clusters contiguous)."""
         s = self.s
-        m = len(idx)
         if m == 1:
-            return None, np.zeros(1, dtype=int)
-        if full:  # pair every point with the next one around the circle
-            gaps = np.empty(m, dtype=int)
-            gaps[:-1] = idx[1:] - idx[:-1]
-            gaps[-1] = idx[0] + round(2.0 * math.pi / inc) - idx[-1]
-            nx = np.concatenate((px[1:], px[:1]))
-            ny = np.concatenate((py[1:], py[:1]))
-            nr = np.concatenate((rr[1:], rr[:1]))
-        else:
-            gaps = idx[1:] - idx[:-1]
-            nx, ny, nr = px[1:], py[1:], rr[1:]
-        k = len(gaps)
-        dist = np.hypot(nx - px[:k], ny - py[:k])
-        limit = np.minimum(nr, rr[:k]) * (gaps * (inc / self._sin_lambda)) + self._gap_const
+            return pts, ie, np.zeros(1, dtype=int), np.ones(1, dtype=int)
+        # every point with the next one (around the circle for a full scan)
+        gaps = ie[1:] - ie[:-1]
+        if full:
+            gaps[-1] += n_circle  # idx[0] + n_circle - idx[-1]
+        d = pts[:2, 1:] - pts[:2, :-1]
+        dist = np.hypot(d[0], d[1])
+        limit = np.minimum(pts[2, 1:], pts[2, :-1]) * (gaps * (inc / self._sin_lambda)) + self._gap_const
         brk = (gaps > s.max_missing_sectors + 1) | (dist > limit)
-        cuts = np.flatnonzero(brk)
+        cuts = brk.nonzero()[0]
         if not full:
-            return None, np.concatenate(([0], cuts + 1))
-        if len(cuts) == 0:
-            return None, np.zeros(1, dtype=int)
-        # start just after the first break so the cluster across the seam is contiguous
-        first = int(cuts[0]) + 1
-        order = np.concatenate((np.arange(first, m), np.arange(first)))
-        starts = (cuts[1:] + 1 - first) % m
-        return order, np.concatenate(([0], starts))
+            se = np.concatenate(([0], cuts + 1, [m]))
+        elif len(cuts) == 0:
+            return pts[:, :m], ie[:m], np.zeros(1, dtype=int), np.full(1, m)
+        else:
+            # start just after the first break so the cluster across the seam is contiguous
+            first = int(cuts[0]) + 1
+            pts = np.concatenate((pts[:, first:m], pts[:, :first]), axis=1)
+            ie = np.concatenate((ie[first:m], ie[:first]))
+            se = np.concatenate(([0], (cuts[1:] + 1 - first) % m, [m]))
+        starts = se[:-1]
+        return pts, ie, starts, se[1:] - starts
 
     # ------------------------------------------------------------------ output
     def _estimate(self, t: float, f: _Features | None, nis: float, nis_dim: int) -> RoadEstimate:
@@ -525,43 +656,60 @@ class RoadEstimator:
             S_1 = S_2 = th_1 = th_2 = math.nan
         W_1 = math.inf if w1_open else x[_W1]
         W_2 = math.inf if w2_open else x[_W2]
-        return RoadEstimate(
-            stamp_s=t,
-            theta_l_rad=th_l,
-            theta_r_rad=th_r,
-            S_l=S_l,
-            S_r=S_r,
-            var_S_l=math.inf if left_open else P[_SL],
-            var_S_r=math.inf if right_open else P[_SR],
-            l_l=S_l * math.sin(th_l) if not left_open else math.inf,
-            l_r=S_r * math.sin(-th_r) if not right_open else math.inf,
-            k_l=S_l * math.cos(th_l) if not left_open else math.inf,
-            k_r=S_r * math.cos(th_r) if not right_open else math.inf,
-            left_valid=left_open or valid("left"),
-            right_valid=right_open or valid("right"),
-            left_open=left_open,
-            right_open=right_open,
-            obstacle_valid=ob,
-            S_1=S_1,
-            theta_1=th_1,
-            S_2=S_2,
-            theta_2=th_2,
-            var_S_1=P[_S1],
-            var_theta_1=P[_TH1],
-            var_S_2=P[_S2],
-            var_theta_2=P[_TH2],
-            l_1=S_1 * math.sin(th_1) if ob else math.nan,
-            l_2=S_2 * math.sin(th_2) if ob else math.nan,
-            W_1=W_1,
-            W_2=W_2,
-            var_W_1=math.inf if w1_open else P[_W1],
-            var_W_2=math.inf if w2_open else P[_W2],
-            W_1_valid=ob and (w1_open or valid("w1")),
-            W_2_valid=ob and (w2_open or valid("w2")),
-            nis=nis,
-            nis_dim=nis_dim,
-            counters=dict(self._counters),
+        return _new_estimate(
+            {
+                "stamp_s": t,
+                "theta_l_rad": th_l,
+                "theta_r_rad": th_r,
+                "S_l": S_l,
+                "S_r": S_r,
+                "var_S_l": math.inf if left_open else P[_SL],
+                "var_S_r": math.inf if right_open else P[_SR],
+                "l_l": S_l * math.sin(th_l) if not left_open else math.inf,
+                "l_r": S_r * math.sin(-th_r) if not right_open else math.inf,
+                "k_l": S_l * math.cos(th_l) if not left_open else math.inf,
+                "k_r": S_r * math.cos(th_r) if not right_open else math.inf,
+                "left_valid": left_open or valid("left"),
+                "right_valid": right_open or valid("right"),
+                "left_open": left_open,
+                "right_open": right_open,
+                "obstacle_valid": ob,
+                "S_1": S_1,
+                "theta_1": th_1,
+                "S_2": S_2,
+                "theta_2": th_2,
+                "var_S_1": P[_S1],
+                "var_theta_1": P[_TH1],
+                "var_S_2": P[_S2],
+                "var_theta_2": P[_TH2],
+                "l_1": S_1 * math.sin(th_1) if ob else math.nan,
+                "l_2": S_2 * math.sin(th_2) if ob else math.nan,
+                "W_1": W_1,
+                "W_2": W_2,
+                "var_W_1": math.inf if w1_open else P[_W1],
+                "var_W_2": math.inf if w2_open else P[_W2],
+                "W_1_valid": ob and (w1_open or valid("w1")),
+                "W_2_valid": ob and (w2_open or valid("w2")),
+                "nis": nis,
+                "nis_dim": nis_dim,
+                "counters": dict(self._counters),
+            }
         )
+
+
+_N_ESTIMATE_FIELDS = len(dataclasses.fields(RoadEstimate))
+# RoadEstimate's generated __init__ only sets each field with object.__setattr__ (it
+# is frozen; no __post_init__, no slots): filling __dict__ with every field gives the
+# same object ~6 us faster for 35 fields.  Anything else goes through __init__.
+_PLAIN_FROZEN = not hasattr(RoadEstimate, "__post_init__") and not hasattr(RoadEstimate, "__slots__")
+
+
+def _new_estimate(values: dict) -> RoadEstimate:
+    if not _PLAIN_FROZEN or len(values) != _N_ESTIMATE_FIELDS:
+        return RoadEstimate(**values)
+    est = object.__new__(RoadEstimate)
+    est.__dict__.update(values)
+    return est
 
 
 def _wrap(a):

@@ -94,30 +94,43 @@ def free_gaps(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, 
     ri = r[idx]
     bearing = scan.first_bearing_rad + scan.increment_rad * idx + pose[2]
     pts = np.empty((m, 2))
-    pts[:, 0] = px0 + ri * np.cos(bearing)
-    pts[:, 1] = py0 + ri * np.sin(bearing)
+    px = pts[:, 0]
+    py = pts[:, 1]
+    np.multiply(ri, np.cos(bearing), out=px)
+    px += px0
+    np.multiply(ri, np.sin(bearing), out=py)
+    py += py0
     s, n, _ = route.project(pts)
-    rng = ri  # distance from the scanner to each point is its range
     s0 = s - s_leader
     n0 = n - n_leader
-    # each return paired with the next one (around the circle for a full scan)
+    # each return paired with the next one (around the circle for a full scan:
+    # the last point pairs with the first)
     full = scan.increment_rad * n_sect >= 2.0 * math.pi - 1e-9
-    gaps = np.empty(m, dtype=idx.dtype)
-    gaps[:-1] = idx[1:] - idx[:-1]
-    gaps[-1] = (idx[0] - idx[-1]) % n_sect if full else 0
-    rng_n = np.concatenate((rng[1:], rng[:1]))
-    limit = np.minimum(rng, rng_n) * cfg.join_range_ratio + cfg.join_min_m
+    if full:
+        nxt = np.empty(m, dtype=np.intp)
+        nxt[:-1] = np.arange(1, m)
+        nxt[-1] = 0
+    else:
+        nxt = np.minimum(np.arange(1, m + 1), m - 1)
+    gaps = (idx[nxt] - idx) % n_sect
+    rng = ri  # distance from the scanner to each point is its range
+    rng_n = rng[nxt]
+    near = np.minimum(rng, rng_n)
     # A face seen by the scanner has neighbouring returns about r * dphi apart.
     # Without this bound two grazing returns from *opposite* walls far ahead, at
     # similar ranges a sector or two apart, were joined into a fake face across
     # the road.
-    chord = np.hypot(np.concatenate((pts[1:, 0], pts[:1, 0])) - pts[:, 0], np.concatenate((pts[1:, 1], pts[:1, 1])) - pts[:, 1])
-    face = chord <= np.minimum(rng, rng_n) * scan.increment_rad * gaps * 1.5 + cfg.join_min_m
-    join = (gaps >= 1) & (gaps <= cfg.max_missing_sectors + 1) & (np.abs(rng_n - rng) <= limit) & face
+    chord = np.hypot(px[nxt] - px, py[nxt] - py)
+    join = (
+        (gaps >= 1)
+        & (gaps <= cfg.max_missing_sectors + 1)
+        & (np.abs(rng_n - rng) <= near * cfg.join_range_ratio + cfg.join_min_m)
+        & (chord <= near * (scan.increment_rad * 1.5) * gaps + cfg.join_min_m)
+    )
     if not full:
         join[-1] = False
-    s1 = np.where(join, np.concatenate((s[1:], s[:1])) - s_leader, s0)
-    n1 = np.where(join, np.concatenate((n[1:], n[:1])) - n_leader, n0)
+    s1 = np.where(join, s0[nxt], s0)
+    n1 = np.where(join, n0[nxt], n0)
     # single points, and joined segments clipped to the window along s
     seg_lo_n, seg_hi_n, valid = _clip_segments(s0, s1, n0, n1, -cfg.behind_m, cfg.lookahead_m)
     mark = valid & (seg_hi_n >= -half) & (seg_lo_n <= half)

@@ -697,19 +697,8 @@ class RoadEstimator:
         )
 
 
-_N_ESTIMATE_FIELDS = len(dataclasses.fields(RoadEstimate))
-# RoadEstimate's generated __init__ only sets each field with object.__setattr__ (it
-# is frozen; no __post_init__, no slots): filling __dict__ with every field gives the
-# same object ~6 us faster for 35 fields.  Anything else goes through __init__.
-_PLAIN_FROZEN = not hasattr(RoadEstimate, "__post_init__") and not hasattr(RoadEstimate, "__slots__")
-
-
 def _new_estimate(values: dict) -> RoadEstimate:
-    if not _PLAIN_FROZEN or len(values) != _N_ESTIMATE_FIELDS:
-        return RoadEstimate(**values)
-    est = object.__new__(RoadEstimate)
-    est.__dict__.update(values)
-    return est
+    return RoadEstimate(**values)
 
 
 def _wrap(a):

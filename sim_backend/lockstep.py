@@ -108,18 +108,22 @@ class LockstepSim:
         # broadcast history: the state every vehicle sent at each tick (stamp = tick time)
         sent = np.full((ticks, n, 5), np.nan)
         stale = 0
+        noisy = sim.pose_noise_m > 0.0 or sim.heading_noise_rad > 0.0
+        speeds = np.empty((n, 2))
+        last_leader_of = None
         wall0 = time.perf_counter()
         last_progress = -1.0
 
         for k in range(ticks):
             t = k * tc
-            truth = ph.pose
-            est = truth.copy()
+            truth = ph.pose  # physics replaces, never mutates, its pose array
+            est = truth.copy() if noisy else truth
             if sim.pose_noise_m > 0.0:
                 est[:, :2] += self.rng.normal(0.0, sim.pose_noise_m, (n, 2))
             if sim.heading_noise_rad > 0.0:
                 est[:, 2] = wrap_angle(est[:, 2] + self.rng.normal(0.0, sim.heading_noise_rad, n))
-            speeds = np.column_stack([ph.v, ph.w])
+            speeds[:, 0] = ph.v
+            speeds[:, 1] = ph.w
             scans = self.scan_fn(t, truth, self.rng) if self.scan_fn is not None else {}
             plan = self.brain.plan(t, est, speeds, scans)
             changes.extend(plan.changes)
@@ -130,8 +134,10 @@ class LockstepSim:
                 if len(telemetry[key]) <= k:
                     telemetry[key].append(math.nan)
 
-            leader_of = np.asarray(plan.leader_of)
-            is_leader = leader_of < 0
+            if plan.leader_of is not last_leader_of:  # brains hand out a new array when roles change
+                last_leader_of = plan.leader_of
+                leader_of = np.asarray(plan.leader_of)
+                followers = np.flatnonzero(leader_of >= 0)
             for i, (v_cmd, w_cmd) in plan.leader_cmd.items():
                 v_cmd = min(max(v_cmd, limits.v_min_mps), limits.v_max_mps)
                 w_cmd = min(max(w_cmd, -limits.w_max_radps), limits.w_max_radps)
@@ -140,7 +146,6 @@ class LockstepSim:
             sent[k, :, 3] = ph.v
             sent[k, :, 4] = ph.w
 
-            followers = np.flatnonzero(~is_leader)
             if len(followers):
                 src = k - delay_ticks
                 if src < 0:
@@ -151,9 +156,8 @@ class LockstepSim:
                     lpose, lv, lw = msg[:, 0:3], msg[:, 3], msg[:, 4]
                     if sim.latency_compensation and delay_ticks > 0:
                         lpose = predict_leader(lpose, lv, lw, src * tc, t, max_age_s=1.0)
-                    out = follower_law(
-                        est[followers], lpose, lv, lw, plan.slots[followers], sc.controller, limits, plan.slot_rate[followers]
-                    )
+                    rate = plan.slot_rate[followers] if plan.in_transition else None  # zero outside changes
+                    out = follower_law(est[followers], lpose, lv, lw, plan.slots[followers], sc.controller, limits, rate)
                     ph.command(followers, out.v, out.w)
 
             rec_pose[k] = truth

@@ -31,7 +31,7 @@ class FormationChange:
 
 @dataclass(frozen=True)
 class FleetPlan:
-    leader_of: np.ndarray  # (n,) int: index of each vehicle's leader, -1 for a (sub-)leader
+    leader_of: np.ndarray  # (n,) int: each vehicle's leader, -1 for a (sub-)leader; a NEW array whenever roles change (consumers cache by identity)
     slots: np.ndarray  # (n, 2) guide-point slot in the leader's frame (rows of leaders unused)
     slot_rate: np.ndarray  # (n, 2) d(slot)/dt, feed-forward for moving slots
     leader_cmd: Mapping[int, tuple[float, float]]  # (sub-)leader index -> (v, w)

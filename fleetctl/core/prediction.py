@@ -25,9 +25,10 @@ def integrate_unicycle(pose: Array, v: Array | float, w: Array | float, dt: Arra
     dt = np.asarray(dt, dtype=float)
     th = p[..., 2]
     dth = w * dt
-    # chord form with sinc: exact for any w and well conditioned as w -> 0
+    # chord form, dist = v dt sin(h)/h: exact for any w and well conditioned as w -> 0
     half = 0.5 * dth
-    dist = v * dt * np.sinc(half / np.pi)
+    safe = np.where(half == 0.0, 1e-20, half)  # sin(h)/h is exact to rounding down to tiny h
+    dist = v * dt * (np.sin(safe) / safe)
     mid = th + half
     out = np.empty(np.broadcast_shapes(p.shape, np.shape(dist) + (3,)))
     out[..., 0] = p[..., 0] + dist * np.cos(mid)

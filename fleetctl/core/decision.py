@@ -44,13 +44,12 @@ from fleetctl.core.influence import (
     alpha_limit,
     calibrated_spacing_gain,
     dynamic_spacing,
-    influence_distance,
     lateral_factor,
     obstacle_forward_factor,
 )
 from fleetctl.core.interfaces import RangeScan
 from fleetctl.core.perception import LeaderPerception
-from fleetctl.core.steering import CommandSmoother, SteeringSettings, steer
+from fleetctl.core.steering import CommandSmoother, SteeringSettings, boundary_distances, steer
 from fleetctl.settings import field
 
 
@@ -235,10 +234,9 @@ class DecisionBrain:
         lane, n = g.perception.lane, g.telemetry.get("n", math.nan)
         if lane is None or not math.isfinite(n):
             return 0.0, 0.0
-        w_l, w_r = f.half_widths(f.max_spacing)
-        centre, l0 = n + 0.5 * (w_l - w_r), influence_distance(0.5 * (w_l + w_r), f.max_spacing)
+        l_l, l_r, l0 = boundary_distances(n, lane.n_lo, lane.n_hi, *f.half_widths(f.max_spacing), f.max_spacing)
         k1 = self.s.influence.K1
-        return lateral_factor(lane.n_hi - centre, l0, k1), lateral_factor(centre - lane.n_lo, l0, k1)
+        return lateral_factor(l_l, l0, k1), lateral_factor(l_r, l0, k1)
 
     def _formation_change(self, t: float, g: SubFleet, width: float) -> list[FormationChange]:
         dec = self.lib.next_change(g.formation, g.spacing, width)
@@ -391,11 +389,11 @@ class DecisionBrain:
         if lane is None:
             return None
         others = [g for g in self.groups if g is not main]
+        _, n_0, _ = self.route.heading_error(poses[0])
         for g in others:
             _, n_g, _ = self.route.heading_error(poses[g.leader])
             if not (lane.n_lo <= n_g <= lane.n_hi) or g.perception.lane is None:
                 return self._hold(main)
-            _, n_0, _ = self.route.heading_error(poses[0])
             if not (g.perception.lane.n_lo <= n_0 <= g.perception.lane.n_hi):
                 return self._hold(main)
             if main.perception.obstacle_ahead(self.s.obstacle_trigger_m) or g.perception.obstacle_ahead(self.s.obstacle_trigger_m):

@@ -85,6 +85,18 @@ def lateral_target(n: float, n_lo: float, n_hi: float, w_l: float, w_r: float, k
     return 0.5 * ((n_lo + w_r) + (n_hi - w_l))
 
 
+def boundary_distances(n: float, n_lo: float, n_hi: float, w_l: float, w_r: float, spacing: float) -> tuple[float, float, float]:
+    """(l_l, l_r, l_0) of eqs. 25-28 for a fleet at lateral ``n`` in lane [n_lo, n_hi].
+
+    The paper measures l from the leader, who sits at the centre of its
+    symmetric fleet.  A sub-fleet is not symmetric about its leader, so l is
+    measured from the centre of the footprint (half-widths w_l, w_r) and
+    l_0 = W + d uses its half-width W: the same numbers for the paper's fleet,
+    the right ones for a sub-fleet."""
+    centre, half = n + 0.5 * (w_l - w_r), 0.5 * (w_l + w_r)
+    return n_hi - centre, centre - n_lo, influence.influence_distance(half, spacing)
+
+
 def steer(
     n: float,
     heading_err: float,
@@ -102,18 +114,12 @@ def steer(
 ) -> SteeringOutput:
     """(v, w) of a leader at lateral ``n`` with heading error ``heading_err`` (rad,
     relative to the route) in lane [n_lo, n_hi]."""
-    # eqs. 25-28 measure l from the leader, who in the paper sits at the centre
-    # of a symmetric fleet.  A sub-fleet is not symmetric about its leader, so we
-    # measure from the centre of its footprint and use its half-width W: the
-    # same numbers for the paper's fleet, the right ones for a sub-fleet.
-    centre, half = n + 0.5 * (w_l - w_r), 0.5 * (w_l + w_r)
-    l_l, l_r = n_hi - centre, centre - n_lo
+    l_l, l_r, l0 = boundary_distances(n, n_lo, n_hi, w_l, w_r, spacing)
     # A fleet still moving into its lane (a sub-fleet heading for its channel)
     # can have a bound on the wrong side of its centre: that is a manoeuvre, not
     # a road pressing in, so it exerts no factor (inf: "no boundary").
     l_l = l_l if l_l > 0.0 else math.inf
     l_r = l_r if l_r > 0.0 else math.inf
-    l0 = influence.influence_distance(half, spacing)
     a_l = influence.lateral_factor(l_l, l0, ist.K1)
     a_r = influence.lateral_factor(l_r, l0, ist.K1)
     # k: forward projection of the +/-theta ray that meets a boundary at lateral l

@@ -41,17 +41,15 @@ def bench_sim_rtf(args) -> dict:
     """Simulated seconds per wall second of the lockstep simulator, per scenario
     (median of 3 runs; 1 with --quick). Brain, physics, contacts and recording
     included; file output and plots excluded."""
-    from fleetctl.brains import build_brain
-    from fleetctl.commands.sim import scanner_for
+    from fleetctl.commands.sim import simulate
     from fleetctl.scenario import load_scenario
-    from sim_backend.lockstep import LockstepSim
 
     rtf = {}
     for name in RTF_SCENARIOS:
         sc = load_scenario(name)
         runs = []
         for _ in range(1 if args.quick else 3):
-            res = LockstepSim(sc, build_brain(sc), sc.seed, scan_fn=scanner_for(sc)).run()
+            res = simulate(sc, sc.seed)
             runs.append(res.t[-1] / res.wall_time_s)
         rtf[name] = round(statistics.median(runs), 1)
     return {"sim_rtf": rtf}

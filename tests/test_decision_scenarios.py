@@ -4,16 +4,14 @@ Done-when thresholds, and the traditional baseline that must fail."""
 import numpy as np
 import pytest
 
-from fleetctl.brains import build_brain
-from fleetctl.commands.sim import run_once, scanner_for
+from fleetctl.commands.sim import run_once, simulate
 from fleetctl.metrics import compute_metrics
 from fleetctl.scenario import load_scenario
-from sim_backend.lockstep import LockstepSim
 
 
 def run(name, seed=0, baseline=None):
     sc = load_scenario(name)
-    res = LockstepSim(sc, build_brain(sc, baseline), seed, scan_fn=scanner_for(sc)).run()
+    res = simulate(sc, seed, baseline)
     return res, compute_metrics(res)
 
 

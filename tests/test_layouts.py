@@ -31,14 +31,11 @@ SHAPE_CHANGES = ("reshape", "restore", "split", "merge")
 @functools.cache
 def _run(name: str, baseline: str | None = None):
     """(SimResult, metrics) of one seed-0 run, as fleetctl.commands.sim.run_once makes them."""
-    from fleetctl.brains import build_brain
-    from fleetctl.commands.sim import scanner_for
+    from fleetctl.commands.sim import simulate
     from fleetctl.metrics import compute_metrics
     from fleetctl.scenario import load_scenario
-    from sim_backend.lockstep import LockstepSim
 
-    scenario = load_scenario(str(LAYOUTS / f"{name}.toml"))
-    result = LockstepSim(scenario, build_brain(scenario, baseline), 0, scan_fn=scanner_for(scenario)).run()
+    result = simulate(load_scenario(str(LAYOUTS / f"{name}.toml")), 0, baseline)
     return result, compute_metrics(result)
 
 

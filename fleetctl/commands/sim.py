@@ -62,16 +62,22 @@ def run(args) -> int:
     return 0 if metrics["passed"] else 1
 
 
-def run_once(scenario, seed: int, out: Path | None, plots: bool, progress_label: str | None = None, baseline: str | None = None) -> dict:
+def simulate(scenario, seed: int, baseline: str | None = None, progress=None):
+    """One lockstep run of ``scenario``: its brain, its scanners, the simulator.
+    Returns the :class:`~sim_backend.lockstep.SimResult`."""
     # imported here so `fleetctl sim --list` and bad-input errors stay fast
     from fleetctl.brains import build_brain
+    from sim_backend.lockstep import LockstepSim
+
+    return LockstepSim(scenario, build_brain(scenario, baseline), seed, scan_fn=scanner_for(scenario)).run(progress=progress)
+
+
+def run_once(scenario, seed: int, out: Path | None, plots: bool, progress_label: str | None = None, baseline: str | None = None) -> dict:
     from fleetctl.metrics import compute_metrics
     from fleetctl.outputs import write_json, write_trajectory
     from fleetctl.progress import Progress
-    from sim_backend.lockstep import LockstepSim
 
-    sim = LockstepSim(scenario, build_brain(scenario, baseline), seed, scan_fn=scanner_for(scenario))
-    result = sim.run(progress=Progress(progress_label or scenario.name))
+    result = simulate(scenario, seed, baseline, progress=Progress(progress_label or scenario.name))
     metrics = compute_metrics(result)
     if out is not None:
         write_json(out / "metrics.json", metrics)

@@ -8,6 +8,8 @@ import time
 import numpy as np
 
 from fleetctl.core.control import ControllerGains, VehicleLimits, follower_law
+from fleetctl.runner import simulate
+from fleetctl.scenario import load_scenario
 
 RTF_SCENARIOS = ("formation-keeping", "formation-keeping-realistic", "fleet-100", "narrowing", "obstruction")
 
@@ -41,9 +43,6 @@ def bench_sim_rtf(args) -> dict:
     """Simulated seconds per wall second of the lockstep simulator, per scenario
     (median of 3 runs; 1 with --quick). Brain, physics, contacts and recording
     included; file output and plots excluded."""
-    from fleetctl.commands.sim import simulate
-    from fleetctl.scenario import load_scenario
-
     rtf = {}
     for name in RTF_SCENARIOS:
         sc = load_scenario(name)

@@ -15,7 +15,8 @@ COMMAND_MODULES = (
     "fleetctl.commands.sim",
     "fleetctl.commands.bench",
     "fleetctl.commands.sitl",
-    "fleetctl.commands.node",
+    "fleetctl.commands.vehicle",
+    "fleetctl.commands.router",
 )
 
 

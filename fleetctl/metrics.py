@@ -132,7 +132,7 @@ def leader_oscillation(t: np.ndarray, pose: np.ndarray, leader_of: np.ndarray, t
 
 
 def compute_metrics(result: Any) -> dict:
-    """The metrics.json object for a :class:`sim_backend.lockstep.SimResult`."""
+    """The metrics.json object for a :class:`fleetctl.runner.SimResult`."""
     sc = result.scenario
     err = result.slot_error
     changing = transition_window(result.t, result.in_transition, 3.0 / min(sc.controller.k1, sc.controller.k2))

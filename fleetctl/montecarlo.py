@@ -10,11 +10,10 @@ from pathlib import Path
 
 from fleetctl.outputs import write_json
 from fleetctl.progress import Progress
+from fleetctl.runner import run_once
 
 
 def _one(job) -> dict:
-    from fleetctl.commands.sim import run_once
-
     scenario, seed, baseline = job
     metrics = run_once(scenario, seed, None, plots=False, baseline=baseline)
     metrics.pop("events", None)  # per-run events stay out of the summary; rerun a seed to see them

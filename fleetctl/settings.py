@@ -126,6 +126,10 @@ def _convert(tp: Any, value: Any, source: str, key: str) -> Any:
         return tuple(_convert(a, v, source, _join(key, i)) for i, (a, v) in enumerate(zip(args, value)))
     if dataclasses.is_dataclass(tp):
         return from_table(tp, value, source=source, prefix=key)
+    if origin is dict:  # a table handed on whole to the one who knows its schema (a driver's settings)
+        if not isinstance(value, dict):
+            raise SettingsError(source, key, f"expected a table, got {type(value).__name__}")
+        return dict(value)
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise SettingsError(source, key, f"expected a number, got {type(value).__name__}")

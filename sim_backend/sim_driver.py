@@ -19,13 +19,16 @@ with the current time, so the driver has no clock of its own.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Callable
 
 import numpy as np
 
 from fleetctl.core.interfaces import Health, HealthState, PoseEstimate, RangeScan
 from fleetctl.settings import field, from_table
-from sim_backend.vehicle import FleetPhysics
+from sim_backend.vehicle import ActuatorModel, FleetPhysics
 
 
 @dataclass(frozen=True)
@@ -35,6 +38,8 @@ class SimDriverConfig:
     heading_noise_rad: float = field(0.0, ge=0.0, le=1.0, doc="std dev of the reported heading")
     max_speed_mps: float = field(5.0, gt=0.0, le=50.0, doc="commands beyond this are clipped and counted")
     max_yaw_rate_radps: float = field(2.0, gt=0.0, le=20.0, doc="yaw-rate commands beyond this are clipped and counted")
+    start_pose: tuple[float, float, float] = field((0.0, 0.0, 0.0), doc="standalone (from_table): the vehicle's world pose at start")
+    physics_dt_s: float = field(0.01, gt=0.0, le=0.1, doc="standalone (from_table): physics step of the vehicle's own simulation")
 
 
 @dataclass
@@ -49,7 +54,7 @@ class SimFaults:
 class SimDriver:
     name = "sim"
 
-    def __init__(self, physics: FleetPhysics, index: int, config: SimDriverConfig | None = None, seed: int = 0):
+    def __init__(self, physics: FleetPhysics, index: int, config: SimDriverConfig | None = None, seed: int | list[int] = 0):
         if not 0 <= index < physics.n:
             raise ValueError(f"vehicle index {index} outside the fleet of {physics.n}")
         self.physics = physics
@@ -62,16 +67,39 @@ class SimDriver:
         self.closed = False
         self._pose: PoseEstimate | None = None
         self._scan: RangeScan | None = None
+        self._own_clock: Callable[[], float] | None = None  # set by from_table: the driver steps its own physics
+        self._sim_t = 0.0
         self.counters = {"commands": 0, "rejected_nonfinite": 0, "clipped": 0, "watchdog_stops": 0, "dropped": 0}
 
     @classmethod
-    def from_table(cls, table: dict, physics: FleetPhysics, index: int, *, source: str = "") -> "SimDriver":
-        return cls(physics, index, from_table(SimDriverConfig, table, source=source))
+    def from_table(cls, table: dict, *, source: str = "", clock: Callable[[], float] = time.monotonic) -> "SimDriver":
+        """A standalone simulated vehicle (the registry's constructor shape): its own
+        one-vehicle physics, stepped to ``clock`` whenever the driver is used, so a
+        vehicle program can run on it with no simulator process at all."""
+        cfg = from_table(SimDriverConfig, table, source=source)
+        driver = cls(FleetPhysics(np.array([cfg.start_pose]), ActuatorModel()), 0, cfg)
+        driver._own_clock = clock
+        driver._sim_t = clock()
+        driver.tick(driver._sim_t)
+        return driver
+
+    def _self_step(self) -> None:
+        """Standalone only: advance the own physics to the clock (at most a second of catch-up)."""
+        if self._own_clock is None:
+            return
+        now = self._own_clock()
+        dt = self.cfg.physics_dt_s
+        self._sim_t = max(self._sim_t, now - 1.0)
+        while self._sim_t + dt <= now:
+            self.physics.step(dt)
+            self._sim_t += dt
+        self.tick(now)
 
     # --------------------------------------------------------------- driver
     def command(self, v: float, w: float, stamp_s: float) -> None:
         if self.closed:
             return
+        self._self_step()
         if not (math.isfinite(v) and math.isfinite(w) and math.isfinite(stamp_s)):
             self.counters["rejected_nonfinite"] += 1
             return
@@ -91,7 +119,7 @@ class SimDriver:
         self.physics.command(self.index, 0.0, 0.0)
 
     def health(self) -> Health:
-        counters = dict(self.counters)
+        counters = MappingProxyType(self.counters)  # read-only view: health is polled every tick
         if self.closed:
             return Health(HealthState.STOPPED, "closed", counters)
         if self.now is None:
@@ -110,6 +138,7 @@ class SimDriver:
 
     # --------------------------------------------------------------- sources
     def pose(self) -> PoseEstimate | None:
+        self._self_step()
         return self._pose
 
     def scan(self) -> RangeScan | None:
@@ -130,12 +159,13 @@ class SimDriver:
                 self.counters["watchdog_stops"] += 1
             self.stop()
         if not self.faults.freeze_pose:
-            p = self.physics.pose[self.index]
-            noise = self.rng.normal(0.0, 1.0, 3) * (self.cfg.pose_noise_m, self.cfg.pose_noise_m, self.cfg.heading_noise_rad)
-            self._pose = PoseEstimate(
-                now_s, float(p[0] + noise[0]), float(p[1] + noise[1]), float(p[2] + noise[2]),
-                float(self.physics.v[self.index]), float(self.physics.w[self.index]),
-            )
+            i, cfg = self.index, self.cfg
+            x, y, th = self.physics.pose[i].tolist()
+            if cfg.pose_noise_m > 0.0 or cfg.heading_noise_rad > 0.0:
+                nx, ny, nth = self.rng.normal(0.0, 1.0, 3).tolist()
+                x, y = x + nx * cfg.pose_noise_m, y + ny * cfg.pose_noise_m
+                th = (th + nth * cfg.heading_noise_rad + math.pi) % math.tau - math.pi
+            self._pose = PoseEstimate(now_s, x, y, th, float(self.physics.v[i]), float(self.physics.w[i]))
 
     def _watchdog_expired(self) -> bool:
         return self.now is not None and self.last_command_s is not None and self.now - self.last_command_s > self.cfg.command_timeout_s

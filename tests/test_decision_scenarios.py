@@ -4,7 +4,7 @@ Done-when thresholds, and the traditional baseline that must fail."""
 import numpy as np
 import pytest
 
-from fleetctl.commands.sim import run_once, simulate
+from fleetctl.runner import run_once, simulate
 from fleetctl.metrics import compute_metrics
 from fleetctl.scenario import load_scenario
 

@@ -3,12 +3,12 @@ import math
 from fleetctl.core.control import ControllerGains, VehicleLimits
 from fleetctl.core.follower import FollowerController
 from fleetctl.core.interfaces import PoseEstimate
-from fleetctl.core.messages import LeaderState, Slot
+from fleetctl.core.messages import FormationCommand, VehicleState
 
 
 def make():
     fc = FollowerController(ControllerGains(), VehicleLimits(), leader_timeout_s=0.3)
-    fc.on_slot(Slot(1, 0.0, -5.0))
+    fc.on_slot(FormationCommand(0, 1, 0.0, 1, 0, 0.0, -5.0))
     return fc
 
 
@@ -16,7 +16,7 @@ def test_no_leader_or_stale_leader_means_stop():
     fc = make()
     own = PoseEstimate(0.0, -0.5, -5.0, 0.0)
     assert fc.step(0.0, own).stale
-    fc.on_leader_state(LeaderState(0, 1, 10.0, 0, 0, 0, 1.0, 0.0))
+    fc.on_leader_state(VehicleState(0, 1, 10.0, 0, 0, 0, 1.0, 0.0))
     cmd = fc.step(10.1, own)
     assert not cmd.stale and cmd.v > 0
     cmd = fc.step(10.31, own)
@@ -25,8 +25,8 @@ def test_no_leader_or_stale_leader_means_stop():
 
 def test_out_of_order_states_are_counted_and_ignored():
     fc = make()
-    fc.on_leader_state(LeaderState(0, 2, 10.0, 5.0, 0, 0, 1.0, 0.0))
-    fc.on_leader_state(LeaderState(0, 1, 9.9, 0.0, 0, 0, 1.0, 0.0))
+    fc.on_leader_state(VehicleState(0, 2, 10.0, 5.0, 0, 0, 1.0, 0.0))
+    fc.on_leader_state(VehicleState(0, 1, 9.9, 0.0, 0, 0, 1.0, 0.0))
     assert fc.rejected_out_of_order == 1 and fc.leader.x == 5.0
 
 
@@ -34,11 +34,11 @@ def test_latency_compensation_removes_the_delay_error():
     """A follower exactly in its slot behind a leader at 1 m/s: fed a 100 ms old
     state it sees a 0.1 m error unless it predicts the leader forward."""
     own = PoseEstimate(10.1, 1.0 - 0.5, -5.0, 0.0)  # guide point at (1, -5): slot of leader at x=1
-    old = LeaderState(0, 1, 10.0, 0.9, 0.0, 0.0, 1.0, 0.0)  # leader was at 0.9 at t=10.0, at 1.0 now
+    old = VehicleState(0, 1, 10.0, 0.9, 0.0, 0.0, 1.0, 0.0)  # leader was at 0.9 at t=10.0, at 1.0 now
     cmds = {}
     for comp in (False, True):
         fc = FollowerController(ControllerGains(), VehicleLimits(), compensate_latency=comp)
-        fc.on_slot(Slot(1, 0.0, -5.0))
+        fc.on_slot(FormationCommand(0, 1, 0.0, 1, 0, 0.0, -5.0))
         fc.on_leader_state(old)
         cmds[comp] = fc.step(10.1, own)
     assert math.isclose(cmds[True].v, 1.0, abs_tol=1e-9)  # in slot: just match the leader

@@ -30,8 +30,8 @@ SHAPE_CHANGES = ("reshape", "restore", "split", "merge")
 
 @functools.cache
 def _run(name: str, baseline: str | None = None):
-    """(SimResult, metrics) of one seed-0 run, as fleetctl.commands.sim.run_once makes them."""
-    from fleetctl.commands.sim import simulate
+    """(SimResult, metrics) of one seed-0 run, as fleetctl.runner.run_once makes them."""
+    from fleetctl.runner import simulate
     from fleetctl.metrics import compute_metrics
     from fleetctl.scenario import load_scenario
 
@@ -41,7 +41,7 @@ def _run(name: str, baseline: str | None = None):
 
 @functools.cache
 def _metrics(name: str, baseline: str | None = None) -> dict:
-    from fleetctl.commands.sim import run_once
+    from fleetctl.runner import run_once
     from fleetctl.scenario import load_scenario
 
     if name in OBSTACLES and baseline is None:

@@ -1,3 +1,6 @@
+"""The wire codec of docs/protocol.md: round trips, limits, and every malformed
+payload rejected as a MessageError naming the message and the field."""
+
 import math
 import struct
 
@@ -6,25 +9,55 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from fleetctl.core.messages import (
-    FormationCommand, LeaderState, MessageError, Slot, decode, encode_formation, encode_leader_state,
+    MAX_MESSAGE_BYTES, MAX_SECTORS, MAX_VEHICLES, FormationCommand, MessageError, ScanMessage, Setpoint, VehicleState,
+    decode, encode_formation, encode_scan, encode_setpoint, encode_vehicle_state,
 )
 
 fin = st.floats(-1e5, 1e5, allow_nan=False)
+ids = st.integers(0, MAX_VEHICLES - 1)
+seqs = st.integers(0, 2**32 - 1)
+stamps = st.floats(0, 1e9)
+HEADER = 22  # magic 2, version 1, type 1, sender 2, epoch 4, seq 4, stamp 8
 
 
-@given(st.integers(0, 65535), st.integers(0, 2**32 - 1), st.floats(0, 1e9), fin, fin, st.floats(-6, 6), st.floats(-50, 50), st.floats(-50, 50))
-def test_leader_state_round_trip(sender, seq, stamp, x, y, th, v, w):
-    m = LeaderState(sender, seq, stamp, x, y, th, v, w)
-    assert decode(encode_leader_state(m)) == m
+@given(ids, seqs, stamps, fin, fin, st.floats(-6, 6), st.floats(-50, 50), st.floats(-50, 50), ids, st.integers(0, 4), seqs)
+def test_vehicle_state_round_trip(sender, seq, stamp, x, y, th, v, w, leader, health, epoch):
+    m = VehicleState(sender, seq, stamp, x, y, th, v, w, leader, health, epoch)
+    assert decode(encode_vehicle_state(m)) == m
 
 
-@given(st.lists(st.tuples(fin, fin, st.floats(-10, 10), st.floats(-10, 10)), max_size=20), st.text(max_size=5))
-def test_formation_round_trip(slots, name):
-    m = FormationCommand(3, 9, 12.5, 0, name, tuple(Slot(i + 1, *s) for i, s in enumerate(slots)))
+@given(ids, seqs, stamps, ids, ids, fin, fin, st.floats(-10, 10), st.floats(-10, 10), st.text(max_size=5), st.booleans())
+def test_formation_round_trip(sender, seq, stamp, vehicle, leader, lx, ly, rx, ry, name, moving):
+    m = FormationCommand(sender, seq, stamp, vehicle, leader, lx, ly, rx, ry, name, moving)
     assert decode(encode_formation(m)) == m
 
 
-@given(st.binary(max_size=200))
+@given(ids, stamps, st.lists(st.one_of(st.just(math.nan), st.floats(0.5, 60.0, width=32)), max_size=80))
+def test_scan_round_trip_keeps_no_return_as_nan(sender, stamp, ranges):
+    m = ScanMessage(sender, 1, stamp, -math.pi, math.radians(5), 0.5, 60.0, tuple(ranges))
+    out = decode(encode_scan(m))
+    assert out._replace(ranges_m=()) == m._replace(ranges_m=())
+    assert [math.isnan(r) for r in out.ranges_m] == [math.isnan(r) for r in ranges]
+    assert [r for r in out.ranges_m if not math.isnan(r)] == [r for r in ranges if not math.isnan(r)]
+
+
+@given(ids, stamps, ids, st.floats(-50, 50), st.floats(-10, 10))
+def test_setpoint_round_trip(sender, stamp, vehicle, v, w):
+    m = Setpoint(sender, 3, stamp, vehicle, v, w, 7)
+    assert decode(encode_setpoint(m)) == m
+
+
+def test_the_payload_limit_admits_the_largest_message():
+    biggest = encode_scan(ScanMessage(1, 1, 1.0, 0.0, 0.001, 0.0, 10.0, (5.0,) * MAX_SECTORS))
+    assert len(biggest) == MAX_MESSAGE_BYTES
+    assert decode(biggest).ranges_m[0] == 5.0
+    with pytest.raises(MessageError, match="ranges_m"):
+        encode_scan(ScanMessage(1, 1, 1.0, 0.0, 0.001, 0.0, 10.0, (5.0,) * (MAX_SECTORS + 1)))
+    with pytest.raises(MessageError, match="Header.length"):
+        decode(biggest + b"\0")
+
+
+@given(st.binary(max_size=400))
 def test_random_bytes_never_escape_as_anything_but_message_error(data):
     try:
         decode(data)
@@ -32,36 +65,68 @@ def test_random_bytes_never_escape_as_anything_but_message_error(data):
         pass
 
 
-@given(st.data())
-def test_truncated_frames_are_rejected_naming_length(data):
-    payload = encode_leader_state(LeaderState(0, 1, 2.0, 1, 2, 0.1, 1, 0))
-    cut = data.draw(st.integers(0, len(payload) - 1))
-    with pytest.raises(MessageError, match="length"):
-        decode(payload[:cut])
+GOOD = [
+    encode_vehicle_state(VehicleState(0, 1, 2.0, 1, 2, 0.1, 1, 0)),
+    encode_formation(FormationCommand(0, 1, 2.0, 3, 0, 0.0, -5.0)),
+    encode_scan(ScanMessage(0, 1, 2.0, -math.pi, 0.1, 0.5, 60.0, (1.0, math.nan))),
+    encode_setpoint(Setpoint(0, 1, 2.0, 3, 1.0, 0.0)),
+]
 
 
-@pytest.mark.parametrize("field_index,name", [(1, "x"), (2, "y"), (4, "v")])
+@pytest.mark.parametrize("good", GOOD)
+@given(data=st.data())
+def test_truncated_and_padded_frames_are_rejected_naming_length(good, data):
+    cut = data.draw(st.integers(0, len(good) - 1))
+    with pytest.raises(MessageError, match="length|ranges_m"):
+        decode(good[:cut])
+    with pytest.raises(MessageError, match="length|ranges_m"):
+        decode(good + b"\0" * data.draw(st.integers(1, 8)))
+
+
+@pytest.mark.parametrize("field_index,name", [(0, "x"), (1, "y"), (3, "v")])
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf, 1e300])
 def test_non_finite_and_absurd_fields_name_the_field(field_index, name, bad):
-    good = encode_leader_state(LeaderState(0, 1, 2.0, 1, 2, 0.1, 1, 0))
-    values = list(struct.unpack_from("<6d", good, 10))
+    good = GOOD[0]
+    values = list(struct.unpack_from("<5d", good, HEADER))
     values[field_index] = bad
-    payload = good[:10] + struct.pack("<6d", *values)
-    with pytest.raises(MessageError, match=f"LeaderState.{name}"):
+    payload = good[:HEADER] + struct.pack("<5d", *values) + good[HEADER + 40:]
+    with pytest.raises(MessageError, match=f"VehicleState.{name}"):
         decode(payload)
 
 
-def test_wrong_magic_version_type():
-    good = encode_leader_state(LeaderState(0, 1, 2.0, 1, 2, 0.1, 1, 0))
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -1e13])
+def test_bad_stamp_is_named(bad):
+    payload = GOOD[3][:14] + struct.pack("<d", bad) + GOOD[3][HEADER:]
+    with pytest.raises(MessageError, match="Setpoint.stamp_s"):
+        decode(payload)
+
+
+def test_wrong_magic_version_type_sender_and_health():
+    good = GOOD[0]
     with pytest.raises(MessageError, match="magic"):
         decode(b"XX" + good[2:])
     with pytest.raises(MessageError, match="version"):
-        decode(good[:2] + bytes([99]) + good[3:])
+        decode(good[:2] + bytes([1]) + good[3:])  # the previous protocol version is refused, not misread
     with pytest.raises(MessageError, match="type"):
         decode(good[:3] + bytes([77]) + good[4:])
+    with pytest.raises(MessageError, match="VehicleState.sender"):
+        decode(good[:4] + struct.pack("<H", MAX_VEHICLES) + good[6:])
+    with pytest.raises(MessageError, match="VehicleState.health"):
+        decode(good[:-1] + bytes([9]))
 
 
-def test_duplicate_follower_in_formation_rejected():
-    m = FormationCommand(0, 1, 1.0, 0, "base", (Slot(1, 0, 5), Slot(1, 0, -5)))
-    with pytest.raises(MessageError, match="duplicate"):
-        decode(encode_formation(m))
+def test_scan_ranges_outside_the_limits_are_named():
+    good = encode_scan(ScanMessage(0, 1, 2.0, 0.0, 0.1, 0.5, 60.0, (1.0, 2.0)))
+    bad = good[:-4] + struct.pack("<f", 75.0)
+    with pytest.raises(MessageError, match=r"ranges_m\[1\]"):
+        decode(bad)
+
+
+def test_formation_name_limits():
+    with pytest.raises(MessageError, match="formation"):
+        encode_formation(FormationCommand(0, 1, 1.0, 1, 0, 0.0, 0.0, formation="x" * 17))
+    good = GOOD[1]
+    with pytest.raises(MessageError, match="formation"):
+        decode(good[:-17] + b"\xff" * 16 + good[-1:])
+    with pytest.raises(MessageError, match="flags"):
+        decode(good[:-1] + bytes([0x80]))

@@ -1,7 +1,7 @@
-"""Leader and follower nodes on a fake clock with recording drivers: payload
-validation, the 300 ms watchdog, slot selection, what the leader publishes,
-and the loop's survival of a failing tick.  The wire between them is the real
-codec (the publish callable hands the leader's bytes to the follower)."""
+"""The vehicle program on a fake clock with recording drivers, over the
+in-process bus and the real codec: payload validation, the 300 ms watchdogs,
+roles (decision-maker, follower, sub-fleet leader after a split), what the
+decision-maker publishes, and the loop's survival of a failing tick."""
 
 from __future__ import annotations
 
@@ -12,14 +12,16 @@ import numpy as np
 import pytest
 
 from fleetctl.core.control import ControllerGains, VehicleLimits
+from fleetctl.core.fleet import FleetPlan
 from fleetctl.core.follower import FollowerController
-from fleetctl.core.interfaces import Health, HealthState, PoseEstimate
-from fleetctl.core.messages import (FormationCommand, LeaderState, Slot, decode, encode_formation,
-                                    encode_leader_state)
+from fleetctl.core.interfaces import Health, HealthState, PoseEstimate, RangeScan
+from fleetctl.core.messages import (
+    FormationCommand, ScanMessage, Setpoint, VehicleState, decode, encode_formation, encode_setpoint, encode_vehicle_state,
+)
 from fleetctl.core.route import ScriptedRoute
-from fleetctl.node.follower import FollowerNode
-from fleetctl.node.leader import LeaderNode
 from fleetctl.node.loop import RateLoop
+from fleetctl.node.vehicle import VehicleNode
+from fleetctl.transport.inproc import InProcBus
 from fleetctl.transport.keys import FleetKeys
 
 KEYS = FleetKeys("t")
@@ -63,34 +65,50 @@ class FakeVehicle:
         return PoseEstimate(self.clock() if self.stamp is None else self.stamp, *self.xyz, *self.vw)
 
 
-def _follower(clock, vid=1, pose=(-0.5, -5.0, 0.0), **kw):
-    veh = FakeVehicle(clock, pose, v=1.0, w=0.0)
+    def scan(self):
+        return getattr(self, "next_scan", None)
+
+
+def _node(clock, bus, vid, n=3, pose=(-0.5, -5.0, 0.0), brain=None, v=1.0):
+    veh = FakeVehicle(clock, pose, v=v, w=0.0)
     ctl = FollowerController(ControllerGains(), VehicleLimits(), leader_timeout_s=0.3)
-    return FollowerNode(ctl, veh, veh, clock, vehicle_id=vid, **kw), veh
+    node = VehicleNode(vid, n, veh, veh, bus, KEYS, ctl, VehicleLimits(), brain=brain, ranges=veh, clock=clock)
+    return node.start(), veh
 
 
-def _state(clock, sender=0, seq=1, dt=0.0):
-    return encode_leader_state(LeaderState(sender, seq, clock() + dt, 0.0, 0.0, 0.0, 1.0, 0.0))
+def _follower(clock, vid=1, **kw):
+    bus = InProcBus()
+    node, veh = _node(clock, bus, vid, **kw)
+    return node, veh, bus
 
 
-def _formation(leader=0, slots=((1, 0.0, -5.0), (2, 0.0, 5.0))):
-    return encode_formation(FormationCommand(leader, 1, 0.0, leader, "base", tuple(Slot(*s) for s in slots)))
+def _state(clock, sender=0, seq=1, dt=0.0, x=0.0):
+    return encode_vehicle_state(VehicleState(sender, seq, clock() + dt, x, 0.0, 0.0, 1.0, 0.0, leader=sender))
+
+
+def _formation(clock, vehicle=1, leader=0, ly=-5.0, sender=0, dt=0.0):
+    return encode_formation(FormationCommand(sender, 1, clock() + dt, vehicle, leader, 0.0, ly, formation="base"))
+
+
+def _send(bus, clock, key, payload):
+    bus.publish(key, payload)
+    bus.deliver(clock())
 
 
 def test_follower_drives_with_state_and_slot_and_stops_when_the_leader_goes_quiet():
     clock = Clock()
-    node, veh = _follower(clock)
+    node, veh, bus = _follower(clock)
     node.tick()
     assert veh.stops == 1 and node.counters["stops_stale"] == 1  # nothing heard yet
-    node.on_formation_payload(_formation())
-    node.on_leader_payload(_state(clock))
-    cmd = node.tick()
-    assert not cmd.stale and cmd.v > 0.5 and veh.commands[-1] == (cmd.v, cmd.w)
-    assert node.controller.slot == Slot(1, 0.0, -5.0)
+    _send(bus, clock, KEYS.formation(1), _formation(clock))
+    _send(bus, clock, KEYS.state(0), _state(clock))
+    v, w = node.tick()
+    assert v > 0.5 and veh.commands[-1] == (v, w)
+    assert (node.controller.slot.lx, node.controller.slot.ly) == (0.0, -5.0)
     clock.t += 0.25
-    assert not node.tick().stale  # within the 300 ms watchdog
+    assert node.tick() != (0.0, 0.0)  # within the 300 ms watchdog
     clock.t += 0.1
-    assert node.tick().stale and veh.stops == 2
+    assert node.tick() == (0.0, 0.0) and veh.stops == 2
     assert node.counters["leader_accepted"] == 1 and node.counters["formation_accepted"] == 1
 
 
@@ -99,119 +117,182 @@ def test_follower_drives_with_state_and_slot_and_stops_when_the_leader_goes_quie
     [
         (b"", "leader_bad_length"),
         (b"XX" + bytes(60), "leader_bad_magic"),
-        (b"\xff" * 9000, "leader_oversized"),
+        (b"\xff" * 9000, "leader_bad_length"),
         (None, "leader_undecodable"),
-        (_formation(), "leader_wrong_type"),
     ],
 )
 def test_follower_counts_every_bad_leader_payload_and_never_raises(payload, counter):
     clock = Clock()
-    node, veh = _follower(clock)
-    node.on_formation_payload(_formation())
+    node, veh, bus = _follower(clock)
+    _send(bus, clock, KEYS.formation(1), _formation(clock))
     node.on_leader_payload(payload)
     assert node.counters[counter] == 1
-    assert node.tick().stale and veh.commands == []
+    assert node.tick() == (0.0, 0.0) and veh.commands == []
 
 
-def test_follower_rejects_corrupt_fields_and_foreign_or_old_states():
+def test_follower_rejects_wrong_types_corrupt_fields_and_foreign_or_old_states():
     clock = Clock()
-    node, _ = _follower(clock)
+    node, _, bus = _follower(clock)
     good = _state(clock, seq=2)
     nan_x = bytearray(good)
-    nan_x[18:26] = np.float64(np.nan).tobytes()  # header 10 + stamp 8: x
-    node.on_leader_payload(bytes(nan_x))
-    node.on_leader_payload(_state(clock, sender=7))
-    node.on_leader_payload(good)
-    node.on_leader_payload(_state(clock, seq=1, dt=-0.05))  # older stamp arriving late
+    nan_x[22:30] = np.float64(np.nan).tobytes()  # header 22: x
+    for payload in (bytes(nan_x), _state(clock, sender=2), good, _state(clock, seq=1, dt=-0.05), _formation(clock)):
+        node.on_leader_payload(payload)
     c = node.counters
-    assert (c["leader_bad_x"], c["leader_other_sender"], c["leader_accepted"], c["leader_out_of_order"]) == (1, 1, 1, 1)
+    assert (c["leader_bad_x"], c["leader_other_sender"], c["leader_accepted"], c["leader_out_of_order"], c["leader_wrong_type"]) == (1, 1, 1, 1, 1)
 
 
-def test_follower_takes_only_its_own_slot_from_its_own_leader():
+def test_follower_takes_its_slot_only_from_the_decision_maker_and_in_order():
     clock = Clock()
-    node, veh = _follower(clock, vid=2)
-    node.on_formation_payload(_formation(leader=3))
-    assert node.controller.slot is None and node.counters["formation_other_leader"] == 1
-    node.on_formation_payload(_formation())
-    assert node.controller.slot == Slot(2, 0.0, 5.0)
-    node.on_formation_payload(_formation(slots=((1, 0.0, -5.0),)))  # our slot withdrawn: hold still
-    node.on_leader_payload(_state(clock))
-    assert node.controller.slot is None and node.tick().stale
-    node.on_formation_payload(_formation()[:-3])
-    assert node.counters["formation_bad_slots"] == 1
+    node, _, bus = _follower(clock, vid=2)
+    _send(bus, clock, KEYS.formation(2), _formation(clock, vehicle=2, sender=1))
+    assert node.controller.slot is None and node.counters["formation_other_sender"] == 1
+    _send(bus, clock, KEYS.formation(2), _formation(clock, vehicle=1))  # someone else's slot on our key
+    assert node.controller.slot is None and node.counters["formation_other_sender"] == 2
+    _send(bus, clock, KEYS.formation(2), _formation(clock, vehicle=2, ly=5.0))
+    _send(bus, clock, KEYS.formation(2), _formation(clock, vehicle=2, ly=9.0, dt=-1.0))  # late
+    assert node.controller.slot.ly == 5.0 and node.counters["formation_out_of_order"] == 1
+    node.on_formation_payload(_formation(clock, vehicle=2)[:-3])
+    assert node.counters["formation_bad_length"] == 1
 
 
 def test_follower_stops_without_a_fresh_own_pose():
     clock = Clock()
-    node, veh = _follower(clock)
-    node.on_formation_payload(_formation())
-    node.on_leader_payload(_state(clock))
+    node, veh, bus = _follower(clock)
+    _send(bus, clock, KEYS.formation(1), _formation(clock))
+    _send(bus, clock, KEYS.state(0), _state(clock))
     veh.stamp = clock.t - 0.6
-    assert node.tick().stale and node.counters["stops_no_pose"] == 1
+    assert node.tick() == (0.0, 0.0) and node.counters["stops_no_pose"] == 1
     veh.xyz = None
-    assert node.tick().stale and node.counters["stops_no_pose"] == 2
+    assert node.tick() == (0.0, 0.0) and node.counters["stops_no_pose"] == 2
 
 
-def test_own_pose_is_predicted_to_now():
+def test_own_pose_is_predicted_to_now_but_published_as_measured():
     clock = Clock()
-    lagging, veh = _follower(clock)
-    exact, _ = _follower(clock, pose=(-0.4, -5.0, 0.0))  # where the lagging one really is now
-    for node in (lagging, exact):
-        node.on_formation_payload(_formation())
-        node.on_leader_payload(_state(clock))
+    bus = InProcBus()
+    lagging, veh = _node(clock, bus, 1)
+    exact, _ = _node(clock, bus, 2, pose=(-0.4, -5.0, 0.0))  # where the lagging one really is now
+    _send(bus, clock, KEYS.formation(1), _formation(clock))
+    _send(bus, clock, KEYS.formation(2), _formation(clock, vehicle=2))
+    _send(bus, clock, KEYS.state(0), _state(clock))
     veh.stamp = clock.t - 0.1  # 0.1 s old at 1 m/s: 0.1 m behind the truth
-    assert lagging.tick().v == pytest.approx(exact.tick().v, abs=1e-9)
+    sent = []
+    bus.subscribe(KEYS.state(1), sent.append)
+    assert lagging.tick()[0] == pytest.approx(exact.tick()[0], abs=1e-9)
+    bus.deliver(clock())
+    assert decode(sent[0]).stamp_s == clock.t - 0.1 and decode(sent[0]).x == -0.5
 
 
 def _route():
     return ScriptedRoute([(10.0, 1.0, 0.0), (10.0, 0.8, 0.04)], 0.0, 1.0, np.array([[0.0, -5.0], [0.0, 5.0]]))
 
 
-def test_leader_waits_for_its_driver_then_drives_the_route_and_publishes():
+def _tap(bus, key_expr):
+    got = []
+    bus.subscribe(key_expr, lambda b: got.append(decode(b)))
+    return got
+
+
+def test_decision_maker_waits_for_its_driver_then_drives_the_route_and_publishes():
     clock = Clock()
-    veh = FakeVehicle(clock, (20.0, 20.0, 0.0), v=0.9, w=0.01)
+    bus = InProcBus()
+    leader, veh = _node(clock, bus, 0, pose=(20.0, 20.0, 0.0), brain=_route(), v=0.9)
+    veh.vw = (0.9, 0.01)
+    states, forms = _tap(bus, KEYS.states), _tap(bus, "fleet/t/vehicle/*/formation")
     veh.state = HealthState.CONNECTING
-    sent: list[tuple[str, bytes]] = []
-    leader = LeaderNode(_route(), veh, veh, lambda k, b: sent.append((k, b)), keys=KEYS, clock=clock)
     assert leader.tick() == (0.0, 0.0) and veh.stops == 1 and leader.route_start_s is None
     veh.state = HealthState.OK
-    clock.t += 0.05
+    clock.t += 0.25  # past the health poll period
     assert leader.tick() == (1.0, 0.0) and leader.route_start_s == clock.t
     clock.t += 10.5
     assert leader.tick() == pytest.approx((0.8, 0.04))
-    states = [decode(b) for k, b in sent if k == KEYS.leader_state]
-    forms = [decode(b) for k, b in sent if k == KEYS.formation]
+    bus.deliver(clock())
     assert [s.seq for s in states] == [1, 2, 3]
-    assert (states[-1].x, states[-1].v, states[-1].w) == (20.0, 0.9, 0.01)  # measured speeds
-    assert len(forms) == 2  # once at start, again after formation_period_s
-    assert [(s.follower, s.ly) for s in forms[0].slots] == [(1, -5.0), (2, 5.0)]
+    assert (states[-1].x, states[-1].v, states[-1].w, states[-1].leads) == (20.0, 0.9, 0.01, True)  # measured speeds
+    assert states[0].health == 0 and states[-1].health == 1  # connecting, then ok
+    by_tick = sorted({f.seq for f in forms})
+    assert len(by_tick) == 2  # at start, and again after formation_period_s: late joiners learn their slot
+    first = [f for f in forms if f.seq == by_tick[0]]
+    assert [(f.vehicle, f.leader, f.ly) for f in first] == [(0, 0, 0.0), (1, 0, -5.0), (2, 0, 5.0)]
 
 
-def test_leader_publishes_commanded_speeds_without_measured_ones_and_never_repeats_a_pose():
+def test_decision_maker_never_repeats_a_pose_and_stops_itself_without_one():
     clock = Clock()
-    veh = FakeVehicle(clock, (0.0, 0.0, 0.0))
+    bus = InProcBus()
+    leader, veh = _node(clock, bus, 0, pose=(0.0, 0.0, 0.0), brain=_route(), v=math.nan)
+    veh.vw = (math.nan, math.nan)
     veh.stamp = clock.t
-    sent = []
-    leader = LeaderNode(_route(), veh, veh, lambda k, b: sent.append(decode(b)), keys=KEYS, clock=clock)
+    states = _tap(bus, KEYS.states)
     leader.tick()
     clock.t += 0.05
     leader.tick()  # same pose stamp: nothing new to say
-    states = [m for m in sent if isinstance(m, LeaderState)]
-    assert len(states) == 1 and (states[0].v, states[0].w) == (1.0, 0.0)
+    bus.deliver(clock())
+    assert len(states) == 1
     clock.t += 0.6  # the pose is now stale: the leader stops itself and says nothing
     assert leader.tick() == (0.0, 0.0) and leader.counters["stops_no_pose"] == 1
-    assert len([m for m in sent if isinstance(m, LeaderState)]) == 1
+    bus.deliver(clock())
+    assert len(states) == 1
 
 
-def test_leader_to_follower_through_the_codec():
+class SplitBrain:
+    """Vehicle 1 leads a sub-fleet (vehicle 2 follows it) at (0.7, 0.1)."""
+
+    needs_fleet_state = True
+
+    def __init__(self):
+        self.leader_of = np.array([-1, -1, 1])
+        self.slots = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, -4.0]])
+        self.seen = []
+
+    def plan(self, t, poses, speeds, scans):
+        self.seen.append((poses.copy(), dict(scans)))
+        return FleetPlan(self.leader_of, self.slots, np.zeros_like(self.slots), {0: (1.0, 0.0), 1: (0.7, 0.1)}, "split")
+
+
+def test_after_a_split_the_sub_fleet_leader_drives_its_setpoint_and_its_follower_follows_it():
     clock = Clock()
-    lveh = FakeVehicle(clock, (0.0, 0.0, 0.0), v=1.0, w=0.0)
-    follower, fveh = _follower(clock, vid=1)
-    route = {KEYS.leader_state: follower.on_leader_payload, KEYS.formation: follower.on_formation_payload}
-    leader = LeaderNode(_route(), lveh, lveh, lambda k, b: route[k](b), keys=KEYS, clock=clock)
-    leader.tick()
-    cmd = follower.tick()
-    assert not cmd.stale and cmd.v > 0.0 and follower.controller.slot.ly == -5.0
+    bus = InProcBus()
+    brain = SplitBrain()
+    lead, _ = _node(clock, bus, 0, pose=(0.0, 0.0, 0.0), brain=brain)
+    sub, sub_veh = _node(clock, bus, 1, pose=(-0.5, -5.0, 0.0))
+    fol, fol_veh = _node(clock, bus, 2, pose=(-0.5, -9.0, 0.0))
+    sub_veh.next_scan = RangeScan(clock.t, -math.pi, 0.5, np.array([3.0, np.nan]), 0.1, 60.0)
+    nodes = (lead, sub, fol)
+
+    def tick():
+        clock.t += 0.05
+        for node in nodes:
+            node.publish_state(clock())
+        bus.deliver(clock())
+        out = [node.act(clock()) for node in nodes]
+        bus.deliver(clock())
+        return out
+
+    tick()
+    out = tick()
+    assert sub.leads and sub.leader_id == 1 and fol.leader_id == 1
+    assert out[1] == (0.7, 0.1)  # the setpoint the decision layer chose for it
+    tick()
+    assert fol_veh.commands and fol.counters["leader_accepted"] >= 1  # steering by vehicle 1's state now
+    poses, scans = brain.seen[-1]
+    assert poses[1, 1] == -5.0 and poses[2, 1] == -9.0  # the fleet's states reached the brain
+    assert 1 in scans and scans[1].ranges_m[0] == pytest.approx(3.0) and math.isnan(scans[1].ranges_m[1])
+    lead.close()  # the decision-maker goes silent: the sub-fleet leader's setpoint watchdog stops it
+    clock.t += 0.31
+    sub.publish_state(clock())
+    bus.deliver(clock())
+    assert sub.act(clock()) == (0.0, 0.0) and sub.counters["stops_stale_setpoint"] == 1
+
+
+def test_setpoints_for_another_vehicle_or_from_another_sender_are_refused():
+    clock = Clock()
+    node, _, bus = _follower(clock)
+    _send(bus, clock, KEYS.setpoint(1), encode_setpoint(Setpoint(2, 1, clock(), 1, 3.0, 0.0)))
+    _send(bus, clock, KEYS.setpoint(1), encode_setpoint(Setpoint(0, 1, clock(), 2, 3.0, 0.0)))
+    assert node.counters["setpoint_other_sender"] == 2
+    _send(bus, clock, KEYS.formation(1), _formation(clock, leader=1))  # now it leads
+    node.publish_state()
+    assert node.act() == (0.0, 0.0) and node.counters["stops_stale_setpoint"] == 1
 
 
 def test_loop_survives_a_failing_tick_and_stops_cleanly():

@@ -5,9 +5,9 @@ real drivers, leader state and formation cross real Zenoh sessions.
   ArduPilot Rovers on UDP 127.0.0.1, and ODrive axes for vehicles 3 and 4 on
   a python-can ``virtual`` channel (attached after the autopilots, so the
   wheels are what move those two);
-* vehicle 0: a LeaderNode (scripted route) through a MavlinkDriver;
-  vehicles 1-2: FollowerNodes through MavlinkDrivers; vehicles 3-4:
-  FollowerNodes through OdriveCanDrivers (pose from wheel odometry);
+* vehicle 0: the VehicleNode that leads (scripted route) through a MavlinkDriver;
+  vehicles 1-2: following VehicleNodes through MavlinkDrivers; vehicles 3-4:
+  following VehicleNodes through OdriveCanDrivers (pose from wheel odometry);
 * Zenoh: a router session on 127.0.0.1 (the stand-in for zenohd), the leader
   and two followers as peers, two followers as clients.
 
@@ -42,8 +42,7 @@ from fleetctl.core.follower import FollowerController
 from fleetctl.core.geometry import relative_state
 from fleetctl.core.interfaces import HealthState
 from fleetctl.metrics import formation_errors, settling_time
-from fleetctl.node.follower import FollowerNode
-from fleetctl.node.leader import LeaderNode
+from fleetctl.node.vehicle import VehicleNode
 from fleetctl.node.loop import RateLoop
 from fleetctl.scenario import parse_scenario
 from fleetctl.settings import load_toml
@@ -156,10 +155,9 @@ def test_followers_keep_their_slots_through_both_drivers_over_zenoh():
         followers = {}
         for i, bus in follower_buses.items():
             ctl = FollowerController(sc.controller, sc.vehicle.limits, leader_timeout_s=0.3)
-            node = followers[i] = FollowerNode(ctl, drivers[i], drivers[i], time.monotonic, vehicle_id=i)
-            bus.subscribe(keys.leader_state, node.on_leader_payload)
-            bus.subscribe(keys.formation, node.on_formation_payload)
-        leader = LeaderNode(build_brain(sc), drivers[0], drivers[0], leader_bus.publish, keys=keys)
+            followers[i] = VehicleNode(i, n, drivers[i], drivers[i], bus, keys, ctl, sc.vehicle.limits).start()
+        ctl = FollowerController(sc.controller, sc.vehicle.limits, leader_timeout_s=0.3)
+        leader = VehicleNode(0, n, drivers[0], drivers[0], leader_bus, keys, ctl, sc.vehicle.limits, brain=build_brain(sc)).start()
         # followers first: their stop commands feed the ODrive watchdogs while the leader arms
         for i, node in followers.items():
             loops.append(RateLoop(node.tick, CONTROL_HZ, on_error=node.stop_motion, on_exit=node.stop_motion,

@@ -10,7 +10,7 @@ from fleetctl import registry
 from fleetctl.core.follower import FollowerController
 from fleetctl.core.control import ControllerGains, VehicleLimits
 from fleetctl.core.interfaces import HealthState, MotionDriver, PoseSource
-from fleetctl.core.messages import LeaderState, Slot
+from fleetctl.core.messages import FormationCommand, VehicleState
 from sim_backend.sim_driver import SimDriver, SimDriverConfig
 from sim_backend.vehicle import ActuatorModel, FleetPhysics
 
@@ -89,14 +89,14 @@ def test_follower_controller_keeps_its_slot_through_the_sim_driver():
     ph = FleetPhysics(np.array([[0.0, 0.0, 0.0], [-1.0, -4.0, 0.0]]), ActuatorModel(tau_s=0.2))
     drv = SimDriver(ph, 1, SimDriverConfig(pose_noise_m=0.01), seed=3)
     fc = FollowerController(ControllerGains(), VehicleLimits())
-    fc.on_slot(Slot(1, 0.0, -5.0))
+    fc.on_slot(FormationCommand(0, 1, 0.0, 1, 0, 0.0, -5.0))
     t, dt = 0.0, 0.02
     errs = []
     for k in range(1500):
         ph.command(0, 1.0, 0.0)
         if k % 2 == 0:  # 25 Hz control
             lp = ph.pose[0]
-            fc.on_leader_state(LeaderState(0, k, t, float(lp[0]), float(lp[1]), float(lp[2]), 1.0, 0.0))
+            fc.on_leader_state(VehicleState(0, k, t, float(lp[0]), float(lp[1]), float(lp[2]), 1.0, 0.0))
             cmd = fc.step(t, drv.pose())
             drv.command(cmd.v, cmd.w, t)
         ph.step(dt)

@@ -7,7 +7,7 @@ from importlib import resources
 import pytest
 
 from fleetctl.cli import main
-from fleetctl.commands.sim import run_once
+from fleetctl.runner import run_once
 from fleetctl.scenario import load_scenario, parse_scenario
 from fleetctl.settings import load_toml
 

@@ -83,7 +83,7 @@ def test_configs_from_elsewhere_must_disable_multicast(tmp_path):
 
 
 def test_fleet_names_cannot_be_wildcards():
-    assert FleetKeys("alpha-1").leader_state == "fleet/alpha-1/leader/state"
+    assert FleetKeys("alpha-1").state(3) == "fleet/alpha-1/vehicle/3/state"
     for name in ("", "a/b", "**", "a*", "x$y", "a b"):
         with pytest.raises(ValueError):
             FleetKeys(name)
@@ -98,21 +98,21 @@ def test_router_peers_and_client_carry_bytes_and_survive_bad_subscribers():
     c = ZenohBus.open("client", connect=[ep])
     try:
         got_b, got_c = [], []
-        b.subscribe(keys.leader_state, got_b.append)
-        c.subscribe(keys.leader_state, got_c.append)
-        c.subscribe(keys.leader_state, lambda _: 1 / 0)  # a broken callback: counted, the others still get data
-        _until(lambda: (a.publish(keys.leader_state, b"ping") or True) and got_b and got_c, "first delivery")
+        b.subscribe(keys.state(0), got_b.append)
+        c.subscribe(keys.state(0), got_c.append)
+        c.subscribe(keys.state(0), lambda _: 1 / 0)  # a broken callback: counted, the others still get data
+        _until(lambda: (a.publish(keys.state(0), b"ping") or True) and got_b and got_c, "first delivery")
         assert got_b[0] == b"ping" and isinstance(got_c[0], bytes)
         assert c.counters["rx_callback_errors"] >= 1
-        a.publish(keys.leader_state, b"x" * (MAX_PAYLOAD_BYTES + 1))
+        a.publish(keys.state(0), b"x" * (MAX_PAYLOAD_BYTES + 1))
         _until(lambda: b.counters["rx_oversized"] >= 1, "the oversized sample to be dropped")
         assert all(len(p) <= MAX_PAYLOAD_BYTES for p in got_b)
         # gossip: the peers learnt each other through the router and keep talking without it
         router.close()
         got_b.clear()
-        _until(lambda: (a.publish(keys.leader_state, b"direct") or True) and b"direct" in got_b, "peer-to-peer delivery")
+        _until(lambda: (a.publish(keys.state(0), b"direct") or True) and b"direct" in got_b, "peer-to-peer delivery")
     finally:
         for bus in (a, b, c, router):
             bus.close()
-    a.publish(keys.leader_state, b"late")  # after close: counted, never raised
+    a.publish(keys.state(0), b"late")  # after close: counted, never raised
     assert a.counters["tx_after_close"] == 1

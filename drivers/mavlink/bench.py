@@ -1,5 +1,5 @@
 """Benchmark of one follower control cycle on the MAVLink driver's code path:
-decode a fleet LeaderState, step the FollowerController, and encode the
+decode a fleet VehicleState, step the FollowerController, and encode the
 driver's SET_POSITION_TARGET_LOCAL_NED frame (bytes only, no socket).
 
 Reported as medians of per-iteration ``perf_counter_ns`` timings; the parts
@@ -16,16 +16,16 @@ from drivers.mavlink.codec import encode_velocity_yaw_rate, load_dialect, new_pa
 from fleetctl.core.control import ControllerGains, VehicleLimits
 from fleetctl.core.follower import FollowerController
 from fleetctl.core.interfaces import PoseEstimate
-from fleetctl.core.messages import LeaderState, Slot, decode, encode_leader_state
+from fleetctl.core.messages import FormationCommand, VehicleState, decode, encode_vehicle_state
 
 
 def bench_mavlink_follower_cycle(args) -> dict:
     n = 2000 if getattr(args, "quick", False) else 10000
     ctrl = FollowerController(ControllerGains(), VehicleLimits())
-    ctrl.on_slot(Slot(follower=1, lx=-5.0, ly=3.0))
+    ctrl.on_slot(FormationCommand(0, 0, 0.0, 1, 0, lx=-5.0, ly=3.0))
     tx = new_packer(load_dialect("ardupilotmega"), 245, 191, None)
     own = PoseEstimate(0.0, -4.0, 2.5, 0.1, 1.0, 0.0)
-    payloads = [encode_leader_state(LeaderState(0, i, 1.0 + 0.01 * i, 0.01 * i, 0.0, 0.05, 1.0, 0.02)) for i in range(n)]
+    payloads = [encode_vehicle_state(VehicleState(0, i, 1.0 + 0.01 * i, 0.01 * i, 0.0, 0.05, 1.0, 0.02)) for i in range(n)]
     total, t_decode, t_step, t_encode = [], [], [], []
     clock = time.perf_counter_ns
     for i, payload in enumerate(payloads):

@@ -1,6 +1,6 @@
 """Benchmark of one follower control cycle ending in CAN frames.
 
-A cycle: decode a fleet LeaderState payload, ``FollowerController.step``,
+A cycle: decode a fleet VehicleState payload, ``FollowerController.step``,
 then body (v, w) -> two Set_Input_Vel ``can.Message`` objects (built, not
 sent: the bus is not what is measured).  Medians of per-iteration times, with
 the three parts also timed on their own so a slow total can be attributed.
@@ -18,7 +18,7 @@ from drivers.odrive_can.kinematics import DiffDriveGeometry, body_to_motor, limi
 from fleetctl.core.control import ControllerGains, VehicleLimits
 from fleetctl.core.follower import FollowerController
 from fleetctl.core.interfaces import PoseEstimate
-from fleetctl.core.messages import LeaderState, Slot, decode, encode_leader_state
+from fleetctl.core.messages import FormationCommand, VehicleState, decode, encode_vehicle_state
 
 ITERATIONS = 2000
 DT = 0.02
@@ -35,9 +35,9 @@ def _frames(v: float, w: float, g: DiffDriveGeometry) -> list[can.Message]:
 
 def bench_can_follower_cycle(args) -> dict:
     n = ITERATIONS * (1 if getattr(args, "quick", False) else 5)
-    payloads = [encode_leader_state(LeaderState(0, i, i * DT, 0.01 * i, 0.0, 0.0, 1.0, 0.1)) for i in range(n)]
+    payloads = [encode_vehicle_state(VehicleState(0, i, i * DT, 0.01 * i, 0.0, 0.0, 1.0, 0.1)) for i in range(n)]
     ctrl = FollowerController(ControllerGains(), VehicleLimits())
-    ctrl.on_slot(Slot(1, -1.5, 1.0))
+    ctrl.on_slot(FormationCommand(0, 0, 0.0, 1, 0, -1.5, 1.0))
     own = PoseEstimate(0.0, -1.4, 0.9, 0.05)
     g = DiffDriveGeometry(0.15, 0.6, 10.0, 1, -1)
     total, t_dec, t_step, t_enc = [], [], [], []

@@ -3,9 +3,10 @@ the trajectory CSV and plots.  Exit 0 if the run passed, 1 if not, 2 on bad inpu
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
+from fleetctl.montecarlo import run_many
+from fleetctl.runner import run_once
 from fleetctl.scenario import builtin_names, load_scenario, with_vehicles
 from fleetctl.settings import SettingsError
 
@@ -42,8 +43,6 @@ def run(args) -> int:
     out = args.out or Path("out") / scenario.name
     out.mkdir(parents=True, exist_ok=True)
     if args.runs is not None:
-        from fleetctl.montecarlo import run_many
-
         if not 1 <= args.runs <= 100000:
             raise SettingsError("fleetctl sim", "--runs", "must be between 1 and 100000")
         summary = run_many(scenario, seed, args.runs, out, baseline=args.baseline, jobs=args.jobs)
@@ -60,53 +59,6 @@ def run(args) -> int:
         f"rtf={metrics['sim_time_s'] / max(metrics['wall_time_s'], 1e-9):.0f}x  -> {out}/"
     )
     return 0 if metrics["passed"] else 1
-
-
-def simulate(scenario, seed: int, baseline: str | None = None, progress=None):
-    """One lockstep run of ``scenario``: its brain, its scanners, the simulator.
-    Returns the :class:`~sim_backend.lockstep.SimResult`."""
-    # imported here so `fleetctl sim --list` and bad-input errors stay fast
-    from fleetctl.brains import build_brain
-    from sim_backend.lockstep import LockstepSim
-
-    return LockstepSim(scenario, build_brain(scenario, baseline), seed, scan_fn=scanner_for(scenario)).run(progress=progress)
-
-
-def run_once(scenario, seed: int, out: Path | None, plots: bool, progress_label: str | None = None, baseline: str | None = None) -> dict:
-    from fleetctl.metrics import compute_metrics
-    from fleetctl.outputs import write_json, write_trajectory
-    from fleetctl.progress import Progress
-
-    result = simulate(scenario, seed, baseline, progress=Progress(progress_label or scenario.name))
-    metrics = compute_metrics(result)
-    if out is not None:
-        write_json(out / "metrics.json", metrics)
-        write_trajectory(out / "trajectory.csv", result)
-        if plots:
-            from fleetctl.plots import write_plots
-
-            write_plots(out, result)
-    return metrics
-
-
-def scanner_for(scenario):
-    """The range scanner of every vehicle, at the sensor's rate (None if the scenario has none)."""
-    if scenario.sensor is None:
-        return None
-    from sim_backend.range_sensor import RangeSensor
-    from sim_backend.world import World
-
-    sensor, world = RangeSensor(scenario.sensor), World(scenario.world)
-    period = scenario.sensor.period_s
-    state = {"next": 0.0}
-
-    def scan(t, poses, rng):
-        if t + 1e-9 < state["next"]:
-            return {}
-        state["next"] = t + period
-        return dict(enumerate(sensor.scan_many(poses, world, t, rng)))
-
-    return scan
 
 
 def _fmt(x) -> str:

@@ -90,6 +90,8 @@ class SubFleet:
 
 
 class DecisionBrain:
+    needs_fleet_state = True  # followers' poses re-anchor their slots at a split or merge
+
     def __init__(
         self,
         library: FormationLibrary,

@@ -42,5 +42,7 @@ class FleetPlan:
 
 
 class FleetBrain(Protocol):
+    needs_fleet_state: bool  # False: plan() reads no pose but the leader's own (the vehicle program then listens to no fleet state)
+
     def plan(self, t: float, poses: np.ndarray, speeds: np.ndarray, scans: Mapping[int, RangeScan]) -> FleetPlan:
         """``poses[n, 3]`` estimated poses, ``speeds[n, 2]`` (v, w), ``scans`` by vehicle."""

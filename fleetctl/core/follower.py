@@ -1,6 +1,6 @@
 """One follower's controller: the piece a follower node runs every control tick.
 
-It keeps the newest :class:`LeaderState` and slot, predicts the leader forward
+It keeps its leader's newest :class:`VehicleState` and slot, predicts the leader forward
 to "now" (latency compensation), applies the law and returns (v, w).  It has
 no clock and no I/O: the node passes ``now_s`` in, so the same object runs in
 lockstep SITL, in real time over Zenoh and in tests.
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 from fleetctl.core.control import ControllerGains, VehicleLimits, follower_law_one
 from fleetctl.core.interfaces import PoseEstimate
-from fleetctl.core.messages import LeaderState, Slot
+from fleetctl.core.messages import FormationCommand, VehicleState
 from fleetctl.core.prediction import predict_leader_one
 
 
@@ -41,18 +41,18 @@ class FollowerController:
         self.limits = limits
         self.compensate_latency = compensate_latency
         self.leader_timeout_s = leader_timeout_s
-        self.leader: LeaderState | None = None
-        self.slot: Slot | None = None
+        self.leader: VehicleState | None = None
+        self.slot: FormationCommand | None = None
         self.rejected_out_of_order = 0
 
-    def on_leader_state(self, msg: LeaderState) -> None:
+    def on_leader_state(self, msg: VehicleState) -> None:
         # Zenoh may reorder across reconnects; never step back in time.
         if self.leader is not None and msg.stamp_s <= self.leader.stamp_s:
             self.rejected_out_of_order += 1
             return
         self.leader = msg
 
-    def on_slot(self, slot: Slot) -> None:
+    def on_slot(self, slot: FormationCommand) -> None:
         self.slot = slot
 
     def step(self, now_s: float, own: PoseEstimate | None) -> FollowerCommand:

@@ -1,32 +1,55 @@
-"""Fleet messages and their wire codec.
+"""Fleet messages and their wire codec (docs/protocol.md is the reference).
 
-These are what crosses Zenoh between vehicles.  The codec is a fixed
-little-endian layout with a magic, a version and a message type, so a node can
-reject a payload from another program, an older build or a truncated frame
-before it looks at a single field.  ``decode`` raises :class:`MessageError`
-naming the message and the field; it never returns half-parsed data.
+Every message starts with one fixed little-endian header: a magic, the
+protocol version, the message type, the sender's vehicle id, the leader epoch
+the sender believes in, a per-sender sequence number and the sender's stamp.
+So a node can reject a payload from another program, an older build or a
+truncated frame before it looks at a single field.  ``decode`` raises
+:class:`MessageError` naming the message and the field; it never returns
+half-parsed data.  Messages are named tuples: immutable, and cheap enough to
+build that decoding a fleet's states every tick stays in microseconds.  Every limit (:data:`MAX_VEHICLES`, :data:`MAX_SECTORS`) is
+one the encoder enforces too, and :data:`MAX_MESSAGE_BYTES` is the size of the
+largest legal message, which every transport's payload limit must admit.
 """
 
 from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
+from typing import NamedTuple
 
 MAGIC = b"FC"
-VERSION = 1
+VERSION = 2
 
-_HEADER = struct.Struct("<2sBBHI")  # magic, version, type, sender id, seq
-_LEADER_STATE = struct.Struct("<d5d")  # stamp, x, y, theta, v, w
-_FORMATION_HEAD = struct.Struct("<dHB16s")  # stamp, leader id, n slots, formation name
-_SLOT = struct.Struct("<H4d")  # follower id, lx, ly, dlx/dt, dly/dt
+_HEADER = struct.Struct("<2sBBHIId")  # magic, version, type, sender, epoch, seq, stamp
+_VEHICLE_STATE = struct.Struct("<5dHB")  # x, y, theta, v, w, leader, health
+_FORMATION = struct.Struct("<HH4d16sB")  # vehicle, leader, lx, ly, dlx/dt, dly/dt, formation name, flags
+_SCAN_HEAD = struct.Struct("<4dH")  # first bearing, increment, min range, max range, sectors
+_SETPOINT = struct.Struct("<H2d")  # vehicle, v, w
 
-TYPE_LEADER_STATE = 1
+TYPE_VEHICLE_STATE = 1
 TYPE_FORMATION = 2
+TYPE_SCAN = 3
+TYPE_SETPOINT = 4
 
-MAX_SLOTS = 255
+MAX_VEHICLES = 1024  # vehicle ids are 0..MAX_VEHICLES-1
+MAX_SECTORS = 1024
+MAX_NAME_BYTES = 16
 MAX_COORD_M = 1.0e6  # a fleet frame larger than 1000 km is a corrupted value
 MAX_SPEED = 100.0
+MAX_STAMP_S = 1.0e12
+FLAG_IN_TRANSITION = 1
+
+# health byte <-> fleetctl.core.interfaces.HealthState values
+HEALTH_CODES = ("connecting", "ok", "degraded", "fault", "stopped")
+HEALTH_CODE = {name: code for code, name in enumerate(HEALTH_CODES)}
+
+MAX_MESSAGE_BYTES = max(
+    _HEADER.size + _VEHICLE_STATE.size,
+    _HEADER.size + _FORMATION.size,
+    _HEADER.size + _SCAN_HEAD.size + 4 * MAX_SECTORS,
+    _HEADER.size + _SETPOINT.size,
+)
 
 
 class MessageError(ValueError):
@@ -36,9 +59,12 @@ class MessageError(ValueError):
         super().__init__(f"{message}.{field}: {detail}")
 
 
-@dataclass(frozen=True)
-class LeaderState:
-    """The leader's pose and body speeds, stamped with the leader's clock."""
+class VehicleState(NamedTuple):
+    """One vehicle's pose and body speeds, stamped with its own clock.
+
+    Every vehicle publishes it at the control rate; a follower steers by its
+    leader's.  ``leader`` is the vehicle this one follows, its own id when it
+    leads a (sub-)fleet; ``health`` indexes :data:`HEALTH_CODES`."""
 
     sender: int
     seq: int
@@ -48,27 +74,62 @@ class LeaderState:
     theta: float
     v: float
     w: float
+    leader: int = 0
+    health: int = 1
+    epoch: int = 0
+
+    @property
+    def leads(self) -> bool:
+        return self.leader == self.sender
 
 
-@dataclass(frozen=True)
-class Slot:
-    follower: int
-    lx: float
-    ly: float
-    rate_x: float = 0.0
-    rate_y: float = 0.0
-
-
-@dataclass(frozen=True)
-class FormationCommand:
-    """Which slot each follower of ``leader`` holds (leader frame, guide point)."""
+class FormationCommand(NamedTuple):
+    """The decision-maker's word to one vehicle: follow ``leader`` at (lx, ly) in
+    the leader's frame (guide point), the slot moving at (rate_x, rate_y);
+    ``leader == vehicle`` means "you lead a (sub-)fleet" (and a zero slot).
+    One per vehicle, on that vehicle's key: each decodes only its own."""
 
     sender: int
     seq: int
     stamp_s: float
+    vehicle: int
     leader: int
-    formation: str
-    slots: tuple[Slot, ...]
+    lx: float
+    ly: float
+    rate_x: float = 0.0
+    rate_y: float = 0.0
+    formation: str = ""
+    in_transition: bool = False
+    epoch: int = 0
+
+
+class ScanMessage(NamedTuple):
+    """A :class:`~fleetctl.core.interfaces.RangeScan` on the wire (NaN: no return)."""
+
+    sender: int
+    seq: int
+    stamp_s: float
+    first_bearing_rad: float
+    increment_rad: float
+    min_range_m: float
+    max_range_m: float
+    ranges_m: tuple[float, ...]
+    epoch: int = 0
+
+
+class Setpoint(NamedTuple):
+    """(v, w) the fleet's decision layer sets for the sub-fleet leader ``vehicle``."""
+
+    sender: int
+    seq: int
+    stamp_s: float
+    vehicle: int
+    v: float
+    w: float
+    epoch: int = 0
+
+
+Message = VehicleState | FormationCommand | ScanMessage | Setpoint
 
 
 def _finite(name: str, fld: str, value: float, bound: float) -> float:
@@ -79,79 +140,135 @@ def _finite(name: str, fld: str, value: float, bound: float) -> float:
     return value
 
 
-def encode_leader_state(m: LeaderState) -> bytes:
-    return _HEADER.pack(MAGIC, VERSION, TYPE_LEADER_STATE, m.sender, m.seq) + _LEADER_STATE.pack(
-        m.stamp_s, m.x, m.y, m.theta, m.v, m.w
-    )
+def _vehicle_id(name: str, fld: str, value: int) -> int:
+    if not 0 <= value < MAX_VEHICLES:
+        raise MessageError(name, fld, f"vehicle id {value} not in 0..{MAX_VEHICLES - 1}")
+    return value
+
+
+def _header(mtype: int, m) -> bytes:
+    _vehicle_id(type(m).__name__, "sender", m.sender)
+    return _HEADER.pack(MAGIC, VERSION, mtype, m.sender, m.epoch, m.seq & 0xFFFFFFFF, m.stamp_s)
+
+
+def encode_vehicle_state(m: VehicleState) -> bytes:
+    return _header(TYPE_VEHICLE_STATE, m) + _VEHICLE_STATE.pack(m.x, m.y, m.theta, m.v, m.w, m.leader, m.health)
 
 
 def encode_formation(m: FormationCommand) -> bytes:
-    if len(m.slots) > MAX_SLOTS:
-        raise MessageError("FormationCommand", "slots", f"{len(m.slots)} > {MAX_SLOTS}")
     name = m.formation.encode("utf-8")
-    if len(name) > 16:
-        raise MessageError("FormationCommand", "formation", "name longer than 16 bytes")
-    parts = [
-        _HEADER.pack(MAGIC, VERSION, TYPE_FORMATION, m.sender, m.seq),
-        _FORMATION_HEAD.pack(m.stamp_s, m.leader, len(m.slots), name),
-    ]
-    parts += [_SLOT.pack(s.follower, s.lx, s.ly, s.rate_x, s.rate_y) for s in m.slots]
-    return b"".join(parts)
+    if len(name) > MAX_NAME_BYTES:
+        raise MessageError("FormationCommand", "formation", f"name longer than {MAX_NAME_BYTES} bytes")
+    flags = FLAG_IN_TRANSITION if m.in_transition else 0
+    return _header(TYPE_FORMATION, m) + _FORMATION.pack(m.vehicle, m.leader, m.lx, m.ly, m.rate_x, m.rate_y, name, flags)
 
 
-def decode(payload: bytes) -> LeaderState | FormationCommand:
+def encode_scan(m: ScanMessage) -> bytes:
+    n = len(m.ranges_m)
+    if n > MAX_SECTORS:
+        raise MessageError("ScanMessage", "ranges_m", f"{n} sectors > {MAX_SECTORS}")
+    head = _SCAN_HEAD.pack(m.first_bearing_rad, m.increment_rad, m.min_range_m, m.max_range_m, n)
+    return _header(TYPE_SCAN, m) + head + struct.pack(f"<{n}f", *m.ranges_m)
+
+
+def encode_setpoint(m: Setpoint) -> bytes:
+    return _header(TYPE_SETPOINT, m) + _SETPOINT.pack(m.vehicle, m.v, m.w)
+
+
+def decode(payload: bytes) -> Message:
     """Decode any fleet message; raises :class:`MessageError` on anything malformed."""
-    buf = bytes(payload)
+    buf = payload if isinstance(payload, bytes) else bytes(payload)
+    if len(buf) > MAX_MESSAGE_BYTES:
+        raise MessageError("Header", "length", f"{len(buf)} bytes, the largest message is {MAX_MESSAGE_BYTES}")
     if len(buf) < _HEADER.size:
         raise MessageError("Header", "length", f"{len(buf)} bytes, need {_HEADER.size}")
-    magic, version, mtype, sender, seq = _HEADER.unpack_from(buf)
+    magic, version, mtype, sender, epoch, seq, stamp = _HEADER.unpack_from(buf)
     if magic != MAGIC:
         raise MessageError("Header", "magic", f"{magic!r} is not {MAGIC!r}")
     if version != VERSION:
         raise MessageError("Header", "version", f"{version}, this build speaks {VERSION}")
-    body = buf[_HEADER.size :]
-    if mtype == TYPE_LEADER_STATE:
-        return _decode_leader_state(body, sender, seq)
-    if mtype == TYPE_FORMATION:
-        return _decode_formation(body, sender, seq)
-    raise MessageError("Header", "type", f"unknown message type {mtype}")
+    entry = _DECODERS.get(mtype)
+    if entry is None:
+        raise MessageError("Header", "type", f"unknown message type {mtype}")
+    name, decoder = entry
+    if sender >= MAX_VEHICLES:
+        _vehicle_id(name, "sender", sender)
+    if not abs(stamp) <= MAX_STAMP_S:  # also catches NaN
+        _finite(name, "stamp_s", stamp, MAX_STAMP_S)
+    return decoder(buf, (sender, seq, stamp), epoch)
 
 
-def _decode_leader_state(body: bytes, sender: int, seq: int) -> LeaderState:
-    name = "LeaderState"
-    if len(body) != _LEADER_STATE.size:
-        raise MessageError(name, "length", f"{len(body)} bytes, need {_LEADER_STATE.size}")
-    stamp, x, y, th, v, w = _LEADER_STATE.unpack(body)
-    _finite(name, "stamp_s", stamp, 1e12)
-    _finite(name, "x", x, MAX_COORD_M)
-    _finite(name, "y", y, MAX_COORD_M)
-    _finite(name, "theta", th, 4 * math.pi)
-    _finite(name, "v", v, MAX_SPEED)
-    _finite(name, "w", w, MAX_SPEED)
-    return LeaderState(sender, seq, stamp, x, y, th, v, w)
+def _decode_vehicle_state(buf: bytes, head: tuple, epoch: int) -> VehicleState:
+    name = "VehicleState"
+    if len(buf) != _HEADER.size + _VEHICLE_STATE.size:
+        raise MessageError(name, "length", f"{len(buf) - _HEADER.size} bytes, need {_VEHICLE_STATE.size}")
+    x, y, th, v, w, leader, health = _VEHICLE_STATE.unpack_from(buf, _HEADER.size)
+    # one comparison chain on the hot path (NaN fails every comparison); the slow path names the field
+    if not (abs(x) <= MAX_COORD_M and abs(y) <= MAX_COORD_M and abs(th) <= 4 * math.pi and abs(v) <= MAX_SPEED and abs(w) <= MAX_SPEED):
+        for fld, val, bound in (("x", x, MAX_COORD_M), ("y", y, MAX_COORD_M), ("theta", th, 4 * math.pi), ("v", v, MAX_SPEED), ("w", w, MAX_SPEED)):
+            _finite(name, fld, val, bound)
+    _vehicle_id(name, "leader", leader)
+    if health >= len(HEALTH_CODES):
+        raise MessageError(name, "health", f"unknown health code {health}")
+    return VehicleState(*head, x, y, th, v, w, leader, health, epoch)
 
 
-def _decode_formation(body: bytes, sender: int, seq: int) -> FormationCommand:
+def _decode_formation(buf: bytes, head: tuple, epoch: int) -> FormationCommand:
     name = "FormationCommand"
-    if len(body) < _FORMATION_HEAD.size:
-        raise MessageError(name, "length", f"{len(body)} bytes, need at least {_FORMATION_HEAD.size}")
-    stamp, leader, n, raw_name = _FORMATION_HEAD.unpack_from(body)
-    _finite(name, "stamp_s", stamp, 1e12)
-    expected = _FORMATION_HEAD.size + n * _SLOT.size
-    if len(body) != expected:
-        raise MessageError(name, "slots", f"{n} slots need {expected} bytes, got {len(body)}")
+    if len(buf) != _HEADER.size + _FORMATION.size:
+        raise MessageError(name, "length", f"{len(buf) - _HEADER.size} bytes, need {_FORMATION.size}")
+    vehicle, leader, lx, ly, rx, ry, raw_name, flags = _FORMATION.unpack_from(buf, _HEADER.size)
+    _vehicle_id(name, "vehicle", vehicle)
+    _vehicle_id(name, "leader", leader)
+    for fld, val, bound in (("lx", lx, MAX_COORD_M), ("ly", ly, MAX_COORD_M), ("rate_x", rx, MAX_SPEED), ("rate_y", ry, MAX_SPEED)):
+        _finite(name, fld, val, bound)
+    if flags & ~FLAG_IN_TRANSITION:
+        raise MessageError(name, "flags", f"unknown flags 0x{flags:02x}")
     try:
         formation = raw_name.rstrip(b"\0").decode("utf-8")
     except UnicodeDecodeError:
         raise MessageError(name, "formation", "not UTF-8") from None
-    slots = []
-    seen = set()
-    for i in range(n):
-        fid, lx, ly, rx, ry = _SLOT.unpack_from(body, _FORMATION_HEAD.size + i * _SLOT.size)
-        if fid in seen:
-            raise MessageError(name, f"slots[{i}].follower", f"duplicate follower {fid}")
-        seen.add(fid)
-        for fld, val, bound in (("lx", lx, MAX_COORD_M), ("ly", ly, MAX_COORD_M), ("rate_x", rx, MAX_SPEED), ("rate_y", ry, MAX_SPEED)):
-            _finite(name, f"slots[{i}].{fld}", val, bound)
-        slots.append(Slot(fid, lx, ly, rx, ry))
-    return FormationCommand(sender, seq, stamp, leader, formation, tuple(slots))
+    return FormationCommand(*head, vehicle, leader, lx, ly, rx, ry, formation, bool(flags & FLAG_IN_TRANSITION), epoch)
+
+
+def _decode_scan(buf: bytes, head: tuple, epoch: int) -> ScanMessage:
+    name = "ScanMessage"
+    body = buf[_HEADER.size :]
+    if len(body) < _SCAN_HEAD.size:
+        raise MessageError(name, "length", f"{len(body)} bytes, need at least {_SCAN_HEAD.size}")
+    first, inc, lo, hi, n = _SCAN_HEAD.unpack_from(body)
+    if n > MAX_SECTORS:
+        raise MessageError(name, "ranges_m", f"{n} sectors > {MAX_SECTORS}")
+    if len(body) != _SCAN_HEAD.size + 4 * n:
+        raise MessageError(name, "ranges_m", f"{n} sectors need {_SCAN_HEAD.size + 4 * n} bytes, got {len(body)}")
+    _finite(name, "first_bearing_rad", first, 4 * math.pi)
+    _finite(name, "increment_rad", inc, 2 * math.pi)
+    _finite(name, "min_range_m", lo, MAX_COORD_M)
+    _finite(name, "max_range_m", hi, MAX_COORD_M)
+    if not 0.0 <= lo < hi:
+        raise MessageError(name, "max_range_m", f"range limits {lo}..{hi} are not 0 <= min < max")
+    ranges = struct.unpack_from(f"<{n}f", body, _SCAN_HEAD.size)
+    for i, r in enumerate(ranges):
+        if not math.isnan(r) and not lo <= r <= hi:  # NaN is "no return", anything else is a distance
+            raise MessageError(name, f"ranges_m[{i}]", f"{r} outside {lo}..{hi}")
+    return ScanMessage(*head, first, inc, lo, hi, ranges, epoch)
+
+
+def _decode_setpoint(buf: bytes, head: tuple, epoch: int) -> Setpoint:
+    name = "Setpoint"
+    body = buf[_HEADER.size :]
+    if len(body) != _SETPOINT.size:
+        raise MessageError(name, "length", f"{len(body)} bytes, need {_SETPOINT.size}")
+    vehicle, v, w = _SETPOINT.unpack(body)
+    _vehicle_id(name, "vehicle", vehicle)
+    _finite(name, "v", v, MAX_SPEED)
+    _finite(name, "w", w, MAX_SPEED)
+    return Setpoint(*head, vehicle, v, w, epoch)
+
+
+_DECODERS = {
+    TYPE_VEHICLE_STATE: ("VehicleState", _decode_vehicle_state),
+    TYPE_FORMATION: ("FormationCommand", _decode_formation),
+    TYPE_SCAN: ("ScanMessage", _decode_scan),
+    TYPE_SETPOINT: ("Setpoint", _decode_setpoint),
+}

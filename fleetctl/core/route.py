@@ -17,6 +17,8 @@ from fleetctl.core.interfaces import RangeScan
 
 
 class ScriptedRoute:
+    needs_fleet_state = False
+
     def __init__(self, segments: Sequence[tuple[float, float, float]], blend_s: float, v0: float, slots: np.ndarray):
         """``segments``: (duration_s, v, w); ``v0``: the leader's speed at t=0."""
         self.starts = np.cumsum([0.0] + [s[0] for s in segments])[:-1] if segments else np.zeros(0)

@@ -1,7 +1,7 @@
-"""Node programs of the distributed runtime: one process per vehicle.
+"""The vehicle program: one per vehicle, whatever harness runs it.
 
-A node only wires the core (controller, brain), a transport (``publish`` and
-payload callbacks) and a driver (:class:`~fleetctl.core.interfaces.MotionDriver`
-and :class:`~fleetctl.core.interfaces.PoseSource`).  Modules: :mod:`.follower`,
-:mod:`.leader`, :mod:`.loop` (the fixed-rate loop that ticks a node).
+:mod:`.vehicle` holds :class:`~fleetctl.node.vehicle.VehicleNode` (the core's
+controller and brain wired to a transport and a driver); :mod:`.loop` the
+fixed-rate loop that ticks it in real time.  ``fleetctl sim`` ticks the same
+object on a virtual clock (:mod:`fleetctl.runner`).
 """

@@ -1,9 +1,10 @@
-"""Topic names of one fleet.
+"""The key space of one fleet (docs/protocol.md), written once for every program.
 
 A fleet name becomes one chunk of a Zenoh key expression, so it is restricted
 to characters that can never be a wildcard or a separator (``*``, ``$``,
 ``/``, ``?``, ``#``): a typo in a config must not subscribe a vehicle to
-another fleet's commands.
+another fleet's commands.  Everything a fleet says lives under
+``fleet/<fleet>/``, so one access-control rule covers it.
 """
 
 from __future__ import annotations
@@ -23,9 +24,30 @@ class FleetKeys:
             raise ValueError(f"fleet name {self.fleet!r}: use 1-64 letters, digits, '_' or '-'")
 
     @property
-    def leader_state(self) -> str:
-        return f"fleet/{self.fleet}/leader/state"
+    def prefix(self) -> str:
+        return f"fleet/{self.fleet}"
 
     @property
-    def formation(self) -> str:
-        return f"fleet/{self.fleet}/formation"
+    def all(self) -> str:
+        """Every key of the fleet (access control, recorders)."""
+        return f"{self.prefix}/**"
+
+    def state(self, vehicle: int) -> str:
+        return f"{self.prefix}/vehicle/{vehicle}/state"
+
+    @property
+    def states(self) -> str:
+        return f"{self.prefix}/vehicle/*/state"
+
+    def scan(self, vehicle: int) -> str:
+        return f"{self.prefix}/vehicle/{vehicle}/scan"
+
+    @property
+    def scans(self) -> str:
+        return f"{self.prefix}/vehicle/*/scan"
+
+    def formation(self, vehicle: int) -> str:
+        return f"{self.prefix}/vehicle/{vehicle}/formation"
+
+    def setpoint(self, vehicle: int) -> str:
+        return f"{self.prefix}/vehicle/{vehicle}/setpoint"

@@ -25,10 +25,12 @@ from typing import Callable, Iterable
 
 import zenoh
 
+from fleetctl.core.messages import MAX_MESSAGE_BYTES
+
 log = logging.getLogger(__name__)
 
 MODES = ("router", "peer", "client")
-MAX_PAYLOAD_BYTES = 64 * 1024  # fleet messages are < 4 KiB; anything bigger is not ours
+MAX_PAYLOAD_BYTES = MAX_MESSAGE_BYTES  # the largest fleet message; anything bigger is not ours
 _WILDCARD = re.compile(r"/(\[::\]|0\.0\.0\.0):")
 _ENDPOINT = re.compile(r"(tcp|udp|tls|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):\d{1,5}")
 
@@ -150,7 +152,7 @@ class ZenohBus:
             if first:
                 log.warning("zenoh: publish on %s failed: %s", key, exc)
 
-    def subscribe(self, key: str, callback: Callable[[bytes], None]) -> None:
+    def subscribe(self, key: str, callback: Callable[[bytes], None]) -> "_ZenohSubscription":
         """Call ``callback(payload_bytes)`` on Zenoh's thread for every sample on ``key``."""
 
         def on_sample(sample) -> None:
@@ -168,7 +170,14 @@ class ZenohBus:
         with self._lock:
             if self._closed:
                 raise RuntimeError("ZenohBus is closed")
-            self._subscribers.append(self.session.declare_subscriber(key, on_sample))
+            sub = _ZenohSubscription(self, self.session.declare_subscriber(key, on_sample))
+            self._subscribers.append(sub)
+        return sub
+
+    def _forget(self, sub: "_ZenohSubscription") -> None:
+        with self._lock:
+            if sub in self._subscribers:
+                self._subscribers.remove(sub)
 
     def peers(self) -> int:
         """How many routers and peers this session is connected to (for health displays)."""
@@ -196,3 +205,20 @@ class ZenohBus:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class _ZenohSubscription:
+    """A declared subscriber; :meth:`close` undeclares it (a node following a new leader)."""
+
+    def __init__(self, bus: ZenohBus, subscriber) -> None:
+        self._bus, self._subscriber = bus, subscriber
+
+    def close(self) -> None:
+        if self._subscriber is None:
+            return
+        sub, self._subscriber = self._subscriber, None
+        self._bus._forget(self)
+        try:
+            sub.undeclare()
+        except Exception:  # the session may be closing: nothing left to stop
+            log.debug("zenoh: undeclare failed", exc_info=True)

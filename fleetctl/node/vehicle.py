@@ -1,0 +1,449 @@
+"""The vehicle program: one class that every harness runs.
+
+A :class:`VehicleNode` wires the core (a :class:`FollowerController`, and on
+the fleet's decision-maker a :class:`FleetBrain`), a transport (:class:`Bus`)
+and a driver (:class:`MotionDriver` + :class:`PoseSource`, and a
+:class:`RangeSource` where the vehicle has a scanner).  ``fleetctl sim`` runs
+it through the in-process bus and the ``sim`` driver on a virtual clock,
+``fleetctl vehicle`` on a vehicle computer over Zenoh with the MAVLink or CAN
+driver: what the lockstep Monte Carlo verifies is what drives.
+
+Each control tick has two halves, which the lockstep harness calls in two
+passes over the fleet and :meth:`tick` calls back to back:
+
+* :meth:`publish_state`: read the own pose and publish a :class:`VehicleState`
+  (stamped with the pose's own stamp, so a follower predicts over exactly
+  its age; no fresh pose, no state, and the followers' watchdog stops them);
+* :meth:`act`: by role,
+
+  - the *decision-maker* (the fleet leader) builds the fleet's poses from
+    the states it received, adds its own scan and the scans its sub-fleet
+    leaders publish, asks the brain for a plan, commands its own driver and
+    publishes to every vehicle its :class:`FormationCommand` (whom to follow,
+    where; on change and every ``formation_period_s``, since a late joiner
+    must learn its slot) and to each sub-fleet leader a :class:`Setpoint`;
+  - a *sub-fleet leader* (after a split) drives the decision-maker's
+    setpoint and publishes its scans;
+  - a *follower* steps its controller against its leader's newest state.
+
+  Anything stale (leader state or setpoint older than 300 ms, own pose older
+  than ``own_pose_timeout_s``) means ``driver.stop()``.
+
+Payload callbacks run on the transport's threads, the ticks on the control
+loop's; one lock guards what both touch, and nothing received can raise into
+either: every payload is decoded and checked, every rejection counted.
+Subscriptions change (a new leader after a split) on the tick's thread only.
+
+Clocks: ``clock`` must be the clock the pose source stamps with, and the
+other vehicles' stamps are compared against it; across vehicles that is a
+synchronised clock (chrony/PTP), on one machine ``time.monotonic``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from fleetctl.core.control import VehicleLimits
+from fleetctl.core.fleet import FleetBrain, FleetPlan
+from fleetctl.core.follower import FollowerCommand, FollowerController
+from fleetctl.core.interfaces import HealthState, MotionDriver, PoseEstimate, PoseSource, RangeScan, RangeSource
+from fleetctl.core.messages import (
+    HEALTH_CODE, FormationCommand, MessageError, ScanMessage, Setpoint, VehicleState, decode,
+    encode_formation, encode_scan, encode_setpoint, encode_vehicle_state,
+)
+from fleetctl.core.prediction import predict_leader_one
+from fleetctl.transport.base import Bus, Subscription
+from fleetctl.transport.keys import FleetKeys
+
+log = logging.getLogger(__name__)
+
+_CAN_MOVE = (HealthState.OK, HealthState.DEGRADED)
+STOP = FollowerCommand(0.0, 0.0, stale=True, saturated=False)
+
+
+@dataclass(frozen=True)
+class NodeTimings:
+    own_pose_timeout_s: float = 0.5  # an own pose older than this is no pose
+    setpoint_timeout_s: float = 0.3  # a sub-fleet leader's command watchdog, as the followers' 300 ms
+    fleet_state_timeout_s: float = 0.5  # the decision-maker treats older vehicle states as unknown (NaN)
+    formation_period_s: float = 0.5  # FormationCommand repeated this often without a change
+    health_period_s: float = 0.2  # the driver's health in the published state is this fresh
+
+
+class VehicleNode:
+    def __init__(
+        self,
+        vehicle_id: int,
+        fleet_size: int,
+        driver: MotionDriver,
+        pose: PoseSource,
+        bus: Bus,
+        keys: FleetKeys,
+        controller: FollowerController,
+        limits: VehicleLimits,
+        *,
+        brain: FleetBrain | None = None,
+        ranges: RangeSource | None = None,
+        decision_maker: int = 0,
+        clock: Callable[[], float] = time.monotonic,
+        timings: NodeTimings = NodeTimings(),
+        predict_own_pose: bool = True,
+    ):
+        if not 0 <= vehicle_id < fleet_size:
+            raise ValueError(f"vehicle id {vehicle_id} outside the fleet of {fleet_size}")
+        if (brain is not None) != (vehicle_id == decision_maker):
+            raise ValueError("the brain runs on the decision-maker, and only there")
+        self.vehicle_id = vehicle_id
+        self.fleet_size = fleet_size
+        self.driver = driver
+        self.pose_source = pose
+        self.ranges = ranges
+        self.bus = bus
+        self.keys = keys
+        self.controller = controller
+        self.limits = limits
+        self.brain = brain
+        self.decision_maker = decision_maker
+        self.clock = clock
+        self.timings = timings
+        self.predict_own_pose = predict_own_pose
+        self.counters: Counter[str] = Counter()
+        self.leader_id = vehicle_id if brain is not None else decision_maker  # whom this vehicle follows (itself: leads)
+        self.last_command: tuple[float, float] = (0.0, 0.0)
+        self.last_plan: FleetPlan | None = None
+        self.route_start_s: float | None = None
+        self._lock = threading.Lock()
+        self._raw_pose: PoseEstimate | None = None  # as the pose source stamped it: what goes on the wire
+        self._pose: PoseEstimate | None = None  # predicted to "now": what the control law uses
+        self._seq: Counter[str] = Counter()
+        self._last_state_stamp = -math.inf
+        self._last_scan_stamp = -math.inf
+        self._last_formation_stamp = -math.inf
+        self._states: dict[int, VehicleState] = {}
+        self._scans: dict[int, ScanMessage] = {}
+        self._setpoint: Setpoint | None = None
+        self._published: tuple | None = None  # (leader_of, slots, slot_rate, in_transition) of the plan last sent
+        self._next_formation_s = -math.inf
+        self._wanted_leader = self.leader_id
+        self._health_code = HEALTH_CODE["connecting"]
+        self._next_health_s = -math.inf
+        self._subs: list[Subscription] = []
+        self._state_key = keys.state(vehicle_id)  # built once: published every tick
+        self._formation_keys = [keys.formation(i) for i in range(fleet_size)] if brain is not None else []
+        self._leader_sub: Subscription | None = None
+
+    # ------------------------------------------------------------ lifecycle
+    def start(self) -> "VehicleNode":
+        """Subscribe to what this vehicle's role needs."""
+        b, k = self.bus, self.keys
+        if self.brain is not None:
+            if self.brain.needs_fleet_state:  # a scripted route steers by the clock alone
+                self._subs.append(b.subscribe(k.states, self.on_state_payload))
+            self._subs.append(b.subscribe(k.scans, self.on_scan_payload))
+        else:
+            self._subs += [b.subscribe(k.formation(self.vehicle_id), self.on_formation_payload), b.subscribe(k.setpoint(self.vehicle_id), self.on_setpoint_payload)]
+            self._follow(self.leader_id)
+        return self
+
+    def close(self) -> None:
+        for sub in self._subs + ([self._leader_sub] if self._leader_sub else []):
+            sub.close()
+        self._subs, self._leader_sub = [], None
+
+    @property
+    def leads(self) -> bool:
+        return self.leader_id == self.vehicle_id
+
+    # ------------------------------------------------------------ transport side
+    def on_state_payload(self, payload: bytes) -> None:
+        """Any vehicle's state (the decision-maker's view of the fleet)."""
+        self._keep_newest(self._decode(payload, VehicleState, "state"), self._states, "state")
+
+    def on_leader_payload(self, payload: bytes) -> None:
+        msg = self._decode(payload, VehicleState, "leader")
+        if msg is None:
+            return
+        with self._lock:
+            if msg.sender != self.leader_id:
+                self.counters["leader_other_sender"] += 1
+                return
+            before = self.controller.rejected_out_of_order
+            self.controller.on_leader_state(msg)
+            late = self.controller.rejected_out_of_order != before
+            self.counters["leader_out_of_order" if late else "leader_accepted"] += 1
+
+    def on_formation_payload(self, payload: bytes) -> None:
+        msg = self._decode(payload, FormationCommand, "formation")
+        if msg is None:
+            return
+        if msg.sender != self.decision_maker or msg.vehicle != self.vehicle_id:
+            self._count("formation_other_sender")
+            return
+        with self._lock:
+            if msg.stamp_s <= self._last_formation_stamp:
+                self.counters["formation_out_of_order"] += 1
+                return
+            self._last_formation_stamp = msg.stamp_s
+            self._wanted_leader = msg.leader
+            self.controller.on_slot(msg)
+            self.counters["formation_accepted"] += 1
+
+    def on_setpoint_payload(self, payload: bytes) -> None:
+        msg = self._decode(payload, Setpoint, "setpoint")
+        if msg is None:
+            return
+        if msg.sender != self.decision_maker or msg.vehicle != self.vehicle_id:
+            self._count("setpoint_other_sender")
+            return
+        with self._lock:
+            if self._setpoint is not None and msg.stamp_s <= self._setpoint.stamp_s:
+                self.counters["setpoint_out_of_order"] += 1
+                return
+            self._setpoint = msg
+
+    def on_scan_payload(self, payload: bytes) -> None:
+        """A sub-fleet leader's scan, for the decision-maker's brain."""
+        self._keep_newest(self._decode(payload, ScanMessage, "scan"), self._scans, "scan")
+
+    def _keep_newest(self, msg, store: dict, what: str) -> None:
+        """Keep ``msg`` as its sender's newest in ``store`` (not our own, not an unknown vehicle, not older)."""
+        if msg is None or msg.sender == self.vehicle_id:
+            return
+        if msg.sender >= self.fleet_size:
+            self._count(f"{what}_unknown_vehicle")
+            return
+        with self._lock:
+            old = store.get(msg.sender)
+            if old is not None and msg.stamp_s <= old.stamp_s:
+                self.counters[f"{what}_out_of_order"] += 1
+                return
+            store[msg.sender] = msg
+            self.counters[f"{what}_accepted"] += 1
+
+    def _decode(self, payload: bytes, kind: type, what: str):
+        try:
+            msg = decode(payload)
+        except MessageError as exc:
+            self._reject(f"{what}_bad_{exc.field.split('[')[0].split('.')[0]}", str(exc))
+            return None
+        except Exception as exc:  # not bytes at all, or a codec bug: still never raise
+            self._reject(f"{what}_undecodable", repr(exc))
+            return None
+        if not isinstance(msg, kind):
+            self._reject(f"{what}_wrong_type", type(msg).__name__)
+            return None
+        return msg
+
+    # ------------------------------------------------------------ control side
+    def tick(self) -> tuple[float, float]:
+        """One control tick (real time): publish the own state, then act."""
+        now = self.clock()
+        self.publish_state(now)
+        return self.act(now)
+
+    def publish_state(self, now: float | None = None) -> None:
+        now = self.clock() if now is None else now
+        self.counters["ticks"] += 1
+        pose = self._raw_pose = self._read_pose(now)
+        self._pose = self._predicted(pose, now)
+        if pose is None or pose.stamp_s <= self._last_state_stamp:
+            return
+        self._last_state_stamp = pose.stamp_s
+        v = pose.v if math.isfinite(pose.v) else self.last_command[0]
+        w = pose.w if math.isfinite(pose.w) else self.last_command[1]
+        if now >= self._next_health_s:  # health is polled at a few Hz: a driver's is not free to build
+            self._health_code = HEALTH_CODE[self.driver.health().state.value]
+            self._next_health_s = now + self.timings.health_period_s
+        health = self._health_code
+        msg = VehicleState(self.vehicle_id, self._next_seq("state"), pose.stamp_s, pose.x, pose.y, pose.theta, v, w, self.leader_id, health)
+        self.bus.publish(self._state_key, encode_vehicle_state(msg))
+
+    def act(self, now: float | None = None) -> tuple[float, float]:
+        """Decide and command by role, with the pose :meth:`publish_state` read. Returns (v, w)."""
+        now = self.clock() if now is None else now
+        if self._wanted_leader != self.leader_id:
+            self._follow(self._wanted_leader)
+        if self.brain is not None:
+            v, w = self._decide(now)
+        elif self.leads:
+            v, w = self._drive_setpoint(now)
+        else:
+            v, w = self._follow_leader(now)
+        self.last_command = (v, w)
+        return v, w
+
+    def stop_motion(self) -> None:
+        """Best-effort zero command (the loop's on_error / on_exit)."""
+        self.driver.stop()
+        self.last_command = (0.0, 0.0)
+
+    def _command(self, v: float, w: float, now: float) -> tuple[float, float]:
+        lim = self.limits
+        v = min(max(v, lim.v_min_mps), lim.v_max_mps)
+        w = min(max(w, -lim.w_max_radps), lim.w_max_radps)
+        self.driver.command(v, w, now)
+        self.counters["commands"] += 1
+        return v, w
+
+    def _stop(self, why: str) -> tuple[float, float]:
+        self.counters[f"stops_{why}"] += 1
+        self.driver.stop()
+        return 0.0, 0.0
+
+    # -- the decision-maker
+    def _decide(self, now: float) -> tuple[float, float]:
+        if self.route_start_s is None and self.driver.health().state in _CAN_MOVE:
+            self.route_start_s = now  # a route run on while the autopilot armed would start mid-route
+        t = 0.0 if self.route_start_s is None else now - self.route_start_s
+        poses, speeds, scans = self._fleet_view(now)
+        plan = self.last_plan = self.brain.plan(t, poses, speeds, scans)
+        pose = self._pose
+        if self.route_start_s is None:
+            v, w = self._stop("waiting_driver")
+        elif pose is None:
+            v, w = self._stop("no_pose")
+        else:
+            v, w = self._command(*plan.leader_cmd.get(self.vehicle_id, (0.0, 0.0)), now)
+        for i, (vi, wi) in plan.leader_cmd.items():
+            if i != self.vehicle_id:
+                self.bus.publish(self.keys.setpoint(i), encode_setpoint(Setpoint(self.vehicle_id, self._next_seq("setpoint"), now, i, vi, wi)))
+        self._publish_formation(plan, now)
+        return v, w
+
+    def _fleet_view(self, now: float) -> tuple[np.ndarray, np.ndarray, dict[int, RangeScan]]:
+        n = self.fleet_size
+        poses = np.full((n, 3), np.nan)
+        speeds = np.full((n, 2), np.nan)
+        horizon = now - self.timings.fleet_state_timeout_s
+        with self._lock:
+            states = [s for s in self._states.values() if s.stamp_s >= horizon]
+            received = list(self._scans.values())
+            self._scans.clear()
+        for s in states:
+            poses[s.sender] = (s.x, s.y, s.theta)
+            speeds[s.sender] = (s.v, s.w)
+        pose = self._raw_pose
+        if pose is not None:
+            poses[self.vehicle_id] = (pose.x, pose.y, pose.theta)
+            speeds[self.vehicle_id] = (pose.v, pose.w)
+        scans = {m.sender: RangeScan(m.stamp_s, m.first_bearing_rad, m.increment_rad, np.asarray(m.ranges_m, dtype=float), m.min_range_m, m.max_range_m) for m in received}
+        own = self._new_own_scan()
+        if own is not None:
+            scans[self.vehicle_id] = own
+        return poses, speeds, scans
+
+    def _publish_formation(self, plan: FleetPlan, now: float) -> None:
+        # brains hand out new arrays when roles or slots change (FleetPlan's contract): identity first, values second
+        current = (plan.leader_of, plan.slots, plan.slot_rate, plan.in_transition)
+        last = self._published
+        same = last is not None and all(a is b for a, b in zip(current, last))
+        if not same and last is not None:
+            same = current[3] == last[3] and all(np.array_equal(a, b) for a, b in zip(current[:3], last[:3]))
+        if same and now < self._next_formation_s:
+            return
+        leader_of = np.where(plan.leader_of < 0, np.arange(len(plan.leader_of)), plan.leader_of)
+        rates = plan.slot_rate if plan.in_transition else np.zeros_like(plan.slot_rate)
+        if not (np.isfinite(plan.slots).all() and np.isfinite(rates).all()):
+            self.counters["formation_not_finite"] += 1  # a slot from an unknown pose: send nothing rather than garbage
+            return
+        seq = self._next_seq("formation")
+        for i in range(len(leader_of)):
+            msg = FormationCommand(self.vehicle_id, seq, now, i, int(leader_of[i]), float(plan.slots[i, 0]), float(plan.slots[i, 1]),
+                                   float(rates[i, 0]), float(rates[i, 1]), plan.formation, plan.in_transition)
+            try:
+                payload = encode_formation(msg)
+            except MessageError as exc:  # a brain bug (a long formation name): counted, not fatal
+                self._reject("formation_unencodable", str(exc))
+                return
+            self.bus.publish(self._formation_keys[i], payload)
+        self._published = current
+        self._next_formation_s = now + self.timings.formation_period_s
+        self.counters["formations_published"] += 1
+
+    # -- a sub-fleet leader
+    def _drive_setpoint(self, now: float) -> tuple[float, float]:
+        scan = self._new_own_scan()
+        if scan is not None:
+            msg = ScanMessage(self.vehicle_id, self._next_seq("scan"), scan.stamp_s, scan.first_bearing_rad, scan.increment_rad,
+                              scan.min_range_m, scan.max_range_m, tuple(float(r) for r in scan.ranges_m))
+            self.bus.publish(self.keys.scan(self.vehicle_id), encode_scan(msg))
+        with self._lock:
+            sp = self._setpoint
+        if self._pose is None:
+            return self._stop("no_pose")
+        if sp is None or now - sp.stamp_s > self.timings.setpoint_timeout_s:
+            return self._stop("stale_setpoint")
+        return self._command(sp.v, sp.w, now)
+
+    def _new_own_scan(self) -> RangeScan | None:
+        scan = self.ranges.scan() if self.ranges is not None else None
+        if scan is None or scan.stamp_s <= self._last_scan_stamp:
+            return None
+        self._last_scan_stamp = scan.stamp_s
+        return scan
+
+    # -- a follower
+    def _follow_leader(self, now: float) -> tuple[float, float]:
+        own = self._pose
+        with self._lock:
+            cmd = STOP if own is None else self.controller.step(now, own)
+        if cmd.stale:
+            return self._stop("stale" if own is not None else "no_pose")
+        self.counters["saturated"] += int(cmd.saturated)
+        return self._command(cmd.v, cmd.w, now)
+
+    def _follow(self, leader: int) -> None:
+        """Listen to ``leader``'s state (or to nobody's: this vehicle now leads)."""
+        if self._leader_sub is not None:
+            self._leader_sub.close()
+            self._leader_sub = None
+        with self._lock:
+            self.leader_id = self._wanted_leader = leader
+            self.controller.leader = None  # the old leader's state is no reference for the new slot
+        if leader != self.vehicle_id:
+            self._leader_sub = self.bus.subscribe(self.keys.state(leader), self.on_leader_payload)
+        self.counters["leader_changes"] += 1
+
+    def _read_pose(self, now: float) -> PoseEstimate | None:
+        p = self.pose_source.pose()
+        if p is None or now - p.stamp_s > self.timings.own_pose_timeout_s:
+            return None
+        if not (math.isfinite(p.x) and math.isfinite(p.y) and math.isfinite(p.theta)):
+            self.counters["pose_invalid"] += 1
+            return None
+        return p
+
+    def _predicted(self, p: PoseEstimate | None, now: float) -> PoseEstimate | None:
+        if p is None:
+            return None
+        if self.predict_own_pose and now > p.stamp_s and math.isfinite(p.v) and math.isfinite(p.w):
+            # The pose is as old as the telemetry period (100 ms at 10 Hz): predicting it
+            # to "now" removes the bias a stale own pose puts into the slot error, as the
+            # controller already does for the leader's state.
+            x, y, th = predict_leader_one((p.x, p.y, p.theta), p.v, p.w, p.stamp_s, now, self.timings.own_pose_timeout_s)
+            return PoseEstimate(now, x, y, th, p.v, p.w)
+        return p
+
+    # ------------------------------------------------------------ counters
+    def _next_seq(self, stream: str) -> int:
+        self._seq[stream] = (self._seq[stream] + 1) & 0xFFFFFFFF
+        return self._seq[stream]
+
+    def _count(self, name: str) -> None:
+        with self._lock:
+            self.counters[name] += 1
+
+    def _reject(self, name: str, detail: str = "") -> None:
+        with self._lock:
+            self.counters[name] += 1
+            n = self.counters[name]
+        if n == 1 or n % 1000 == 0:
+            log.warning("vehicle %d: rejected payload (%s) %s [%d so far]", self.vehicle_id, name, detail, n)

@@ -1,0 +1,220 @@
+"""Running a scenario in lockstep: the vehicle programs on the simulated fleet.
+
+:func:`simulate` builds, from a scenario, the simulated fleet
+(:class:`~sim_backend.lockstep.LockstepWorld`: physics, world, scanners, one
+``sim`` driver per vehicle), an in-process bus with the scenario's latency,
+and one :class:`~fleetctl.node.vehicle.VehicleNode` per vehicle, the same
+program ``fleetctl vehicle`` runs on a vehicle.  Then, every control tick on
+one virtual clock: the world senses, every node publishes its state, the bus
+delivers what is due, every node acts, the physics advances.
+
+Ground truth (true poses, contacts) comes from the world; what the fleet was
+told (roles, slots, formation changes, factors) from the decision-maker's
+plan.  :func:`run_once` adds metrics.json, the trajectory CSV and the plots.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from fleetctl.brains import build_brain
+from fleetctl.core.fleet import FleetPlan, FormationChange
+from fleetctl.core.follower import FollowerController
+from fleetctl.core.geometry import relative_state
+from fleetctl.metrics import compute_metrics
+from fleetctl.node.vehicle import VehicleNode
+from fleetctl.outputs import write_json, write_trajectory
+from fleetctl.progress import Progress
+from fleetctl.scenario import Scenario
+from fleetctl.transport.inproc import InProcBus
+from fleetctl.transport.keys import FleetKeys
+from sim_backend.contacts import ContactMonitor
+from sim_backend.lockstep import LockstepWorld
+from sim_backend.range_sensor import RangeSensor
+from sim_backend.sim_driver import SimDriverConfig
+from sim_backend.world import World
+
+LOCKSTEP_FLEET = "sim"
+DECISION_MAKER = 0  # vehicle 0 leads the fleet and runs its brain
+
+
+@dataclass
+class SimResult:
+    scenario: Scenario
+    seed: int
+    t: np.ndarray  # (K,)
+    pose: np.ndarray  # (K, n, 3) true axle poses
+    v: np.ndarray  # (K, n) actual speeds
+    w: np.ndarray
+    leader_of: np.ndarray  # (K, n)
+    slots: np.ndarray  # (K, n, 2) slot targets
+    lx: np.ndarray  # (K, n) true relative state to own leader (NaN for leaders)
+    ly: np.ndarray
+    e_theta: np.ndarray
+    in_transition: np.ndarray  # (K,) bool
+    telemetry: dict[str, np.ndarray]
+    contacts: ContactMonitor
+    changes: list[FormationChange]
+    events: list[dict]
+    wall_time_s: float
+    stale_commands: int = 0
+    formation: list[str] = field(default_factory=list)
+
+    @property
+    def slot_error(self) -> np.ndarray:
+        """(K, n) true slot error of followers, NaN for leaders."""
+        return np.hypot(self.slots[..., 0] - self.lx, self.slots[..., 1] - self.ly)
+
+
+class VirtualClock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def build_world(scenario: Scenario, seed: int) -> LockstepWorld:
+    """The simulated fleet of ``scenario``: start poses jittered by ``seed``."""
+    sc, veh = scenario, scenario.vehicle
+    poses = sc.initial_poses(np.random.default_rng([seed, 1]))
+    v0 = np.zeros(len(poses))
+    v0[DECISION_MAKER] = sc.fleet.leader_speed_mps
+    drivers = SimDriverConfig(
+        pose_noise_m=sc.sim.pose_noise_m, heading_noise_rad=sc.sim.heading_noise_rad,
+        max_speed_mps=max(veh.v_max_mps, -veh.v_min_mps), max_yaw_rate_radps=veh.w_max_radps,
+    )
+    return LockstepWorld(
+        poses, veh.actuator, World(sc.world), width_m=veh.width_m, length_m=veh.length_m,
+        physics_dt_s=sc.sim.physics_dt_s, driver_config=drivers, seed=seed,
+        sensor=RangeSensor(sc.sensor) if sc.sensor is not None else None, initial_speeds=v0,
+    )
+
+
+def build_nodes(scenario: Scenario, world: LockstepWorld, bus: InProcBus, brain, clock: Callable[[], float]) -> list[VehicleNode]:
+    """One vehicle program per simulated vehicle, each on its own ``sim`` driver."""
+    keys = FleetKeys(LOCKSTEP_FLEET)
+    limits = scenario.vehicle.limits
+    nodes = []
+    for i, driver in enumerate(world.drivers):
+        controller = FollowerController(scenario.controller, limits, compensate_latency=scenario.sim.latency_compensation)
+        node = VehicleNode(
+            i, world.n, driver, driver, bus, keys, controller, limits,
+            brain=brain if i == DECISION_MAKER else None, ranges=driver if scenario.sensor is not None else None,
+            decision_maker=DECISION_MAKER, clock=clock,
+        )
+        nodes.append(node.start())
+    return nodes
+
+
+def simulate(scenario: Scenario, seed: int, baseline: str | None = None, progress: Callable[[float], None] | None = None) -> SimResult:
+    """One lockstep run of ``scenario`` with ``seed``; ``baseline`` as :func:`~fleetctl.brains.build_brain`."""
+    sc = scenario
+    tc = sc.sim.control_period_s
+    ticks = int(math.floor(sc.sim.duration_s / tc + 1e-9)) + 1
+    world = build_world(sc, seed)
+    bus = InProcBus(latency_s=sc.sim.command_latency_s)
+    clock = VirtualClock()
+    nodes = build_nodes(sc, world, bus, build_brain(sc, baseline), clock)
+    lead = nodes[DECISION_MAKER]
+    n = world.n
+    rec = _Recorder(ticks, n)
+    wall0 = time.perf_counter()
+    last_progress = -1.0
+    for k in range(ticks):
+        t = clock.t = k * tc
+        world.sense(t)
+        bus.deliver(t)  # what was sent in earlier ticks' act halves
+        for node in nodes:
+            node.publish_state(t)
+        bus.deliver(t)
+        for node in nodes:
+            node.act(t)
+        rec.record(k, world, lead.last_plan)
+        if k == ticks - 1:
+            world.finish(t)
+            break
+        world.advance(t, tc)
+        if progress is not None and (k / ticks - last_progress) >= 0.01:
+            last_progress = k / ticks
+            progress(last_progress)
+    wall = time.perf_counter() - wall0
+    if progress is not None:
+        progress(1.0)
+    for node in nodes:
+        node.close()
+    stale = sum(node.counters["stops_stale"] for node in nodes)
+    return rec.result(sc, seed, tc, world.contacts, wall, stale)
+
+
+class _Recorder:
+    """Per-tick arrays of the run; telemetry keys may appear late (NaN before)."""
+
+    def __init__(self, ticks: int, n: int):
+        self.pose = np.empty((ticks, n, 3))
+        self.v = np.empty((ticks, n))
+        self.w = np.empty((ticks, n))
+        self.leader_of = np.empty((ticks, n), dtype=int)
+        self.slots = np.empty((ticks, n, 2))
+        self.in_transition = np.zeros(ticks, dtype=bool)
+        self.telemetry: dict[str, list[float]] = {}
+        self.changes: list[FormationChange] = []
+        self.formation: list[str] = []
+
+    def record(self, k: int, world: LockstepWorld, plan: FleetPlan) -> None:
+        ph = world.physics
+        self.pose[k] = ph.pose
+        self.v[k] = ph.v
+        self.w[k] = ph.w
+        self.leader_of[k] = plan.leader_of
+        self.slots[k] = plan.slots
+        self.in_transition[k] = plan.in_transition
+        self.changes.extend(plan.changes)
+        self.formation.append(plan.formation)
+        telemetry = self.telemetry
+        for key, val in plan.telemetry.items():
+            telemetry.setdefault(key, [math.nan] * k).append(float(val))
+        for series in telemetry.values():
+            if len(series) <= k:
+                series.append(math.nan)
+
+    def result(self, sc: Scenario, seed: int, tc: float, contacts: ContactMonitor, wall: float, stale: int) -> SimResult:
+        lx, ly, eth = _relative_to_leaders(self.pose, self.leader_of, sc.vehicle.guide_offset_m)
+        events = sorted(contacts.events, key=lambda e: e["t"])
+        return SimResult(
+            scenario=sc, seed=seed, t=np.arange(len(self.pose)) * tc, pose=self.pose, v=self.v, w=self.w,
+            leader_of=self.leader_of, slots=self.slots, lx=lx, ly=ly, e_theta=eth, in_transition=self.in_transition,
+            telemetry={k: np.asarray(v) for k, v in self.telemetry.items()}, contacts=contacts, changes=self.changes,
+            events=events, wall_time_s=wall, stale_commands=stale, formation=self.formation,
+        )
+
+
+def _relative_to_leaders(pose: np.ndarray, leader_of: np.ndarray, d: float):
+    K, n, _ = pose.shape
+    idx = np.where(leader_of < 0, np.arange(n)[None, :], leader_of)
+    lead_pose = np.take_along_axis(pose, idx[..., None].repeat(3, axis=-1), axis=1)
+    lx, ly, eth = relative_state(pose, lead_pose, d)
+    mask = leader_of < 0
+    for arr in (lx, ly, eth):
+        arr[mask] = np.nan
+    return lx, ly, eth
+
+
+def run_once(scenario: Scenario, seed: int, out: Path | None, plots: bool, progress_label: str | None = None, baseline: str | None = None) -> dict:
+    """:func:`simulate`, its metrics, and (with ``out``) metrics.json, trajectory.csv and plots."""
+    result = simulate(scenario, seed, baseline, progress=Progress(progress_label or scenario.name))
+    metrics = compute_metrics(result)
+    if out is not None:
+        write_json(out / "metrics.json", metrics)
+        write_trajectory(out / "trajectory.csv", result)
+        if plots:
+            from fleetctl.plots import write_plots  # matplotlib costs a second to import; only for plots
+
+            write_plots(out, result)
+    return metrics

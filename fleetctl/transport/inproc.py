@@ -1,0 +1,81 @@
+"""An in-process bus on a virtual clock: the transport of the lockstep harness.
+
+The same node objects that talk over Zenoh on a vehicle talk through this bus
+in ``fleetctl sim``.  A payload published at virtual time t is delivered at
+``t + latency_s`` (the scenario's ``sim.command_latency_s``), when the harness
+calls :meth:`InProcBus.deliver`; deliveries keep publication order, so a run
+is deterministic.  Payloads are bytes, exactly what goes on the wire, and the
+same size limit applies as on Zenoh.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter, deque
+from typing import Callable
+
+from fleetctl.core.messages import MAX_MESSAGE_BYTES
+from fleetctl.transport.base import key_matches
+
+log = logging.getLogger(__name__)
+
+
+class _Subscription:
+    def __init__(self, bus: "InProcBus", key_expr: str, callback: Callable[[bytes], None]):
+        self.bus, self.key_expr, self.callback = bus, key_expr, callback
+        self.open = True
+
+    def close(self) -> None:
+        if self.open:
+            self.open = False
+            self.bus._remove(self)
+
+
+class InProcBus:
+    def __init__(self, latency_s: float = 0.0):
+        if not latency_s >= 0.0:
+            raise ValueError(f"latency_s {latency_s}: must be >= 0")
+        self.latency_s = latency_s
+        self.now = 0.0
+        self.counters: Counter[str] = Counter()
+        self._subs: list[_Subscription] = []
+        self._routes: dict[str, list[_Subscription]] = {}  # key -> matching subscriptions, rebuilt on (un)subscribe
+        self._queue: deque[tuple[float, str, bytes]] = deque()
+
+    def publish(self, key: str, payload: bytes) -> None:
+        if len(payload) > MAX_MESSAGE_BYTES:
+            self.counters["tx_oversized"] += 1
+            return
+        self.counters["tx"] += 1
+        self._queue.append((self.now + self.latency_s, key, bytes(payload)))
+
+    def subscribe(self, key_expr: str, callback: Callable[[bytes], None]) -> _Subscription:
+        sub = _Subscription(self, key_expr, callback)
+        self._subs.append(sub)
+        self._routes.clear()
+        return sub
+
+    def _remove(self, sub: _Subscription) -> None:
+        self._subs.remove(sub)
+        self._routes.clear()
+
+    def deliver(self, now: float) -> None:
+        """Advance the clock to ``now`` and deliver every payload due by then."""
+        self.now = now
+        queue = self._queue
+        delivered = 0
+        while queue and queue[0][0] <= now + 1e-9:
+            _, key, payload = queue.popleft()
+            subs = self._routes.get(key)
+            if subs is None:
+                subs = self._routes[key] = [s for s in self._subs if key_matches(s.key_expr, key)]
+            for sub in tuple(subs):  # a callback may (un)subscribe
+                if not sub.open:
+                    continue
+                delivered += 1
+                try:
+                    sub.callback(payload)
+                except Exception:  # a node's bug must not stop the others' delivery
+                    self.counters["rx_callback_errors"] += 1
+                    log.exception("inproc: subscriber callback on %s failed", key)
+        self.counters["rx"] += delivered

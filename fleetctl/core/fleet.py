@@ -34,6 +34,7 @@ class FleetPlan:
     leader_of: np.ndarray  # (n,) int: each vehicle's leader, -1 for a (sub-)leader; a NEW array whenever roles change (consumers cache by identity)
     slots: np.ndarray  # (n, 2) guide-point slot in the leader's frame (rows of leaders unused)
     slot_rate: np.ndarray  # (n, 2) d(slot)/dt, feed-forward for moving slots
+    target_slots: np.ndarray  # (n, 2) slots of the formation the fleet is changing to (== slots once a change is done)
     leader_cmd: Mapping[int, tuple[float, float]]  # (sub-)leader index -> (v, w)
     formation: str = ""
     in_transition: bool = False  # slots are moving: excluded from steady-state error metrics

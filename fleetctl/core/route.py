@@ -8,6 +8,7 @@ its speed either, and a step would be an artefact the followers chase.
 
 from __future__ import annotations
 
+import math
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -49,6 +50,13 @@ class ScriptedRoute:
             leader_of=self.leader_of,
             slots=self.slots,
             slot_rate=self.slot_rate,
+            target_slots=self.slots,  # fixed slots: always the target
             leader_cmd={0: self.command(t)},
             formation="base",
         )
+
+    def distance(self, t_end: float, dt: float = 0.01) -> float:
+        """Distance the script drives the leader in ``[0, t_end]`` (|v| integrated, trapezoid rule)."""
+        steps = max(1, int(math.ceil(t_end / dt)))
+        speeds = [abs(self.command(k * t_end / steps)[0]) for k in range(steps + 1)]
+        return (sum(speeds) - 0.5 * (speeds[0] + speeds[-1])) * t_end / steps

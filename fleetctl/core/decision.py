@@ -62,6 +62,9 @@ class DecisionSettings:
     library: str = field("paper", doc="formation library: a shipped name ('paper', 'line7') or a TOML path relative to the scenario file")
     slot_speed_mps: float = field(1.0, gt=0.0, le=10.0, doc="fastest a slot moves in its leader's frame during a change")
     obstacle_trigger_m: float = field(30.0, gt=0.0, le=200.0, doc="an obstacle confirmed this close ahead triggers the split decision")
+    merge_gap_spacings: float = field(2.0, gt=0.0, le=20.0, doc="sub-fleets merge only once their leaders are this many base spacings or less from their base-formation places along the road")
+    catch_up_mps: float = field(0.5, ge=0.0, le=10.0, doc="while split, a lagging sub-fleet drives up to this much faster than its steering speed (scaled by it), a leading one as much slower; the vehicle's v_max still caps it")
+    catch_up_gain: float = field(0.2, gt=0.0, le=10.0, doc="speed change per metre of along-road gap (1/s), before the catch_up_mps bound")
     restore_hold_s: float = field(2.0, ge=0.0, le=60.0, doc="a wider formation must fit this long before the fleet widens")
     widen_dwell_s: float = field(6.0, ge=0.0, le=120.0, doc="no widening this soon after a narrowing change (lane estimates on a bend fluctuate)")
     lane_min_width_m: float = field(2.5, gt=0.0, le=50.0, doc="free gaps narrower than this are not lanes")
@@ -112,6 +115,9 @@ class DecisionBrain:
         self.slots = base.vehicle_slots()
         self.slot_rate = np.zeros_like(self.slots)
         self.target = self.slots.copy()
+        self.base_lx = self.slots[:, 0].copy()  # each vehicle's place along the road in the base formation
+        self.base_spacing = base.spec.spacing
+        self.gaps: dict[int, float] = {}
         self.tr: SlotTransition | None = None
         self.t_last: float | None = None
         self.groups = [SubFleet(0, list(range(1, n)), base.name, base.spec.spacing, None, self._perception(), math.nan)]
@@ -138,6 +144,7 @@ class DecisionBrain:
                 w_l, w_r = self._footprint(g)
                 fit = w_l + w_r + 2.0 * self.lib.spec.width_margin_m
                 g.perception.update(scan, poses[g.leader], n_now if g.side is None else g.n_pref, g.side, self.s.lane_min_width_m, fit)
+        self.gaps = self._along_gaps(poses)
         if not self.baseline:
             changes += self._decide(t, poses)
         if self.tr is not None:
@@ -161,6 +168,7 @@ class DecisionBrain:
             leader_of=self.leader_of,
             slots=self.slots,
             slot_rate=self.slot_rate,
+            target_slots=self.target,
             leader_cmd=cmds,
             formation=name,
             in_transition=self.tr is not None,
@@ -198,13 +206,31 @@ class DecisionBrain:
             # fleet is beside it, in its own channel, it no longer slows it
             beta1 = min(obstacle_forward_factor(road.S_1, road.theta_1, self.s.influence.K2), obstacle_forward_factor(road.S_2, road.theta_2, self.s.influence.K2))
         out = steer(n_now, psi, route_w, lane.n_lo, lane.n_hi, w_l, w_r, g.spacing, v0, beta1, self.s.influence, self.s.steering, self.tan_theta)
+        # split: close the along-road gap between the sub-fleets.  Scaling the
+        # steering speed (not adding to it) keeps every slow-down the factors
+        # ask for near a boundary or the obstacle, and bounds the speed by
+        # v_0 + catch_up_mps.
+        gap = self.gaps.get(g.leader, 0.0)
+        dv = min(max(self.s.catch_up_gain * gap, -self.s.catch_up_mps), self.s.catch_up_mps)
+        v = out.v * (v0 + dv) / v0
         g.telemetry = {
             "alpha_l": out.alpha_l, "alpha_r": out.alpha_r, "beta": out.beta, "spacing": g.spacing,
-            "lane_width": lane.width, "n": n_now, "n_target": out.n_target,
+            "lane_width": lane.width, "n": n_now, "n_target": out.n_target, "gap": gap,
         }
         if road is not None:
             g.telemetry.update({"W_1": road.W_1 if road.W_1_valid else math.nan, "W_2": road.W_2 if road.W_2_valid else math.nan})
-        return out.v, out.w
+        return v, out.w
+
+    def _along_gaps(self, poses: np.ndarray) -> dict[int, float]:
+        """While split: metres each sub-leader is behind (> 0) or ahead (< 0)
+        of its base-formation place along the road, relative to leader 0.
+        Leader 0 gets minus the largest lag (it eases off for the laggard)."""
+        if len(self.groups) < 2:
+            return {}
+        s_0 = self.route.heading_error(poses[0])[0]
+        gaps = {g.leader: s_0 + self.base_lx[g.leader] - self.route.heading_error(poses[g.leader])[0] for g in self.groups if g.leader != 0}
+        gaps[0] = -max(gaps.values())
+        return gaps
 
     # -------------------------------------------------------------- decisions
     def _decide(self, t: float, poses: np.ndarray) -> list[FormationChange]:
@@ -251,9 +277,10 @@ class DecisionBrain:
             # only in steps of SPACING_STEP_M, except that a spacing which no
             # longer fits is cut at once (safety before smoothness).
             unsafe = dec.spacing < g.spacing - 0.02
+            home = abs(spacing - f.spec.spacing) < 1e-9 and abs(g.spacing - f.spec.spacing) > 1e-9  # the last step back to nominal
             if unsafe:
                 spacing = f.clamp_spacing(min(spacing, dec.spacing - 0.1))
-            elif abs(spacing - g.spacing) < SPACING_STEP_M:
+            elif abs(spacing - g.spacing) < SPACING_STEP_M and not home:
                 g.widen_since = None
                 return []
             widening = spacing > g.spacing
@@ -374,8 +401,10 @@ class DecisionBrain:
             g.widen_since = None
             spacing = grow
         k = spacing / f.spec.spacing
-        self.target[list(sf.members)] = np.stack([sf.lx, sf.ly], axis=1) * k
-        self.tr = SlotTransition(start=self.slots.copy(), target=self.target.copy(), stages=(), path="straight")
+        target = self.target.copy()  # handed out in plans: replaced, never written in place
+        target[list(sf.members)] = np.stack([sf.lx, sf.ly], axis=1) * k
+        self.target = target
+        self.tr = SlotTransition(start=self.slots.copy(), target=target, stages=(), path="straight")
         out = []
         if g.last_scale_spacing is None or abs(spacing - g.last_scale_spacing) >= 1.0:
             out.append(FormationChange(round(t, 3), "scale", f.name, f"sub-fleet {g.leader} lane {width:.1f} m", {"spacing_m": round(spacing, 3)}))
@@ -398,6 +427,8 @@ class DecisionBrain:
                 return self._hold(main)
             if main.perception.obstacle_ahead(self.s.obstacle_trigger_m) or g.perception.obstacle_ahead(self.s.obstacle_trigger_m):
                 return self._hold(main)
+            if abs(self.gaps.get(g.leader, 0.0)) > self.s.merge_gap_spacings * self.base_spacing:
+                return self._hold(main)  # still strung out along the road: merging now leaves followers far from their slots
         best = self.lib.widest_fitting(lane.width - self.lib.spec.hysteresis_m)
         if best is None:
             return self._hold(main)

@@ -27,7 +27,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from fleetctl.core.control import follower_law
-from fleetctl.core.fleet import FleetBrain, FormationChange
+from fleetctl.core.fleet import FleetBrain, FleetPlan, FormationChange
 from fleetctl.core.geometry import relative_state, wrap_angle
 from fleetctl.core.interfaces import RangeScan
 from fleetctl.core.prediction import predict_leader
@@ -37,6 +37,7 @@ from sim_backend.vehicle import FleetPhysics
 from sim_backend.world import World
 
 ScanFn = Callable[[float, np.ndarray, np.random.Generator], Mapping[int, RangeScan]]
+UntilFn = Callable[[float, np.ndarray, FleetPlan], bool]  # (t, true poses, plan) -> stop now (e.g. a MissionMonitor)
 
 
 @dataclass
@@ -49,6 +50,7 @@ class SimResult:
     w: np.ndarray
     leader_of: np.ndarray  # (K, n)
     slots: np.ndarray  # (K, n, 2) slot targets
+    target_slots: np.ndarray  # (K, n, 2) slots of the formation the fleet is changing to
     lx: np.ndarray  # (K, n) true relative state to own leader (NaN for leaders)
     ly: np.ndarray
     e_theta: np.ndarray
@@ -83,7 +85,9 @@ class LockstepSim:
         veh = scenario.vehicle
         self.contacts = ContactMonitor(n, veh.width_m, veh.length_m, self.world)
 
-    def run(self, progress: Callable[[float], None] | None = None) -> SimResult:
+    def run(self, progress: Callable[[float], None] | None = None, until: UntilFn | None = None) -> SimResult:
+        """Run to ``sim.duration_s``, or until ``until(t, true poses, plan)``
+        returns True after a control tick is recorded (mission complete)."""
         sc, ph = self.sc, self.physics
         sim = sc.sim
         n = ph.n
@@ -100,6 +104,7 @@ class LockstepSim:
         rec_w = np.empty((ticks, n))
         rec_leader = np.empty((ticks, n), dtype=int)
         rec_slots = np.empty((ticks, n, 2))
+        rec_target = np.empty((ticks, n, 2))
         rec_trans = np.zeros(ticks, dtype=bool)
         telemetry: dict[str, list[float]] = {}
         changes: list[FormationChange] = []
@@ -165,8 +170,11 @@ class LockstepSim:
             rec_w[k] = ph.w
             rec_leader[k] = leader_of
             rec_slots[k] = plan.slots
+            rec_target[k] = plan.target_slots
             rec_trans[k] = plan.in_transition
 
+            if until is not None and until(t, truth, plan):  # early stop: tick k is the last
+                ticks = k + 1
             if k == ticks - 1:
                 self.contacts.check(t, ph.pose)
                 break
@@ -180,6 +188,9 @@ class LockstepSim:
         wall = time.perf_counter() - wall0
         if progress is not None:
             progress(1.0)
+        if ticks < len(rec_pose):  # stopped early: keep the recorded ticks only
+            rec_pose, rec_v, rec_w, rec_leader = rec_pose[:ticks], rec_v[:ticks], rec_w[:ticks], rec_leader[:ticks]
+            rec_slots, rec_target, rec_trans = rec_slots[:ticks], rec_target[:ticks], rec_trans[:ticks]
         lx, ly, eth = _relative_to_leaders(rec_pose, rec_leader, d)
         events.extend(self.contacts.events)
         events.sort(key=lambda e: e["t"])
@@ -192,6 +203,7 @@ class LockstepSim:
             w=rec_w,
             leader_of=rec_leader,
             slots=rec_slots,
+            target_slots=rec_target,
             lx=lx,
             ly=ly,
             e_theta=eth,

@@ -131,22 +131,63 @@ def leader_oscillation(t: np.ndarray, pose: np.ndarray, leader_of: np.ndarray, t
     return out
 
 
+def target_slot_error(result: Any) -> np.ndarray:
+    """(K, n) true distance of each follower from its *target* slot (the
+    formation the fleet is changing to, not the slot on its way there); NaN
+    for leaders."""
+    return np.hypot(result.target_slots[..., 0] - result.lx, result.target_slots[..., 1] - result.ly)
+
+
+def transition_max_error(err: np.ndarray, changing: np.ndarray) -> float | None:
+    """Largest target-slot error over all ticks of formation changes (+ grace)."""
+    sample = err[changing]
+    sample = sample[np.isfinite(sample)]
+    return float(sample.max()) if sample.size else None
+
+
+def mission_outcome(result: Any) -> dict:
+    """Replay the scenario's :class:`~fleetctl.core.mission.MissionMonitor` over
+    the recorded ground truth: the same ticks the simulator's early stop saw.
+    "final" is the completion tick, or the last tick if the mission was not completed."""
+    from fleetctl.missions import mission_monitor
+
+    monitor = mission_monitor(result.scenario)
+    k_final = len(result.t) - 1
+    for k in range(len(result.t)):
+        if monitor.observe(float(result.t[k]), result.pose[k], result.leader_of[k], result.target_slots[k], bool(result.in_transition[k])):
+            k_final = k
+            break
+    done = monitor.completed_at is not None
+    last = monitor.last
+    return {
+        "mission_completed": done,
+        "time_to_complete_s": monitor.completed_at,
+        "progress": 1.0 if done else round(last.progress, 4),
+        "final_formation": result.formation[k_final] if k_final < len(result.formation) else "",
+        "final_max_slot_error_m": last.max_slot_error_m,
+        "completion_tolerance_m": monitor.tolerance_m,
+        "blocked": monitor.blocked,
+    }
+
+
 def compute_metrics(result: Any) -> dict:
     """The metrics.json object for a :class:`sim_backend.lockstep.SimResult`."""
     sc = result.scenario
-    err = result.slot_error
+    err = target_slot_error(result)
     changing = transition_window(result.t, result.in_transition, 3.0 / min(sc.controller.k1, sc.controller.k2))
     settle = settling_time(result.t, err, sc.sim.settle_tolerance_m, changing)
     entry = first_entry_time(result.t, err, sc.sim.settle_tolerance_m)
     rms, peak = formation_errors(result.t, err, changing, settle, entry)
     c = result.contacts
     osc = leader_oscillation(result.t, result.pose, result.leader_of, result.telemetry, changing)
+    mission = mission_outcome(result)
     return {
         "scenario": sc.name,
         "seed": result.seed,
         "sim_time_s": float(result.t[-1]),
         "wall_time_s": round(result.wall_time_s, 4),
-        "passed": bool(c.collisions == 0 and result.t[-1] >= sc.sim.duration_s - 1e-9),
+        "passed": bool(c.collisions == 0 and mission["mission_completed"]),
+        **mission,
         "collisions": int(c.collisions),
         "collisions_vehicle_vehicle": c.vehicle_events,
         "collisions_vehicle_world": c.world_events,
@@ -154,6 +195,7 @@ def compute_metrics(result: Any) -> dict:
         "min_clearance_m": _finite_or_none(c.min_clearance),
         "formation_rms_error_m": rms,
         "formation_max_error_m": peak,
+        "transition_max_error_m": transition_max_error(err, changing),
         "settling_time_s": settle,
         "stale_follower_commands": result.stale_commands,
         "leader_lateral_oscillation_m": max(osc.values()) if osc else None,

@@ -4,15 +4,27 @@ Done-when thresholds, and the traditional baseline that must fail."""
 import numpy as np
 import pytest
 
-from fleetctl.commands.sim import run_once, simulate
+from fleetctl.brains import build_brain
+from fleetctl.commands.sim import run_once, scanner_for
 from fleetctl.metrics import compute_metrics
+from fleetctl.missions import mission_monitor
 from fleetctl.scenario import load_scenario
+from sim_backend.lockstep import LockstepSim
 
 
-def run(name, seed=0, baseline=None):
+def run(name, seed=0):
+    """One run that stops when the mission monitor says the mission is complete."""
     sc = load_scenario(name)
-    res = simulate(sc, seed, baseline)
+    res = LockstepSim(sc, build_brain(sc), seed, scan_fn=scanner_for(sc)).run(until=mission_monitor(sc))
     return res, compute_metrics(res)
+
+
+def assert_completed(res, m):
+    """Finished: in the base formation at nominal spacing, every follower within 0.5 m, run stopped there."""
+    assert m["passed"] and m["mission_completed"] and m["collisions"] == 0, {k: m[k] for k in ("progress", "final_formation", "final_max_slot_error_m", "blocked")}
+    assert m["final_formation"] == "line_abreast" and m["final_max_slot_error_m"] <= 0.5
+    assert m["progress"] == 1.0 and m["blocked"] is None
+    assert m["sim_time_s"] == pytest.approx(m["time_to_complete_s"]) and m["time_to_complete_s"] < res.scenario.sim.duration_s
 
 
 def kinds(m):
@@ -32,7 +44,7 @@ def obstruction():
 @pytest.mark.slow
 def test_narrowing_passes_safely_with_scale_reshape_restore(narrowing):
     res, m = narrowing
-    assert m["passed"] and m["collisions"] == 0
+    assert_completed(res, m)
     assert m["min_clearance_m"] >= 0.5 and m["min_vehicle_distance_m"] >= 2.5
     k = kinds(m)
     assert "scale" in k and "reshape" in k and k.index("scale") < k.index("reshape")
@@ -59,9 +71,19 @@ def test_narrowing_slots_change_smoothly(narrowing):
 @pytest.mark.slow
 def test_obstruction_splits_through_both_channels_and_merges(obstruction):
     res, m = obstruction
-    assert m["passed"] and m["collisions"] == 0 and m["min_clearance_m"] >= 0.5
+    assert_completed(res, m)
+    assert m["min_clearance_m"] >= 0.5
     k = kinds(m)
     assert "split" in k and "merge" in k and k.index("split") < k.index("merge")
+    # the merge waits until the sub-fleets are side by side again: sub-leaders within 2 spacings along the road
+    merge = next(c for c in m["formation_changes"] if c["kind"] == "merge")
+    k_merge = int(np.searchsorted(res.t, merge["t"]))
+    assert abs(res.pose[k_merge, 0, 0] - res.pose[k_merge, 1, 0]) <= 10.0
+    assert res.pose[k_merge, 1, 0] > 190.0  # both past the obstacle (x 150..190)
+    # the lagging sub-fleet closed the gap at a bounded speed: cruise + catch_up_mps at most
+    split = res.leader_of[:, 1] == -1
+    d = res.scenario.decision
+    assert split.any() and res.v[split, 1].max() <= d.cruise_speed_mps + d.catch_up_mps + 0.02
     # while passing the obstacle (x 150..190, y 33.5..43.5) the two sub-leaders are on different sides
     beside = (res.pose[:, 0, 0] > 155.0) & (res.pose[:, 0, 0] < 185.0)
     assert beside.any()

@@ -54,7 +54,7 @@ def _kinds(metrics: dict) -> list[str]:
 
 
 def _summary(metrics: dict) -> str:
-    keys = ("passed", "collisions", "min_clearance_m", "min_vehicle_distance_m")
+    keys = ("passed", "mission_completed", "progress", "final_formation", "final_max_slot_error_m", "blocked", "collisions", "min_clearance_m", "min_vehicle_distance_m")
     changes = [(c["t"], c["kind"], c["formation"]) for c in metrics["formation_changes"]]
     return f"{ {k: metrics[k] for k in keys} } changes={changes} events={metrics.get('events', [])[:4]}"
 
@@ -64,8 +64,9 @@ def _summary(metrics: dict) -> str:
 @pytest.mark.parametrize("name", NARROWINGS + OBSTACLES)
 def test_layout_passes_without_contact(name):
     m = _metrics(name)
-    assert m["passed"], _summary(m)
+    assert m["passed"] and m["mission_completed"], _summary(m)
     assert m["collisions"] == 0, _summary(m)
+    assert m["final_formation"] == "line_abreast" and m["final_max_slot_error_m"] <= 0.5, _summary(m)
     assert m["min_clearance_m"] is not None and m["min_clearance_m"] >= 0.5, _summary(m)
 
 

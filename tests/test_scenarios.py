@@ -93,3 +93,15 @@ def test_library_names_resolve_to_shipped_files_and_paths_to_the_scenario_folder
     p = write(tmp_path, text.replace('library = "paper"', 'library = "nope"'), "n.toml")
     with pytest.raises(SettingsError, match="decision.library"):
         build_brain(load_scenario(str(p)))
+
+
+def test_builtin_missions_end_within_their_time_limit_at_cruise_speed():
+    """A mission whose end the fleet cannot reach in sim.duration_s at its cruise speed can never pass."""
+    from fleetctl.core.frenet import Route
+
+    for name in builtin_names():
+        sc = load_scenario(name)
+        if sc.mission is None:
+            continue
+        length = Route(np.asarray(sc.mission.waypoints)).total
+        assert length / sc.decision.cruise_speed_mps < 0.85 * sc.sim.duration_s, name

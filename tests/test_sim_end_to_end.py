@@ -14,6 +14,8 @@ from fleetctl.settings import load_toml
 METRIC_KEYS = {
     "scenario", "seed", "sim_time_s", "wall_time_s", "passed", "collisions", "min_vehicle_distance_m",
     "min_clearance_m", "formation_rms_error_m", "formation_max_error_m", "settling_time_s", "formation_changes", "events",
+    "mission_completed", "time_to_complete_s", "progress", "final_formation", "final_max_slot_error_m", "blocked",
+    "transition_max_error_m",
 }
 
 
@@ -90,7 +92,8 @@ def test_world_clearance_and_contact():
 @pytest.mark.slow
 def test_formation_keeping_meets_the_paper_thresholds():
     m = run_once(load_scenario("formation-keeping"), 0, None, plots=False)
-    assert m["collisions"] == 0 and m["passed"]
+    assert m["collisions"] == 0 and m["passed"] and m["mission_completed"]
+    assert m["time_to_complete_s"] == pytest.approx(100.0) and m["final_max_slot_error_m"] <= 0.5
     assert m["settling_time_s"] is not None and m["settling_time_s"] <= 20.0
     assert m["formation_rms_error_m"] <= 0.01
 
@@ -102,5 +105,5 @@ def test_realistic_needs_and_gets_latency_compensation():
     sc = load_scenario("formation-keeping-realistic")
     on = run_once(sc, 0, None, plots=False)
     off = run_once(dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, latency_compensation=False)), 0, None, plots=False)
-    assert on["collisions"] == 0 and on["formation_rms_error_m"] <= 0.05
+    assert on["collisions"] == 0 and on["passed"] and on["formation_rms_error_m"] <= 0.05
     assert off["formation_rms_error_m"] > 2.5 * on["formation_rms_error_m"]

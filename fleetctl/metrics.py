@@ -161,7 +161,7 @@ def mission_outcome(result: Any) -> dict:
     last = monitor.last
     return {
         "mission_completed": done,
-        "time_to_complete_s": monitor.completed_at,
+        "time_to_complete_s": None if monitor.completed_at is None else round(monitor.completed_at, 3),
         "progress": 1.0 if done else round(last.progress, 4),
         "final_formation": result.formation[k_final] if k_final < len(result.formation) else "",
         "final_max_slot_error_m": last.max_slot_error_m,

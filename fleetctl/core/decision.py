@@ -18,8 +18,10 @@ Each tick, for every (sub-)fleet:
    lateral law) along the mission route.
 
 Split sub-fleets each get their own leader (a promoted follower), their own
-perception and their own steering; they merge back into the base formation
-once both leaders see one common lane that fits it again.
+perception and their own steering; while split, the lagging sub-fleet speeds
+up (bounded) and the leading one eases off to close the gap along the road.
+They merge back into the base formation once both leaders see one common lane
+that fits it, past the obstacle, with the sub-leaders close along the road.
 
 ``baseline=True`` is the paper's "traditional" fleet: the same leader on the
 same route at the cruise speed, no influence factor, no formation change.

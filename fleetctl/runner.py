@@ -24,10 +24,11 @@ from typing import Callable
 import numpy as np
 
 from fleetctl.brains import build_brain
-from fleetctl.core.fleet import FleetPlan, FormationChange
+from fleetctl.core.fleet import FleetBrain, FleetPlan, FormationChange
 from fleetctl.core.follower import FollowerController
 from fleetctl.core.geometry import relative_state
 from fleetctl.metrics import compute_metrics
+from fleetctl.missions import mission_monitor
 from fleetctl.node.vehicle import VehicleNode
 from fleetctl.outputs import write_json, write_trajectory
 from fleetctl.progress import Progress
@@ -54,6 +55,7 @@ class SimResult:
     w: np.ndarray
     leader_of: np.ndarray  # (K, n)
     slots: np.ndarray  # (K, n, 2) slot targets
+    target_slots: np.ndarray  # (K, n, 2) slots of the formation the fleet is changing to
     lx: np.ndarray  # (K, n) true relative state to own leader (NaN for leaders)
     ly: np.ndarray
     e_theta: np.ndarray
@@ -113,15 +115,29 @@ def build_nodes(scenario: Scenario, world: LockstepWorld, bus: InProcBus, brain,
     return nodes
 
 
-def simulate(scenario: Scenario, seed: int, baseline: str | None = None, progress: Callable[[float], None] | None = None) -> SimResult:
-    """One lockstep run of ``scenario`` with ``seed``; ``baseline`` as :func:`~fleetctl.brains.build_brain`."""
+UntilFn = Callable[[float, np.ndarray, FleetPlan], bool]  # (t, true poses, plan) -> stop now (a MissionMonitor)
+
+
+def simulate(
+    scenario: Scenario,
+    seed: int,
+    baseline: str | None = None,
+    progress: Callable[[float], None] | None = None,
+    *,
+    brain: FleetBrain | None = None,
+    until: UntilFn | None = None,
+) -> SimResult:
+    """One lockstep run of ``scenario`` with ``seed``: to ``sim.duration_s``, or
+    until ``until(t, true poses, plan)`` says stop after a recorded tick (the
+    mission is complete).  ``brain`` replaces the scenario's (``baseline`` as
+    :func:`~fleetctl.brains.build_brain`)."""
     sc = scenario
     tc = sc.sim.control_period_s
     ticks = int(math.floor(sc.sim.duration_s / tc + 1e-9)) + 1
     world = build_world(sc, seed)
     bus = InProcBus(latency_s=sc.sim.command_latency_s)
     clock = VirtualClock()
-    nodes = build_nodes(sc, world, bus, build_brain(sc, baseline), clock)
+    nodes = build_nodes(sc, world, bus, brain if brain is not None else build_brain(sc, baseline), clock)
     lead = nodes[DECISION_MAKER]
     n = world.n
     rec = _Recorder(ticks, n)
@@ -137,6 +153,9 @@ def simulate(scenario: Scenario, seed: int, baseline: str | None = None, progres
         for node in nodes:
             node.act(t)
         rec.record(k, world, lead.last_plan)
+        if until is not None and until(t, world.physics.pose, lead.last_plan):
+            rec.truncate(k + 1)
+            ticks = k + 1
         if k == ticks - 1:
             world.finish(t)
             break
@@ -162,6 +181,7 @@ class _Recorder:
         self.w = np.empty((ticks, n))
         self.leader_of = np.empty((ticks, n), dtype=int)
         self.slots = np.empty((ticks, n, 2))
+        self.target_slots = np.empty((ticks, n, 2))
         self.in_transition = np.zeros(ticks, dtype=bool)
         self.telemetry: dict[str, list[float]] = {}
         self.changes: list[FormationChange] = []
@@ -174,6 +194,7 @@ class _Recorder:
         self.w[k] = ph.w
         self.leader_of[k] = plan.leader_of
         self.slots[k] = plan.slots
+        self.target_slots[k] = plan.target_slots
         self.in_transition[k] = plan.in_transition
         self.changes.extend(plan.changes)
         self.formation.append(plan.formation)
@@ -184,12 +205,17 @@ class _Recorder:
             if len(series) <= k:
                 series.append(math.nan)
 
+    def truncate(self, ticks: int) -> None:
+        """The run stopped early: keep the recorded ticks only."""
+        for name in ("pose", "v", "w", "leader_of", "slots", "target_slots", "in_transition"):
+            setattr(self, name, getattr(self, name)[:ticks])
+
     def result(self, sc: Scenario, seed: int, tc: float, contacts: ContactMonitor, wall: float, stale: int) -> SimResult:
         lx, ly, eth = _relative_to_leaders(self.pose, self.leader_of, sc.vehicle.guide_offset_m)
         events = sorted(contacts.events, key=lambda e: e["t"])
         return SimResult(
             scenario=sc, seed=seed, t=np.arange(len(self.pose)) * tc, pose=self.pose, v=self.v, w=self.w,
-            leader_of=self.leader_of, slots=self.slots, lx=lx, ly=ly, e_theta=eth, in_transition=self.in_transition,
+            leader_of=self.leader_of, slots=self.slots, target_slots=self.target_slots, lx=lx, ly=ly, e_theta=eth, in_transition=self.in_transition,
             telemetry={k: np.asarray(v) for k, v in self.telemetry.items()}, contacts=contacts, changes=self.changes,
             events=events, wall_time_s=wall, stale_commands=stale, formation=self.formation,
         )
@@ -207,8 +233,9 @@ def _relative_to_leaders(pose: np.ndarray, leader_of: np.ndarray, d: float):
 
 
 def run_once(scenario: Scenario, seed: int, out: Path | None, plots: bool, progress_label: str | None = None, baseline: str | None = None) -> dict:
-    """:func:`simulate`, its metrics, and (with ``out``) metrics.json, trajectory.csv and plots."""
-    result = simulate(scenario, seed, baseline, progress=Progress(progress_label or scenario.name))
+    """:func:`simulate` until the mission is complete (or the time limit), its
+    metrics, and (with ``out``) metrics.json, trajectory.csv and plots."""
+    result = simulate(scenario, seed, baseline, progress=Progress(progress_label or scenario.name), until=mission_monitor(scenario))
     metrics = compute_metrics(result)
     if out is not None:
         write_json(out / "metrics.json", metrics)

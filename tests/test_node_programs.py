@@ -246,7 +246,7 @@ class SplitBrain:
 
     def plan(self, t, poses, speeds, scans):
         self.seen.append((poses.copy(), dict(scans)))
-        return FleetPlan(self.leader_of, self.slots, np.zeros_like(self.slots), {0: (1.0, 0.0), 1: (0.7, 0.1)}, "split")
+        return FleetPlan(self.leader_of, self.slots, np.zeros_like(self.slots), self.slots, {0: (1.0, 0.0), 1: (0.7, 0.1)}, "split")
 
 
 def test_after_a_split_the_sub_fleet_leader_drives_its_setpoint_and_its_follower_follows_it():

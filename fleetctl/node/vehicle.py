@@ -145,7 +145,7 @@ class VehicleNode:
         """Subscribe to what this vehicle's role needs."""
         b, k = self.bus, self.keys
         if self.brain is not None:
-            if self.brain.needs_fleet_state:  # a scripted route steers by the clock alone
+            if getattr(self.brain, "needs_fleet_state", True):  # a scripted route steers by the clock alone
                 self._subs.append(b.subscribe(k.states, self.on_state_payload))
             self._subs.append(b.subscribe(k.scans, self.on_scan_payload))
         else:

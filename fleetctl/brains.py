@@ -10,7 +10,7 @@ from fleetctl.core.formations import FormationLibrary, paper_library_path
 from fleetctl.core.frenet import Route
 from fleetctl.core.route import ScriptedRoute
 from fleetctl.scenario import Scenario
-from fleetctl.settings import SettingsError, load_toml
+from fleetctl.settings import MissingFileError, SettingsError, load_toml
 
 BASELINES = ("traditional",)
 
@@ -53,11 +53,15 @@ def library_path(name: str, scenario: Scenario) -> Path:
 
 
 def load_library(name: str, scenario: Scenario) -> FormationLibrary:
+    """The scenario's formation library, checked against its fleet.  Errors in
+    the library name the library file; a missing one names the scenario's key."""
     path = library_path(name, scenario)
-    if not path.exists():
-        raise SettingsError(scenario.name, "decision.library", f"no formation library {name!r} (looked for {path})")
     source = str(path)
-    lib = FormationLibrary.from_table(load_toml(path), source=source)
+    try:
+        table = load_toml(path)
+    except MissingFileError:
+        raise SettingsError(scenario.source or scenario.name, "decision.library", f"no formation library {name!r} (looked for {path})") from None
+    lib = FormationLibrary.from_table(table, source=source)
     if lib.spec.vehicles != scenario.vehicle_count:
         raise SettingsError(source, "vehicles", f"library is for {lib.spec.vehicles} vehicles, scenario {scenario.name!r} has {scenario.vehicle_count}")
     if abs(lib.spec.vehicle_width_m - scenario.vehicle.width_m) > 1e-9:

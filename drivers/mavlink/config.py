@@ -7,7 +7,8 @@ from pathlib import Path
 
 from drivers.mavlink.codec import DIALECTS
 from drivers.mavlink.transport import parse_url
-from fleetctl.settings import field
+from fleetctl.limits import MAX_SIGNING_KEY_BYTES
+from fleetctl.settings import SettingsError, field, read_bytes
 
 
 @dataclass(frozen=True)
@@ -42,8 +43,9 @@ class MavlinkSettings:
 
 
 def read_signing_key(path: str | Path) -> bytes:
-    """A 32-byte key from ``path``: 32 raw bytes, or 64 hex digits (whitespace ignored)."""
-    raw = Path(path).read_bytes()
+    """A 32-byte key from ``path``: 32 raw bytes, or 64 hex digits (whitespace ignored).
+    Anything else is a :class:`~fleetctl.settings.SettingsError` naming the file."""
+    raw = read_bytes(path, MAX_SIGNING_KEY_BYTES)
     if len(raw) == 32:
         return raw
     text = b"".join(raw.split())
@@ -52,4 +54,4 @@ def read_signing_key(path: str | Path) -> bytes:
             return bytes.fromhex(text.decode("ascii"))
         except (UnicodeDecodeError, ValueError):
             pass
-    raise ValueError(f"{path}: a MAVLink signing key is 32 raw bytes or 64 hex digits")
+    raise SettingsError(str(path), "", f"a MAVLink signing key is 32 raw bytes or 64 hex digits, this file has {len(raw)} bytes")

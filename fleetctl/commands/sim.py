@@ -33,19 +33,20 @@ def run(args) -> int:
         raise SettingsError("fleetctl sim", "SCENARIO", "a scenario name or path is required (see --list)")
     scenario = load_scenario(args.scenario)
     if args.vehicles is not None:
-        if not 1 <= args.vehicles <= 10000:
-            raise SettingsError("fleetctl sim", "--vehicles", "must be between 1 and 10000")
-        scenario = with_vehicles(scenario, args.vehicles)
+        scenario = with_vehicles(scenario, args.vehicles)  # checks the range and the run's size again
     if args.seed is not None and args.seed < 0:
         raise SettingsError("fleetctl sim", "--seed", "must be >= 0")
+    if args.runs is not None and not 1 <= args.runs <= 100000:
+        raise SettingsError("fleetctl sim", "--runs", "must be between 1 and 100000")
+    from fleetctl.inputs import check_run
+
+    check_run(scenario)  # library and route too: nothing is written to --out before every input is good
     seed = scenario.seed if args.seed is None else args.seed
     out = args.out or Path("out") / scenario.name
     out.mkdir(parents=True, exist_ok=True)
     if args.runs is not None:
         from fleetctl.montecarlo import run_many
 
-        if not 1 <= args.runs <= 100000:
-            raise SettingsError("fleetctl sim", "--runs", "must be between 1 and 100000")
         summary = run_many(scenario, seed, args.runs, out, baseline=args.baseline, jobs=args.jobs)
         print(
             f"{scenario.name}: {summary['runs']} runs, pass_rate={summary['pass_rate']:.3f}, collisions_total={summary['collisions_total']}, "

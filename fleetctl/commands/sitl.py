@@ -59,10 +59,7 @@ def build(scenario, args):
     if args.signing_key:
         from drivers.mavlink.config import read_signing_key  # the key file format only
 
-        try:
-            key = read_signing_key(args.signing_key)
-        except (OSError, ValueError) as exc:
-            raise SettingsError(args.signing_key, "", str(exc)) from None
+        key = read_signing_key(args.signing_key)  # errors are SettingsError naming the file
     runner = RealtimeRunner(spec)
     world = World(scenario.world)
     sensor = RangeSensor(RangeSensorSpec())
@@ -93,8 +90,11 @@ def build(scenario, args):
 def run(args) -> int:
     from fleetctl.scenario import load_scenario
 
+    from fleetctl.inputs import check_run
+
     _check(args)
     scenario = load_scenario(args.scenario)
+    check_run(scenario, args.signing_key)  # before any port is opened
     try:
         runner = build(scenario, args)
     except OSError as exc:  # port in use

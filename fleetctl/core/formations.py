@@ -39,8 +39,12 @@ from typing import Any
 
 import numpy as np
 
-from fleetctl.settings import SettingsError, field, from_table
+from fleetctl.limits import MAX_COORDINATE_M, MAX_VEHICLES
+from fleetctl.settings import FieldError, SettingsError, field, from_table
 
+MAX_FORMATIONS = 100  # a library with more is not a library, and each costs a slots^2 check
+MAX_SPACING_M = 1000.0
+MIN_SLOT_GAP_M = 0.5  # free space between two vehicles (and the leader) at their slots
 PATHS = ("straight", "x_then_y", "y_then_x")
 _MIRROR = {"straight": "straight", "x_then_y": "y_then_x", "y_then_x": "x_then_y"}
 _TOL = 1e-9
@@ -51,35 +55,44 @@ class SubFleetSpec:
     name: str = field(doc="sub-fleet name")
     side: str = field(choices=("left", "right"), doc="side of the obstacle it passes")
     leader: int = field(ge=0, doc="vehicle index of its leader (0 = the fleet's leader)")
-    members: tuple[int, ...] = field(min_len=0, doc="followers (vehicle indices) of this sub-fleet")
-    lx: tuple[float, ...] = field((), doc="slots of the members relative to the sub-leader, m")
-    ly: tuple[float, ...] = field((), doc="")
+    members: tuple[int, ...] = field(min_len=0, max_len=MAX_VEHICLES, limit="MAX_VEHICLES", doc="followers (vehicle indices) of this sub-fleet")
+    lx: tuple[float, ...] = field((), max_len=MAX_VEHICLES, limit="MAX_VEHICLES", ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M, doc="slots of the members relative to the sub-leader, m")
+    ly: tuple[float, ...] = field((), max_len=MAX_VEHICLES, limit="MAX_VEHICLES", ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M, doc="")
 
 
 @dataclass(frozen=True)
 class FormationSpec:
     name: str = field(doc="unique name")
     kind: str = field(choices=("base", "narrowed", "column", "split"), doc="role in the change logic")
-    spacing: float = field(gt=0.0, doc="nominal spacing the slots are given at, m")
-    lx: tuple[float, ...] = field(doc="l_x of followers 1..n-1 at the nominal spacing, m")
-    ly: tuple[float, ...] = field(doc="l_y of followers 1..n-1 at the nominal spacing, m")
-    min_spacing: float | None = field(None, gt=0.0, doc="smallest spacing it scales to (default: spacing)")
-    max_spacing: float | None = field(None, gt=0.0, doc="largest spacing it scales to (default: spacing)")
-    order: tuple[tuple[int, ...], ...] = field((), doc="stages of followers (vehicle indices) moving together")
+    spacing: float = field(gt=0.0, le=MAX_SPACING_M, doc="nominal spacing the slots are given at, m")
+    lx: tuple[float, ...] = field(max_len=MAX_VEHICLES, limit="MAX_VEHICLES", ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M, doc="l_x of followers 1..n-1 at the nominal spacing, m")
+    ly: tuple[float, ...] = field(max_len=MAX_VEHICLES, limit="MAX_VEHICLES", ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M, doc="l_y of followers 1..n-1 at the nominal spacing, m")
+    min_spacing: float | None = field(None, gt=0.0, le=MAX_SPACING_M, doc="smallest spacing it scales to (default: spacing)")
+    max_spacing: float | None = field(None, gt=0.0, le=MAX_SPACING_M, doc="largest spacing it scales to (default: spacing)")
+    order: tuple[tuple[int, ...], ...] = field((), max_len=MAX_VEHICLES, limit="MAX_VEHICLES", doc="stages of followers (vehicle indices) moving together")
     path: str = field("straight", choices=PATHS, doc="how a follower moves to its new slot")
-    subfleet: tuple[SubFleetSpec, ...] = field((), doc="sub-fleets of a split formation")
+    subfleet: tuple[SubFleetSpec, ...] = field((), max_len=MAX_VEHICLES, limit="MAX_VEHICLES", doc="sub-fleets of a split formation")
 
 
 @dataclass(frozen=True)
 class LibrarySpec:
-    vehicles: int = field(ge=2, doc="fleet size, leader included")
-    vehicle_width_m: float = field(gt=0.0, doc="e, m")
-    min_spacing_m: float = field(gt=0.0, doc="d_m: no two slots closer than this")
+    vehicles: int = field(ge=2, le=MAX_VEHICLES, limit="MAX_VEHICLES", doc="fleet size, leader included")
+    vehicle_width_m: float = field(gt=0.0, le=20.0, doc="e, m")
+    min_spacing_m: float = field(gt=0.0, doc="d_m: no two slots closer than this (at least e)")
     base: str = field(doc="name of the base formation")
     reshape_order: tuple[str, ...] = field(min_len=1, doc="formations tried widest to narrowest")
     split_order: tuple[str, ...] = field((), doc="split formations tried in order")
     width_margin_m: float = field(0.5, ge=0.0, doc="clearance each side when checking a fit")
     hysteresis_m: float = field(1.0, ge=0.0, doc="extra free width needed before widening again")
+
+    def __post_init__(self):
+        if self.min_spacing_m < self.vehicle_width_m:
+            raise FieldError("min_spacing_m", f"{self.min_spacing_m} m is less than the vehicle width vehicle_width_m = {self.vehicle_width_m} m: slots that close put vehicles on top of each other")
+
+    @property
+    def slot_separation_m(self) -> float:
+        """No two slots (nor a slot and the leader) closer than this in any formation."""
+        return max(self.min_spacing_m, self.vehicle_width_m + MIN_SLOT_GAP_M)
 
 
 @dataclass(frozen=True)
@@ -183,6 +196,8 @@ class FormationLibrary:
         rows = table.get("formation", [])
         if not isinstance(rows, list) or not rows:
             raise SettingsError(source, "formation", "needs at least one [[formation]] table")
+        if len(rows) > MAX_FORMATIONS:
+            raise SettingsError(source, "formation", f"{len(rows)} formations, more than the limit of {MAX_FORMATIONS} (MAX_FORMATIONS)")
         head = {k: v for k, v in table.items() if k != "formation"}
         spec = from_table(LibrarySpec, head, source=source)
         formations = []
@@ -451,13 +466,6 @@ def _advance(p: np.ndarray, legs: list[np.ndarray], dist: float) -> np.ndarray:
     return out
 
 
-def _min_distance(points: np.ndarray) -> float:
-    if len(points) < 2:
-        return math.inf
-    d = np.linalg.norm(points[:, None] - points[None], axis=-1)
-    return float(d[np.triu_indices(len(points), 1)].min())
-
-
 def _check_formation(fs: FormationSpec, lib: LibrarySpec) -> str:
     """A readable problem with formation ``fs``, or '' if it is valid."""
     n_f = lib.vehicles - 1
@@ -469,9 +477,9 @@ def _check_formation(fs: FormationSpec, lib: LibrarySpec) -> str:
         return f"needs min_spacing <= spacing <= max_spacing, got {lo} <= {fs.spacing} <= {hi}"
     k = lo / fs.spacing
     pts = np.vstack([[0.0, 0.0], np.stack([fs.lx, fs.ly], axis=1) * k])
-    dmin = _min_distance(pts)
-    if dmin < lib.min_spacing_m - 1e-6:
-        return f"slots are {dmin:.2f} m apart at spacing {lo}, closer than min_spacing_m = {lib.min_spacing_m}"
+    problem = _too_close(pts, ["the leader", *(f"follower {v}" for v in range(1, len(pts)))], lib, f"at spacing {lo}")
+    if problem:
+        return problem
     seen: list[int] = [v for st in fs.order for v in st]
     bad = [v for v in seen if not 1 <= v <= n_f]
     if bad or len(set(seen)) != len(seen):
@@ -497,7 +505,22 @@ def _check_split(fs: FormationSpec, lib: LibrarySpec, k: float) -> str:
         if len(sf.lx) != len(sf.members) or len(sf.ly) != len(sf.members):
             return f"sub-fleet '{sf.name}': expected {len(sf.members)} slots, got {len(sf.lx)} and {len(sf.ly)}"
         pts = np.vstack([[0.0, 0.0], np.stack([sf.lx, sf.ly], axis=1).reshape(-1, 2) * k])
-        dmin = _min_distance(pts)
-        if dmin < lib.min_spacing_m - 1e-6:
-            return f"sub-fleet '{sf.name}': slots {dmin:.2f} m apart, closer than min_spacing_m = {lib.min_spacing_m}"
+        names = [f"vehicle {sf.leader}", *(f"vehicle {v}" for v in sf.members)]
+        problem = _too_close(pts, names, lib, f"in sub-fleet '{sf.name}'")
+        if problem:
+            return problem
     return ""
+
+
+def _too_close(pts: np.ndarray, names: list[str], lib: LibrarySpec, where: str) -> str:
+    """Which two of ``pts`` (named by ``names``) are closer than the library allows, or ''."""
+    if len(pts) < 2:
+        return ""
+    d = np.linalg.norm(pts[:, None] - pts[None], axis=-1)
+    d[np.tril_indices(len(pts))] = np.inf
+    i, j = np.unravel_index(int(np.argmin(d)), d.shape)
+    need = lib.slot_separation_m
+    if d[i, j] >= need - 1e-6:
+        return ""
+    why = f"min_spacing_m = {lib.min_spacing_m}" if need == lib.min_spacing_m else f"vehicle_width_m + {MIN_SLOT_GAP_M} m = {need}"
+    return f"{names[i]} and {names[j]} are {d[i, j]:.2f} m apart {where}, closer than {why}"

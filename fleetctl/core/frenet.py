@@ -15,6 +15,17 @@ import math
 import numpy as np
 
 _PRUNE_SEGMENTS = 8  # beyond this many segments, points are projected on the candidates only
+DISTINCT_M = 1e-6  # consecutive points closer than this coincide (a segment needs a direction)
+
+
+def repeated_point(points: np.ndarray, closed: bool = False) -> int | None:
+    """Index of the first point that coincides with the one before it (for a
+    closed polygon the first point follows the last), or None."""
+    p = np.asarray(points, dtype=float).reshape(-1, 2)
+    q = np.vstack([p, p[:1]]) if closed else p
+    gap = np.hypot(q[1:, 0] - q[:-1, 0], q[1:, 1] - q[:-1, 1])
+    bad = np.flatnonzero(~(gap >= DISTINCT_M))  # NaN counts as coinciding
+    return None if len(bad) == 0 else int(bad[0] + 1) % len(p)
 
 
 class Route:
@@ -22,10 +33,11 @@ class Route:
         p = np.asarray(waypoints, dtype=float).reshape(-1, 2)
         if len(p) < 2:
             raise ValueError("a route needs at least 2 waypoints")
+        k = repeated_point(p)
+        if k is not None:  # a zero-length segment has no tangent; callers validate first (MissionSpec)
+            raise ValueError(f"route waypoint {k} coincides with waypoint {k - 1}: a zero-length segment")
         seg = p[1:] - p[:-1]
         length = np.hypot(seg[:, 0], seg[:, 1])
-        if np.any(length < 1e-6):
-            raise ValueError("route waypoints must be distinct")
         self.p = p
         self.a = p[:-1]
         self.u = seg / length[:, None]  # unit tangent of each segment

@@ -107,8 +107,22 @@ def _for_mode(value, mode: str) -> list[str]:
 
 
 def config_from_file(path: str | Path) -> zenoh.Config:
+    """A JSON5 Zenoh config file, read through :func:`fleetctl.settings.read_text`
+    (size-bounded, UTF-8, a regular file) and checked before zenoh parses it."""
+    from fleetctl.limits import MAX_ZENOH_CONFIG_BYTES
+    from fleetctl.settings import SettingsError, json5_nesting, read_text
+
+    max_nesting = 32  # zenoh's JSON5 parser recurses per level and segfaults deep down (found at 100000)
     try:
-        cfg = zenoh.Config.from_file(str(path))
+        text = read_text(path, MAX_ZENOH_CONFIG_BYTES)
+    except SettingsError as exc:
+        raise ZenohConfigError(str(exc)) from None
+    if Path(path).suffix not in (".json5", ".json"):
+        raise ZenohConfigError(f"{path}: a Zenoh config here is a .json5 (or .json) file")
+    if json5_nesting(text) > max_nesting:
+        raise ZenohConfigError(f"{path}: nested more than {max_nesting} levels deep")
+    try:
+        cfg = zenoh.Config.from_json5(text)
     except zenoh.ZError as exc:
         raise ZenohConfigError(f"{path}: {exc}") from None
     return check_config(cfg, str(path))

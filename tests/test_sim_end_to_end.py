@@ -8,8 +8,8 @@ import pytest
 
 from fleetctl.cli import main
 from fleetctl.commands.sim import run_once
-from fleetctl.scenario import load_scenario, parse_scenario
-from fleetctl.settings import load_toml
+from fleetctl.scenario import Scenario, load_scenario, parse_scenario
+from fleetctl.settings import from_table, load_toml
 
 METRIC_KEYS = {
     "scenario", "seed", "sim_time_s", "wall_time_s", "passed", "collisions", "min_vehicle_distance_m",
@@ -54,8 +54,9 @@ def test_cli_writes_metrics_csv_and_plots(tmp_path):
 
 
 def test_collisions_are_counted_as_events_not_ticks():
-    # two followers given the same slot drive into each other and stay in contact
-    sc = parse_scenario({
+    # two followers given the same slot drive into each other and stay in contact; parse_scenario
+    # refuses such a fleet, so the table is built without its physical checks
+    sc = from_table(Scenario, {
         "name": "crash", "sim": {"duration_s": 20.0, "physics_dt_s": 0.02, "control_period_s": 0.02},
         "fleet": {"leader_start": [0.0, 0.0, 0.0], "leader_speed_mps": 1.0, "slots_x": [0.0, 0.0], "slots_y": [-5.0, -5.0],
                   "follower_starts": [[-3.0, -12.0, 0.0], [-3.0, 2.0, 0.0]]},

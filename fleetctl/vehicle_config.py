@@ -18,7 +18,7 @@ from typing import Any
 
 from fleetctl import registry
 from fleetctl.core.messages import MAX_VEHICLES
-from fleetctl.settings import SettingsError, field, from_table, load_toml
+from fleetctl.settings import SettingsError, field, load_file
 from fleetctl.transport.keys import FleetKeys
 
 CLOCKS = ("monotonic", "wall")
@@ -80,7 +80,7 @@ class VehicleConfig:
 
 def load_vehicle_config(path: str | Path) -> VehicleConfig:
     source = str(path)
-    cfg = from_table(VehicleConfig, load_toml(path), source=source)
+    cfg = load_file(VehicleConfig, path)
     kind = cfg.driver.get("type")
     if kind not in registry.available():
         raise SettingsError(source, "driver.type", f"{kind!r} is not a driver; available: {', '.join(registry.available())}")

@@ -183,6 +183,7 @@ class MavlinkAutopilot:
         self.timeout_stops = 0
         self.stop_events: list[tuple[float, float]] = []  # (last setpoint time, stop time)
         self._timed_out = False
+        self._have_target = False  # Rover's have_attitude_target: a setpoint arrived in this mode
         self._next: dict[str, float] = {}
 
     # -- public ---------------------------------------------------------
@@ -363,6 +364,7 @@ class MavlinkAutopilot:
             return RESULT_FAILED
         if custom != self.custom_mode:
             self.setpoint = (0.0, 0.0)  # entering a mode starts from "stopped", like Rover's start_stop()
+            self._have_target = False
         self.custom_mode = custom
         self._timed_out = False
         return RESULT_ACCEPTED
@@ -415,10 +417,13 @@ class MavlinkAutopilot:
             w = min(max(-yaw_rate, -s.max_yaw_rate_radps), s.max_yaw_rate_radps)  # NED clockwise -> CCW
             self.setpoint = (v, w)
             self._timed_out = False
+            self._have_target = True
 
     def _watchdog(self, now: float) -> None:
         if self._timed_out or not (self.armed and self.in_control_mode):
             return
+        if not (self.px4 or self._have_target):
+            return  # Rover times out a target it was given, not the lack of one
         if now - self.last_setpoint_s > self.timeout_s:
             self._timed_out = True
             self.timeout_stops += 1

@@ -119,9 +119,11 @@ def test_emulator_and_driver_scan_conversions_agree(ranges, first_deg):
 
 def _signed_heartbeat(key: bytes, sysid: int = 1, timestamp: int | None = None) -> bytes:
     tx = new_packer(D, sysid, 1, key)
-    if timestamp is not None:
+    msg = tx.heartbeat_encode(10, 3, 1, 15, 4)
+    if timestamp is not None:  # pymavlink's own pack: ours never signs behind the wall clock
         tx.signing.timestamp = timestamp
-    return pack(tx, tx.heartbeat_encode(10, 3, 1, 15, 4))
+        return bytes(msg.pack(tx))
+    return pack(tx, msg)
 
 
 def test_signing_accepts_authentic_rejects_wrong_key_replay_and_unsigned():

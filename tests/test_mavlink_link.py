@@ -6,62 +6,15 @@ from __future__ import annotations
 import math
 import socket
 import time
-from contextlib import contextmanager
 
 import numpy as np
 import pytest
 
-from drivers.mavlink import LinkState, MavlinkDriver, MavlinkSettings
+from drivers.mavlink import LinkState
 from drivers.mavlink.codec import load_dialect, new_packer, pack
 from fleetctl.core.interfaces import HealthState, RangeScan
-from sim_backend.mavlink_autopilot import AutopilotSettings, MavlinkAutopilot
+from mavlink_rig import KEY, drive, driver, vehicle, wait_for
 from sim_backend.mavlink_faults import FaultSettings
-from sim_backend.realtime import RealtimeRunner, RealtimeSpec
-from sim_backend.vehicle import ActuatorModel
-
-KEY = bytes(range(1, 33))
-FAST_DRIVER = dict(heartbeat_period_s=0.1, ack_timeout_s=0.3, px4_prestream_s=0.3, reconnect_backoff_s=0.1)
-FAST_AP = dict(heartbeat_hz=10.0, local_position_hz=50.0, attitude_hz=50.0, px4_prestream_s=0.2)
-
-
-def wait_for(pred, limit_s: float = 10.0) -> bool:
-    """Poll ``pred`` until true; the limit only bounds a hang, it is not the property tested."""
-    end = time.monotonic() + limit_s
-    while time.monotonic() < end:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return bool(pred())
-
-
-@contextmanager
-def vehicle(pose=(1.0, 2.0, 0.3), scan=None, key=None, faults=None, **ap_kw):
-    runner = RealtimeRunner(RealtimeSpec(1, np.array([pose]), ActuatorModel(), 0.005))
-    ap = MavlinkAutopilot(runner.physics, 0, settings=AutopilotSettings(**{**FAST_AP, **ap_kw}), scan_provider=scan, signing_key=key, faults=faults)
-    runner.attach(0, ap)
-    thread, stop = runner.start_thread()
-    try:
-        yield runner, ap
-    finally:
-        stop.set()
-        thread.join()
-        runner.close()
-
-
-@contextmanager
-def driver(port: int, key=None, **kw):
-    d = MavlinkDriver(f"udpout:127.0.0.1:{port}", settings=MavlinkSettings(**{**FAST_DRIVER, **kw}), signing_key=key)
-    try:
-        yield d
-    finally:
-        d.close()
-
-
-def drive(d: MavlinkDriver, v: float, w: float, seconds: float) -> None:
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
-        d.command(v, w, time.monotonic())
-        time.sleep(0.02)
 
 
 def test_ardupilot_handshake_motion_and_pose():
@@ -244,3 +197,23 @@ def test_outside_pymavlink_client_drives_the_emulator(monkeypatch):
             assert wait_for(moved_east)
         finally:
             m.close()
+
+
+@pytest.mark.parametrize("flavour, name", [("ardupilot", "GUID_TIMEOUT"), ("px4", "COM_OF_LOSS_T")])
+def test_driver_shortens_the_setpoint_timeout_and_faults_if_it_is_changed_under_it(flavour, name):
+    with vehicle(flavour=flavour) as (_, ap), driver(ap.port, setpoint_timeout_s=0.4) as d:
+        assert ap.timeout_param == name
+        assert wait_for(lambda: d.link_state is LinkState.ACTIVE)
+        assert ap.timeout_s == pytest.approx(0.4) and ap.counters["params_set"] == 1
+        # a ground station (an allowed system id) puts the firmware default back
+        gcs = new_packer(load_dialect("ardupilotmega"), 255, 190, None)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.sendto(pack(gcs, gcs.param_set_encode(1, 1, name.encode(), 3.0, 9)), ("127.0.0.1", ap.port))
+            assert wait_for(lambda: d.link_state is LinkState.FAULT)
+        assert f"{name} changed to 3 s under us" in d.health().detail
+
+
+def test_driver_with_timeout_zero_leaves_the_autopilot_parameter_alone():
+    with vehicle() as (_, ap), driver(ap.port, setpoint_timeout_s=0.0) as d:
+        assert wait_for(lambda: d.link_state is LinkState.ACTIVE)
+        assert ap.timeout_s == 3.0 and ap.counters["rx_param_set"] == 0

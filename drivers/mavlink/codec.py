@@ -79,6 +79,11 @@ def pack(mav, msg) -> bytes:
 
     (``MAVLink.send`` would also write to ``mav.file``; we send on our own transport.)
     """
+    if mav.signing.sign_outgoing:
+        # pymavlink adds only 1 (10 us) per frame; without this the stamp falls
+        # behind the wall clock and a peer that starts a minute later rejects
+        # our stream as stale
+        mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp_now())
     buf = msg.pack(mav)
     mav.seq = (mav.seq + 1) % 256
     return bytes(buf)

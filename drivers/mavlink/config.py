@@ -28,6 +28,7 @@ class MavlinkSettings:
     reconnect_backoff_max_s: float = field(10.0, gt=0.0, le=600.0, doc="cap of the doubling reconnect wait")
     reacquire_after_mode_loss: bool = field(False, doc="if the autopilot leaves GUIDED/OFFBOARD or disarms under us, take it back (default: stay in FAULT; a human may have taken over)")
     disarm_on_close: bool = field(False, doc="send a disarm command when the driver is closed")
+    setpoint_timeout_s: float = field(0.3, ge=0.0, le=5.0, doc="set on connect as the autopilot's GUID_TIMEOUT (ArduPilot) / COM_OF_LOSS_T (PX4) and confirmed by PARAM_VALUE, so the vehicle stops this soon after our process dies; 0 = leave the autopilot's own (firmware without the parameter, e.g. Rover 4.x's fixed 3 s)")
     signing_key_file: str = field("", doc="file with the 32-byte MAVLink 2 signing key (raw, or 64 hex digits); empty = no signing")
     signing_link_id: int = field(0, ge=0, le=255, doc="our signing link id")
     accept_unsigned: bool = field(False, doc="with signing on, still accept unsigned frames (migration only)")
@@ -37,6 +38,8 @@ class MavlinkSettings:
 
     def __post_init__(self):
         parse_url(self.url)  # raises ValueError -> SettingsError naming the table
+        if 0.0 < self.setpoint_timeout_s < 0.1:
+            raise ValueError("setpoint_timeout_s must be 0 (leave it) or >= 0.1 s (GUID_TIMEOUT's minimum)")
         if self.reconnect_backoff_max_s < self.reconnect_backoff_s:
             raise ValueError("reconnect_backoff_max_s must be >= reconnect_backoff_s")
 

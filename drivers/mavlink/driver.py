@@ -303,6 +303,12 @@ class MavlinkDriver:
         self._link.on_command_ack(msg, now)
         return True
 
+    def _on_param_value(self, msg, now: float) -> bool:
+        if not math.isfinite(msg.param_value):
+            return False
+        self._link.on_param_value(msg, now)
+        return True
+
     def _on_local_position(self, msg, now: float) -> bool:
         vals = (msg.x, msg.y, msg.vx, msg.vy)
         if not all(math.isfinite(v) for v in vals) or max(abs(msg.x), abs(msg.y)) > MAX_COORD_M or max(abs(msg.vx), abs(msg.vy)) > MAX_RATE:
@@ -343,6 +349,7 @@ class MavlinkDriver:
 
     _HANDLERS = {
         "COMMAND_ACK": _on_command_ack,
+        "PARAM_VALUE": _on_param_value,
         "LOCAL_POSITION_NED": _on_local_position,
         "ATTITUDE": _on_attitude,
         "OBSTACLE_DISTANCE": _on_obstacle_distance,

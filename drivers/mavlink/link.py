@@ -11,7 +11,13 @@ ACTIVE -> FAULT when the autopilot's HEARTBEAT is missing for
 under us.  The latter is sticky unless ``reacquire_after_mode_loss``: a human
 with a transmitter may have taken over and must not be fought.
 
-Handshake.  ArduPilot (heartbeat.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA):
+Handshake.  First the autopilot's setpoint timeout is set to
+``setpoint_timeout_s`` with PARAM_SET (GUID_TIMEOUT on ArduPilot,
+COM_OF_LOSS_T on PX4) and confirmed by the PARAM_VALUE it answers with, so
+that a vehicle whose companion process dies stops within that time instead of
+the firmware default (3 s / 1 s); a value the autopilot does not keep is a
+FAULT, and so is a PARAM_VALUE showing it changed later.  Then, ArduPilot
+(heartbeat.autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA):
 MAV_CMD_DO_SET_MODE(param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = 15,
 Rover GUIDED), then MAV_CMD_COMPONENT_ARM_DISARM(1).  PX4
 (MAV_AUTOPILOT_PX4): OFFBOARD can only be entered while setpoints are already
@@ -45,6 +51,9 @@ MAV_CMD_DO_SET_MODE = 176
 MAV_CMD_COMPONENT_ARM_DISARM = 400
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_STATE_ACTIVE = 4
+MAV_PARAM_TYPE_REAL32 = 9
+PARAM_SET_STEP = -1  # the handshake's PARAM_SET, tracked like a command
+TIMEOUT_PARAM_TOLERANCE = 1e-4  # PARAM_VALUE carries a float32
 # MAV_RESULT
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED, IN_PROGRESS = 0, 1, 2, 3, 4, 5
 RESULT_NAMES = {0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED", 5: "IN_PROGRESS", 6: "CANCELLED"}
@@ -61,6 +70,11 @@ class LinkState(enum.Enum):
 class Flavour(enum.Enum):
     ARDUPILOT = "ardupilot"
     PX4 = "px4"
+
+
+def timeout_param(flavour: "Flavour") -> str:
+    """The autopilot's guided / offboard setpoint timeout parameter (seconds)."""
+    return "GUID_TIMEOUT" if flavour is Flavour.ARDUPILOT else "COM_OF_LOSS_T"
 
 
 def px4_main_mode(custom_mode: int) -> int:
@@ -100,6 +114,7 @@ class Link:
         self.needs_reopen = False  # set on FAULT; the driver reopens stream transports
         self._pending: _Pending | None = None
         self._acked: set[int] = set()  # commands ACCEPTED in this handshake
+        self._timeout_confirmed = False
         self._acked_at = 0.0
         self._handshake_start = 0.0
         self._last_hb_sent = -1e9
@@ -155,8 +170,23 @@ class Link:
         elif msg.result in (TEMPORARILY_REJECTED, IN_PROGRESS):
             pass  # the retry timer will resend
         else:
-            name = "DO_SET_MODE" if p.command == MAV_CMD_DO_SET_MODE else "ARM"
-            self._fault(now, f"{name} refused: {RESULT_NAMES.get(msg.result, msg.result)}")
+            self._fault(now, f"{self._step_name(p.command)} refused: {RESULT_NAMES.get(msg.result, msg.result)}")
+
+    def on_param_value(self, msg, now: float) -> None:
+        ap = self.autopilot
+        if ap is None or self.s.setpoint_timeout_s == 0.0 or msg.param_id != timeout_param(ap.flavour):
+            return
+        want, got = self.s.setpoint_timeout_s, float(msg.param_value)
+        ok = abs(got - want) <= TIMEOUT_PARAM_TOLERANCE
+        p = self._pending
+        if self.state is LinkState.HANDSHAKE and p is not None and p.command == PARAM_SET_STEP:
+            if ok:
+                self._timeout_confirmed = True
+                self._pending = None
+            else:
+                self._fault(now, f"{msg.param_id} refused: autopilot kept {got:g} s, we asked {want:g} s")
+        elif self.state is LinkState.ACTIVE and not ok:
+            self._fault(now, f"{msg.param_id} changed to {got:g} s under us (we set {want:g} s)")
 
     def is_from_autopilot(self, msg) -> bool:
         ap = self.autopilot
@@ -195,6 +225,7 @@ class Link:
     def _start_handshake(self, now: float) -> None:
         self._pending = None
         self._acked.clear()
+        self._timeout_confirmed = self.s.setpoint_timeout_s == 0.0
         self._handshake_start = now
         self._set(now, LinkState.HANDSHAKE, f"handshake with {self.autopilot.flavour.value} system {self.autopilot.system_id}")
 
@@ -208,6 +239,10 @@ class Link:
 
     def _handshake(self, now: float) -> list:
         ap = self.autopilot
+        if not self._timeout_confirmed:
+            name = timeout_param(ap.flavour)
+            return self._request(now, PARAM_SET_STEP, lambda _attempt: self.mav.param_set_encode(
+                ap.system_id, ap.component_id, name.encode(), self.s.setpoint_timeout_s, MAV_PARAM_TYPE_REAL32))
         if ap.flavour is Flavour.PX4 and now - self._handshake_start < self.s.px4_prestream_s:
             return []
         if not (ap.in_control_mode or MAV_CMD_DO_SET_MODE in self._acked):
@@ -217,7 +252,7 @@ class Link:
                 params = (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_MODE_OFFBOARD, 0)
             return self._command(now, MAV_CMD_DO_SET_MODE, params)
         if not (ap.armed or MAV_CMD_COMPONENT_ARM_DISARM in self._acked):
-            return self._command(now, MAV_CMD_COMPONENT_ARM_DISARM, (1, 0, 0))
+            return self._command(now, MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0, 0.0))
         if not (ap.in_control_mode and ap.armed):
             # both ACKed; heartbeats come at 1 Hz.  If they still disagree after a
             # heartbeat timeout, the ACKs were not the whole story: ask again.
@@ -230,17 +265,27 @@ class Link:
         return []
 
     def _command(self, now: float, command: int, params: tuple[float, float, float]) -> list:
-        p = self._pending
-        if p is not None and p.command == command and now - p.sent_s < self.s.ack_timeout_s:
-            return []  # waiting for the ACK and the heartbeat that confirms it
-        attempts = p.attempts + 1 if p is not None and p.command == command else 1
-        if attempts > self.s.command_retries + 1:
-            name = "DO_SET_MODE" if command == MAV_CMD_DO_SET_MODE else "ARM"
-            self._fault(now, f"{name} not confirmed after {attempts - 1} attempts")
-            return []
-        self._pending = _Pending(command, now, attempts)
         ap = self.autopilot
-        return [self.mav.command_long_encode(ap.system_id, ap.component_id, command, attempts - 1, *params, 0, 0, 0, 0)]
+        return self._request(now, command, lambda attempt: self.mav.command_long_encode(
+            ap.system_id, ap.component_id, command, attempt, *params, 0, 0, 0, 0))
+
+    def _request(self, now: float, step: int, build) -> list:
+        """Send (or resend after ``ack_timeout_s``) handshake step ``step``;
+        ``build(attempt)`` makes its message.  FAULT when the retries are spent."""
+        p = self._pending
+        if p is not None and p.command == step and now - p.sent_s < self.s.ack_timeout_s:
+            return []  # waiting for the answer (and the heartbeat that confirms it)
+        attempts = p.attempts + 1 if p is not None and p.command == step else 1
+        if attempts > self.s.command_retries + 1:
+            self._fault(now, f"{self._step_name(step)} not confirmed after {attempts - 1} attempts")
+            return []
+        self._pending = _Pending(step, now, attempts)
+        return [build(attempts - 1)]
+
+    def _step_name(self, step: int) -> str:
+        if step == PARAM_SET_STEP:
+            return timeout_param(self.autopilot.flavour)
+        return "DO_SET_MODE" if step == MAV_CMD_DO_SET_MODE else "ARM"
 
     def disarm_message(self):
         ap = self.autopilot

@@ -24,7 +24,13 @@ from sim_backend import odrive_frames as f
 @dataclass(frozen=True)
 class AxisConfig:
     tau_s: float = field(0.05, ge=0.0, le=5.0, doc="velocity loop first-order lag; 0 = instant")
-    watchdog_timeout_s: float = field(0.5, ge=0.0, le=60.0, doc="0 disables the watchdog")
+    # A commissioned board, not the firmware's default (watchdog disabled): firmware
+    # 0.5.x CANSimple has no message to set axis.config.watchdog_timeout, so it is
+    # set with odrivetool when the vehicle is built.  0.25 s = 5 periods of the
+    # fleet's 20 Hz control loop: the wheels of a driver process that died are
+    # down to 2 % of their speed 0.5 s after its last Set_Input_Vel (0.25 s of
+    # watchdog, then the velocity loop's lag).
+    watchdog_timeout_s: float = field(0.25, ge=0.0, le=60.0, doc="0 disables the watchdog")
     heartbeat_period_s: float = field(0.1, gt=0.0, le=10.0)
     encoder_period_s: float = field(0.01, ge=0.0, le=10.0, doc="0 = estimates only on RTR request")
     vel_limit_turns_s: float = field(100.0, gt=0.0)

@@ -265,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--vehicles", type=int, default=1)
     ap.add_argument("--duration", type=float, default=5.0, help="seconds of wall time")
     ap.add_argument("--rate-hz", type=float, default=500.0)
-    ap.add_argument("--watchdog", type=float, default=0.5, help="axis watchdog timeout (s), 0 disables")
+    ap.add_argument("--watchdog", type=float, default=AxisConfig().watchdog_timeout_s, help="axis watchdog timeout (s), 0 disables")
     a = ap.parse_args(argv)
     if not 1 <= a.vehicles <= 32 or a.rate_hz <= 0 or not 0 < a.duration <= 3600:
         ap.error("need 1..32 vehicles, a positive rate and a duration in (0, 3600] s")

@@ -307,3 +307,16 @@ def test_vel_ramp_input_mode_reaches_the_axis(rig):
     assert 0.5 < r.emu.left.vel < 1.2
     r.run(1.0, v=1.0)
     assert r.emu.left.vel == pytest.approx(1.0 / (2 * math.pi * 0.1), rel=1e-6)
+
+
+def test_a_dead_driver_leaves_the_wheels_stopped_within_half_a_second(rig):
+    """The commissioned board's watchdog (the emulator's default): once the last
+    Set_Input_Vel is 0.5 s old, both wheels have stopped."""
+    r = rig()
+    r.run(1.0, v=1.0)
+    driven = r.emu.left.vel
+    assert driven > 1.0 and r.emu.right.vel > 1.0 and r.physics.v[0] > 0.95
+    r.run(0.5, v=None)  # the driver's process is gone: nothing more on the bus from it
+    assert abs(r.emu.left.vel) < 0.02 * driven and abs(r.emu.right.vel) < 0.02 * driven
+    assert r.emu.left.axis_error == r.emu.right.axis_error == 0x800
+    assert abs(r.physics.v[0]) < 0.02

@@ -7,7 +7,12 @@ Two ODrive axes (one per wheel) on one python-can bus.  At start (and on
 closed loop (a board that booted after us).  ``command`` turns
 body (v, w) into two Set_Input_Vel frames; it is the only sender of those,
 so the ODrive's watchdog (fed by Set_Input_Vel) expires when the control loop
-stops, never kept alive by telemetry.
+stops, never kept alive by telemetry.  Firmware 0.5.x CANSimple has no message
+that sets the watchdog (the published DBC has none), so the driver cannot
+shorten it: ``axis.config.enable_watchdog = True`` and
+``axis.config.watchdog_timeout = 0.25`` are set with odrivetool when a vehicle
+is commissioned (the emulator's default is that commissioned board), which
+stops the wheels of a dead driver process within 0.5 s.
 
 Receiving runs in :meth:`poll`, either on the driver's own thread
 (``threaded=True``) or called by the owner (lockstep SITL, tests).  Every

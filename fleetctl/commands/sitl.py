@@ -1,15 +1,21 @@
 """``fleetctl sitl SCENARIO --base-port P``: the scenario's vehicles in real time,
 each behind an emulated autopilot on MAVLink 2 at UDP 127.0.0.1:P+10*i
 (vehicle 0 is the leader), like a fleet of ArduPilot Rover SITL instances.
+``--tcp`` also serves vehicle i on TCP 127.0.0.1:P+10*i, as ArduPilot SITL
+does on 5760+10*i; ``--gcs udp:HOST:PORT`` streams every vehicle's telemetry
+to a ground station as well.
 
-At start one JSON line per vehicle names its endpoints; then it runs until
-SIGINT/SIGTERM or ``--duration`` and exits cleanly (0).  Other emulators (CAN)
-attach per vehicle through :meth:`sim_backend.realtime.RealtimeRunner.attach`
-in :func:`build`.
+At start one JSON line per vehicle names its endpoints; then every
+``--status-period`` seconds (and once at the end) one JSON status line per
+vehicle (``"t"``: seconds since start, pose, mode, armed, peers, counters).  It
+runs until SIGINT/SIGTERM or ``--duration`` and exits cleanly (0).  Other
+emulators (CAN) attach per vehicle through
+:meth:`sim_backend.realtime.RealtimeRunner.attach` in :func:`build`.
 """
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import math
 import signal
@@ -31,6 +37,11 @@ def register(sub) -> None:
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--flavour", choices=("ardupilot", "px4"), default="ardupilot", help="autopilot to emulate")
     p.add_argument("--signing-key", default=None, help="file with the 32-byte MAVLink 2 signing key (raw or hex)")
+    p.add_argument("--tcp", action="store_true", help="also serve vehicle i on TCP 127.0.0.1:BASE+10*i, like ArduPilot SITL")
+    p.add_argument("--gcs", default=None, metavar="udp:HOST:PORT", help="also stream every vehicle's telemetry to this ground station")
+    p.add_argument("--command-sysids", default="245,255", metavar="ID,ID",
+                   help="MAVLink system ids whose frames the autopilots believe (default 245 = our drivers, 255 = a GCS)")
+    p.add_argument("--status-period", type=float, default=5.0, help="seconds between JSON status lines (default 5)")
     p.add_argument("--can-interface", choices=("socketcan", "virtual", "udp_multicast"), default=None,
                    help="also emulate two ODrive axes per vehicle on this python-can interface (nodes 2i, 2i+1)")
     p.add_argument("--can-channel", default="can0", help="CAN channel (can0/vcan0, a virtual name, a multicast group)")
@@ -42,7 +53,33 @@ def _check(args) -> None:
         raise SettingsError("fleetctl sitl", "--base-port", "must be a UDP port 1..65535")
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0.0):
         raise SettingsError("fleetctl sitl", "--duration", "must be a positive number of seconds")
+    if not (math.isfinite(args.status_period) and 0.1 <= args.status_period <= 3600.0):
+        raise SettingsError("fleetctl sitl", "--status-period", "must be 0.1..3600 seconds")
+    parse_gcs(args.gcs)
+    parse_sysids(args.command_sysids)
 
+
+def parse_gcs(text: str | None) -> tuple[tuple[str, int], ...]:
+    """``udp:HOST:PORT`` (HOST an IPv4 address: no name lookups) -> ((HOST, PORT),); None -> ()."""
+    if text is None:
+        return ()
+    kind, _, rest = text.partition(":")
+    host, _, port = rest.rpartition(":")
+    try:
+        ipaddress.IPv4Address(host)
+        ok = kind == "udp" and port.isdigit() and 1 <= int(port) <= 65535
+    except ValueError:
+        ok = False
+    if not ok:
+        raise SettingsError("fleetctl sitl", "--gcs", f"{text!r}: expected udp:IPV4:PORT, e.g. udp:127.0.0.1:14550")
+    return ((host, int(port)),)
+
+
+def parse_sysids(text: str) -> tuple[int, ...]:
+    parts = [p.strip() for p in str(text).split(",")]
+    if not parts or not all(p.isdigit() and 1 <= int(p) <= 255 for p in parts):
+        raise SettingsError("fleetctl sitl", "--command-sysids", f"{text!r}: expected system ids 1..255, comma-separated")
+    return tuple(int(p) for p in parts)
 
 def build(scenario, args):
     """The runner with one autopilot per vehicle (and the leader's range sensor)."""
@@ -71,13 +108,21 @@ def build(scenario, args):
     def leader_scan():
         return sensor.scan(runner.physics.pose[0], world, time.monotonic(), rng)
 
-    for i in range(spec.vehicle_count):
-        ap = MavlinkAutopilot(
-            runner.physics, i, port=args.base_port + PORT_STRIDE * i,
-            settings=AutopilotSettings(flavour=args.flavour, system_id=min(i + 1, 255)),
-            scan_provider=leader_scan if i == 0 else None, signing_key=key,
-        )
-        runner.attach(i, ap)
+    tcp = getattr(args, "tcp", False)
+    gcs = parse_gcs(getattr(args, "gcs", None))
+    sysids = parse_sysids(getattr(args, "command_sysids", "245,255"))
+    try:
+        for i in range(spec.vehicle_count):
+            port = args.base_port + PORT_STRIDE * i
+            ap = MavlinkAutopilot(
+                runner.physics, i, port=port, tcp_port=port if tcp else None, fixed_peers=gcs,
+                settings=AutopilotSettings(flavour=args.flavour, system_id=min(i + 1, 255), command_system_ids=sysids),
+                scan_provider=leader_scan if i == 0 else None, signing_key=key,
+            )
+            runner.attach(i, ap)
+    except OSError:
+        runner.close()  # the sockets already open
+        raise
     if getattr(args, "can_interface", None):  # after the autopilots: with CAN, the wheels move the vehicle
         from sim_backend.odrive_emulator import attach_can_vehicles
 
@@ -98,7 +143,7 @@ def run(args) -> int:
     try:
         runner = build(scenario, args)
     except OSError as exc:  # port in use
-        print(f"fleetctl sitl: cannot open UDP ports from {args.base_port}: {exc}", file=sys.stderr)
+        print(f"fleetctl sitl: cannot open ports from {args.base_port}: {exc}", file=sys.stderr)
         return 2
     for i in range(runner.spec.vehicle_count):
         port = args.base_port + PORT_STRIDE * i
@@ -111,16 +156,38 @@ def run(args) -> int:
             "connect": f"udpout:127.0.0.1:{port}",
             "signed": bool(args.signing_key),
         }
+        if args.tcp:
+            line["tcp"] = f"tcp:127.0.0.1:{port}"
+        if args.gcs:
+            line["gcs"] = args.gcs
         print(json.dumps(line), flush=True)
-    stop = threading.Event()
+    from sim_backend.mavlink_autopilot import MavlinkAutopilot
+
+    autopilots = [hw for hws in runner.hardware for hw in hws if isinstance(hw, MavlinkAutopilot)]
+    thread, stop = runner.start_thread(args.duration)
     previous = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    if threading.current_thread() is threading.main_thread():  # only there can Python take signals
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, lambda *_: stop.set())
+    start = time.monotonic()
     try:
-        runner.run(stop, args.duration)
+        next_status = start + args.status_period
+        while thread.is_alive():
+            thread.join(max(next_status - time.monotonic(), 0.0))
+            if time.monotonic() >= next_status:
+                _print_status(autopilots, time.monotonic() - start)
+                next_status += args.status_period
     finally:
+        stop.set()
+        thread.join()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        _print_status(autopilots, time.monotonic() - start)
         runner.close()
     print(f"fleetctl sitl: stopped after {runner.ticks} physics steps", file=sys.stderr)
     return 0
+
+
+def _print_status(autopilots, t: float) -> None:
+    for ap in autopilots:
+        print(json.dumps({"t": round(t, 2), **ap.status()}), flush=True)

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
 from fleetctl.core.decision import DecisionBrain
 from fleetctl.core.fleet import FleetBrain
 from fleetctl.core.formations import FormationLibrary, paper_library_path
 from fleetctl.core.frenet import Route
+from fleetctl.core.pilot import SubFleetPilot
 from fleetctl.core.route import ScriptedRoute
 from fleetctl.scenario import Scenario
 from fleetctl.settings import MissingFileError, SettingsError, load_toml
@@ -40,6 +42,16 @@ def build_brain(scenario: Scenario, baseline: str | None = None) -> FleetBrain:
         guide_offset=scenario.vehicle.guide_offset_m,
         baseline=baseline == "traditional",
     )
+
+
+def build_pilot_factory(scenario: Scenario) -> Callable[[], SubFleetPilot] | None:
+    """What a vehicle promoted to sub-fleet leader pilots with (None: a scripted
+    route, which never splits)."""
+    if scenario.decision is None:
+        return None
+    margin = load_library(scenario.decision.library, scenario).spec.width_margin_m
+    route = Route(scenario.mission.waypoints)
+    return lambda: SubFleetPilot(route, scenario.decision, margin)
 
 
 def library_path(name: str, scenario: Scenario) -> Path:

@@ -23,7 +23,7 @@ from typing import Callable
 
 import numpy as np
 
-from fleetctl.brains import build_brain
+from fleetctl.brains import build_brain, build_pilot_factory
 from fleetctl.core.fleet import FleetBrain, FleetPlan, FormationChange
 from fleetctl.core.follower import FollowerController
 from fleetctl.core.geometry import relative_state
@@ -103,13 +103,14 @@ def build_nodes(scenario: Scenario, world: LockstepWorld, bus: InProcBus, brain,
     """One vehicle program per simulated vehicle, each on its own ``sim`` driver."""
     keys = FleetKeys(LOCKSTEP_FLEET)
     limits = scenario.vehicle.limits
+    pilots = build_pilot_factory(scenario)
     nodes = []
     for i, driver in enumerate(world.drivers):
         controller = FollowerController(scenario.controller, limits, compensate_latency=scenario.sim.latency_compensation)
         node = VehicleNode(
             i, world.n, driver, driver, bus, keys, controller, limits,
             brain=brain if i == DECISION_MAKER else None, ranges=driver if scenario.sensor is not None else None,
-            decision_maker=DECISION_MAKER, clock=clock,
+            decision_maker=DECISION_MAKER, pilot_factory=pilots, clock=clock,
         )
         nodes.append(node.start())
     return nodes

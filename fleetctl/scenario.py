@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from fleetctl.core.control import ControllerGains, VehicleLimits
-from fleetctl.core.decision import DecisionSettings
+from fleetctl.core.decision_settings import DecisionSettings
 from fleetctl.core.formations import MIN_SLOT_GAP_M
 from fleetctl.core.frenet import repeated_point
 from fleetctl.core.geometry import slot_pose_world

@@ -27,7 +27,7 @@ CLOCKS = ("monotonic", "wall")
 @dataclass(frozen=True)
 class Timings:
     leader_state_s: float = field(0.3, gt=0.0, le=5.0, doc="a leader state older than this stops a follower (the command watchdog)")
-    setpoint_s: float = field(0.3, gt=0.0, le=5.0, doc="a setpoint older than this stops a sub-fleet leader")
+    order_s: float = field(0.3, gt=0.0, le=5.0, doc="a decision-maker's order older than this stops a sub-fleet leader")
     own_pose_s: float = field(0.5, gt=0.0, le=5.0, doc="an own pose older than this is no pose: stop")
     fleet_state_s: float = field(0.5, gt=0.0, le=5.0, doc="the decision-maker ignores vehicle states older than this")
     formation_period_s: float = field(0.5, gt=0.0, le=10.0, doc="formation commands repeated this often without a change")

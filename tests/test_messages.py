@@ -9,9 +9,10 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from fleetctl.core.messages import (
-    MAX_MESSAGE_BYTES, MAX_SECTORS, MAX_VEHICLES, FormationCommand, MessageError, ScanMessage, Setpoint, VehicleState,
-    decode, encode_formation, encode_scan, encode_setpoint, encode_vehicle_state,
+    MAX_MESSAGE_BYTES, MAX_SECTORS, MAX_VEHICLES, FormationCommand, MessageError, PilotOrder, PilotReport, ScanMessage,
+    VehicleState, decode, encode_formation, encode_order, encode_report, encode_scan, encode_vehicle_state,
 )
+from fleetctl.core.pilot import SubFleetOrder, SubFleetReport
 
 fin = st.floats(-1e5, 1e5, allow_nan=False)
 ids = st.integers(0, MAX_VEHICLES - 1)
@@ -41,10 +42,36 @@ def test_scan_round_trip_keeps_no_return_as_nan(sender, stamp, ranges):
     assert [r for r in out.ranges_m if not math.isnan(r)] == [r for r in ranges if not math.isnan(r)]
 
 
-@given(ids, stamps, ids, st.floats(-50, 50), st.floats(-10, 10))
-def test_setpoint_round_trip(sender, stamp, vehicle, v, w):
-    m = Setpoint(sender, 3, stamp, vehicle, v, w, 7)
-    assert decode(encode_setpoint(m)) == m
+pos = st.floats(0, 1e3)
+
+
+@given(ids, stamps, ids, st.text(max_size=5), pos, st.sampled_from([None, "left", "right"]), pos, pos, fin, fin)
+def test_order_round_trip(sender, stamp, vehicle, name, spacing, side, w_l, w_r, n_pref, gap):
+    m = PilotOrder(sender, 3, stamp, vehicle, SubFleetOrder(name, spacing, side, w_l, w_r, n_pref, gap), 7)
+    assert decode(encode_order(m)) == m
+
+
+@given(ids, stamps, st.lists(fin, min_size=9, max_size=9), st.booleans())
+def test_report_round_trip(sender, stamp, values, obstacle):
+    m = PilotReport(sender, 1, stamp, SubFleetReport(values[0], values[1], obstacle, *values[2:]))
+    assert decode(encode_report(m)) == m
+
+
+def test_report_keeps_unknowns_as_nan_and_refuses_infinity():
+    unknown = SubFleetReport(math.nan, math.nan, False, 1.0, math.nan, math.nan, math.nan, math.nan)
+    out = decode(encode_report(PilotReport(2, 1, 1.0, unknown))).report
+    assert math.isnan(out.n_lo) and out.n == 1.0 and not out.obstacle_ahead
+    with pytest.raises(MessageError, match="PilotReport.alpha_l"):
+        decode(encode_report(PilotReport(2, 1, 1.0, unknown._replace(alpha_l=math.inf))))
+
+
+def test_order_refuses_negative_footprints_and_unknown_sides():
+    good = SubFleetOrder("split", 5.0, "left", 1.0, 1.0, 0.0, 0.0)
+    with pytest.raises(MessageError, match="PilotOrder.w_l"):
+        decode(encode_order(PilotOrder(0, 1, 1.0, 3, good._replace(w_l=-1.0))))
+    payload = encode_order(PilotOrder(0, 1, 1.0, 3, good))
+    with pytest.raises(MessageError, match="PilotOrder.side"):
+        decode(payload[:22 + 18] + bytes([7]) + payload[22 + 19:])
 
 
 def test_the_payload_limit_admits_the_largest_message():
@@ -69,7 +96,8 @@ GOOD = [
     encode_vehicle_state(VehicleState(0, 1, 2.0, 1, 2, 0.1, 1, 0)),
     encode_formation(FormationCommand(0, 1, 2.0, 3, 0, 0.0, -5.0)),
     encode_scan(ScanMessage(0, 1, 2.0, -math.pi, 0.1, 0.5, 60.0, (1.0, math.nan))),
-    encode_setpoint(Setpoint(0, 1, 2.0, 3, 1.0, 0.0)),
+    encode_order(PilotOrder(0, 1, 2.0, 3, SubFleetOrder("split", 5.0, "left", 1.0, 1.0, 0.0, 0.0))),
+    encode_report(PilotReport(3, 1, 2.0, SubFleetReport(0.0, 5.0, True, 1.0, 1.0, 0.0, 0.0, 1.0))),
 ]
 
 
@@ -97,7 +125,7 @@ def test_non_finite_and_absurd_fields_name_the_field(field_index, name, bad):
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -1e13])
 def test_bad_stamp_is_named(bad):
     payload = GOOD[3][:14] + struct.pack("<d", bad) + GOOD[3][HEADER:]
-    with pytest.raises(MessageError, match="Setpoint.stamp_s"):
+    with pytest.raises(MessageError, match="PilotOrder.stamp_s"):
         decode(payload)
 
 

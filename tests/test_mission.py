@@ -149,7 +149,7 @@ class MergeTooEarly:
         self.target = np.vstack([np.zeros((1, 2)), sc.fleet.slots()])
         self.rate = np.array([[0.0, 0.0], [0.2, 0.0], [0.0, 0.0]])
 
-    def plan(self, t, poses, speeds, scans):
+    def plan(self, t, poses, speeds, scans, reports):
         slots = self.target.copy()
         slots[1, 0] = -20.0 + 0.2 * t
         return FleetPlan(self.leader_of, slots, self.rate, self.target, {0: (1.0, 0.0)}, formation="base", in_transition=True)

@@ -15,9 +15,12 @@ from fleetctl.core.control import ControllerGains, VehicleLimits
 from fleetctl.core.fleet import FleetPlan
 from fleetctl.core.follower import FollowerController
 from fleetctl.core.interfaces import Health, HealthState, PoseEstimate, RangeScan
+from fleetctl.core.decision_settings import DecisionSettings
+from fleetctl.core.frenet import Route
 from fleetctl.core.messages import (
-    FormationCommand, ScanMessage, Setpoint, VehicleState, decode, encode_formation, encode_setpoint, encode_vehicle_state,
+    FormationCommand, PilotOrder, VehicleState, decode, encode_formation, encode_order, encode_vehicle_state,
 )
+from fleetctl.core.pilot import SubFleetOrder, SubFleetPilot
 from fleetctl.core.route import ScriptedRoute
 from fleetctl.node.loop import RateLoop
 from fleetctl.node.vehicle import VehicleNode
@@ -235,7 +238,7 @@ def test_decision_maker_never_repeats_a_pose_and_stops_itself_without_one():
 
 
 class SplitBrain:
-    """Vehicle 1 leads a sub-fleet (vehicle 2 follows it) at (0.7, 0.1)."""
+    """Vehicle 1 leads a sub-fleet (vehicle 2 follows it), piloting itself on an order."""
 
     needs_fleet_state = True
 
@@ -244,23 +247,33 @@ class SplitBrain:
         self.slots = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, -4.0]])
         self.seen = []
 
-    def plan(self, t, poses, speeds, scans):
-        self.seen.append((poses.copy(), dict(scans)))
-        return FleetPlan(self.leader_of, self.slots, np.zeros_like(self.slots), self.slots, {0: (1.0, 0.0), 1: (0.7, 0.1)}, "split")
+    def plan(self, t, poses, speeds, scans, reports):
+        self.seen.append((poses.copy(), dict(scans), dict(reports)))
+        order = SubFleetOrder("split", 4.0, "right", 1.0, 5.0, -5.0, 0.0)
+        return FleetPlan(self.leader_of, self.slots, np.zeros_like(self.slots), self.slots, {0: (1.0, 0.0)}, {1: order}, "split")
 
 
-def test_after_a_split_the_sub_fleet_leader_drives_its_setpoint_and_its_follower_follows_it():
+def _pilot():
+    return SubFleetPilot(Route([(-10.0, 0.0), (200.0, 0.0)]), DecisionSettings(), 0.5)
+
+
+def test_after_a_split_the_sub_fleet_leader_pilots_itself_from_its_own_scan_and_reports_back():
     clock = Clock()
     bus = InProcBus()
     brain = SplitBrain()
     lead, _ = _node(clock, bus, 0, pose=(0.0, 0.0, 0.0), brain=brain)
     sub, sub_veh = _node(clock, bus, 1, pose=(-0.5, -5.0, 0.0))
+    sub.pilot_factory = _pilot
     fol, fol_veh = _node(clock, bus, 2, pose=(-0.5, -9.0, 0.0))
-    sub_veh.next_scan = RangeScan(clock.t, -math.pi, 0.5, np.array([3.0, np.nan]), 0.1, 60.0)
+    scans = _tap(bus, KEYS.scans)
     nodes = (lead, sub, fol)
 
     def tick():
         clock.t += 0.05
+        # a road 20 m wide around the route: returns at +/-10 m abeam, nothing elsewhere
+        bearings = np.radians(np.arange(-180, 180, 5))
+        ranges = np.where(np.abs(np.abs(bearings) - np.pi / 2) < 0.05, 5.0, np.nan)
+        sub_veh.next_scan = RangeScan(clock.t, -math.pi, math.radians(5), ranges, 0.1, 60.0)
         for node in nodes:
             node.publish_state(clock())
         bus.deliver(clock())
@@ -270,29 +283,41 @@ def test_after_a_split_the_sub_fleet_leader_drives_its_setpoint_and_its_follower
 
     tick()
     out = tick()
-    assert sub.leads and sub.leader_id == 1 and fol.leader_id == 1
-    assert out[1] == (0.7, 0.1)  # the setpoint the decision layer chose for it
-    tick()
+    assert sub.leads and sub.pilot is not None and fol.leader_id == 1
+    assert out[1][0] > 0.0 and sub.counters["order_accepted"] >= 1  # its own steering, on the order
+    for _ in range(3):
+        tick()
     assert fol_veh.commands and fol.counters["leader_accepted"] >= 1  # steering by vehicle 1's state now
-    poses, scans = brain.seen[-1]
+    poses, _, reports = brain.seen[-1]
     assert poses[1, 1] == -5.0 and poses[2, 1] == -9.0  # the fleet's states reached the brain
-    assert 1 in scans and scans[1].ranges_m[0] == pytest.approx(3.0) and math.isnan(scans[1].ranges_m[1])
-    lead.close()  # the decision-maker goes silent: the sub-fleet leader's setpoint watchdog stops it
+    assert 1 in reports and math.isfinite(reports[1].n)  # and the sub-fleet leader's reports
+    assert scans and scans[-1].sender == 1  # leaders publish their scans for recorders
+    lead.close()  # the decision-maker goes silent: the sub-fleet leader's order watchdog stops it
     clock.t += 0.31
     sub.publish_state(clock())
     bus.deliver(clock())
-    assert sub.act(clock()) == (0.0, 0.0) and sub.counters["stops_stale_setpoint"] == 1
+    assert sub.act(clock()) == (0.0, 0.0) and sub.counters["stops_stale_order"] == 1
 
 
-def test_setpoints_for_another_vehicle_or_from_another_sender_are_refused():
+def test_orders_for_another_vehicle_or_from_another_sender_are_refused():
     clock = Clock()
     node, _, bus = _follower(clock)
-    _send(bus, clock, KEYS.setpoint(1), encode_setpoint(Setpoint(2, 1, clock(), 1, 3.0, 0.0)))
-    _send(bus, clock, KEYS.setpoint(1), encode_setpoint(Setpoint(0, 1, clock(), 2, 3.0, 0.0)))
-    assert node.counters["setpoint_other_sender"] == 2
-    _send(bus, clock, KEYS.formation(1), _formation(clock, leader=1))  # now it leads
+    node.pilot_factory = _pilot
+    order = SubFleetOrder("split", 4.0, None, 1.0, 1.0, 0.0, 0.0)
+    _send(bus, clock, KEYS.order(1), encode_order(PilotOrder(2, 1, clock(), 1, order)))
+    _send(bus, clock, KEYS.order(1), encode_order(PilotOrder(0, 1, clock(), 2, order)))
+    assert node.counters["order_other_sender"] == 2
+    _send(bus, clock, KEYS.formation(1), _formation(clock, leader=1))  # now it leads, with no order yet
     node.publish_state()
-    assert node.act() == (0.0, 0.0) and node.counters["stops_stale_setpoint"] == 1
+    assert node.act() == (0.0, 0.0) and node.counters["stops_stale_order"] == 1
+
+
+def test_a_vehicle_told_to_lead_without_a_decision_layer_stops():
+    clock = Clock()
+    node, veh, bus = _follower(clock)
+    _send(bus, clock, KEYS.formation(1), _formation(clock, leader=1))
+    node.publish_state()
+    assert node.act() == (0.0, 0.0) and node.counters["stops_no_pilot"] == 1 and veh.commands == []
 
 
 def test_loop_survives_a_failing_tick_and_stops_cleanly():

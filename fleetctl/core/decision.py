@@ -3,8 +3,10 @@ senses, picks formation changes from the library and steers.
 
 Each tick, for every (sub-)fleet:
 
-1. its leader's :class:`LeaderPerception` digests the leader's newest scan
-   (filtered road features + the free lane ahead);
+1. its leader's :class:`~fleetctl.core.pilot.SubFleetPilot` digests the
+   leader's newest scan (filtered road features + the free lane ahead); a
+   promoted sub-fleet leader runs its pilot in its own vehicle program and
+   this brain reads its :class:`~fleetctl.core.pilot.SubFleetReport`;
 2. the library's change logic (:meth:`FormationLibrary.next_change`) decides
    keep / scale / reshape / restore from the lane's width, and split when an
    obstacle confirmed ahead leaves two channels wide enough for sub-fleets;
@@ -14,11 +16,13 @@ Each tick, for every (sub-)fleet:
 3. slots move towards the chosen formation, rate-limited and staged so paths
    never cross (:func:`step_slots`), with their rate fed forward to the
    followers' control law;
-4. the leader's (v, w) come from :func:`steer` (eqs. 25-30 with a damped
-   lateral law) along the mission route.
+4. the decision-maker's own (v, w) come from its pilot (:func:`steer`, eqs.
+   25-30 with a damped lateral law, along the mission route); every other
+   sub-fleet leader gets a :class:`~fleetctl.core.pilot.SubFleetOrder`
+   (formation, spacing, side, footprint, along-road gap) to pilot by.
 
-Split sub-fleets each get their own leader (a promoted follower), their own
-perception and their own steering; while split, the lagging sub-fleet speeds
+Split sub-fleets each get their own leader (a promoted follower), which
+perceives and steers itself from its own sensor; while split, the lagging sub-fleet speeds
 up (bounded) and the leading one eases off to close the gap along the road.
 They merge back into the base formation once both leaders see one common lane
 that fits it, past the obstacle, with the sub-leaders close along the road.
@@ -35,46 +39,18 @@ from typing import Mapping
 
 import numpy as np
 
-from fleetctl.core.corridor import CorridorSettings
-from fleetctl.core.estimation import EstimatorSettings
+from fleetctl.core.decision_settings import DecisionSettings
 from fleetctl.core.fleet import FleetPlan, FormationChange
 from fleetctl.core.formations import FormationLibrary, SlotTransition, step_slots
 from fleetctl.core.frenet import Route
 from fleetctl.core.geometry import relative_state
-from fleetctl.core.influence import (
-    InfluenceSettings,
-    alpha_limit,
-    calibrated_spacing_gain,
-    dynamic_spacing,
-    lateral_factor,
-    obstacle_forward_factor,
-)
+from fleetctl.core.influence import alpha_limit, calibrated_spacing_gain, dynamic_spacing, lateral_factor
 from fleetctl.core.interfaces import RangeScan
-from fleetctl.core.perception import LeaderPerception
-from fleetctl.core.steering import CommandSmoother, SteeringSettings, boundary_distances, steer
-from fleetctl.settings import field
+from fleetctl.core.pilot import RemotePilot, SubFleetOrder, SubFleetPilot, SubFleetReport
+from fleetctl.core.steering import boundary_distances
 
 
 SPACING_STEP_M = 0.25  # smallest spacing change worth moving the slots for
-
-
-@dataclass(frozen=True)
-class DecisionSettings:
-    cruise_speed_mps: float = field(2.0, gt=0.0, le=50.0, doc="v_0 of eqs. 30 and 40: the fleet's speed on an open road")
-    library: str = field("paper", doc="formation library: a shipped name ('paper', 'line7') or a TOML path relative to the scenario file")
-    slot_speed_mps: float = field(1.0, gt=0.0, le=10.0, doc="fastest a slot moves in its leader's frame during a change")
-    obstacle_trigger_m: float = field(30.0, gt=0.0, le=200.0, doc="an obstacle confirmed this close ahead triggers the split decision")
-    merge_gap_spacings: float = field(2.0, gt=0.0, le=20.0, doc="sub-fleets merge only once their leaders are this many base spacings or less from their base-formation places along the road")
-    catch_up_mps: float = field(0.5, ge=0.0, le=10.0, doc="while split, a lagging sub-fleet drives up to this much faster than its steering speed (scaled by it), a leading one as much slower; the vehicle's v_max still caps it")
-    catch_up_gain: float = field(0.2, gt=0.0, le=10.0, doc="speed change per metre of along-road gap (1/s), before the catch_up_mps bound")
-    restore_hold_s: float = field(2.0, ge=0.0, le=60.0, doc="a wider formation must fit this long before the fleet widens")
-    widen_dwell_s: float = field(6.0, ge=0.0, le=120.0, doc="no widening this soon after a narrowing change (lane estimates on a bend fluctuate)")
-    lane_min_width_m: float = field(2.5, gt=0.0, le=50.0, doc="free gaps narrower than this are not lanes")
-    use_eq31: bool = field(True, doc="bound the spacing by eq. 31 as well as by the measured width")
-    influence: InfluenceSettings = field(default_factory=lambda: InfluenceSettings(A=0.0062, B=20.0, B1=20.0))
-    corridor: CorridorSettings = field(default_factory=CorridorSettings)
-    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
-    steering: SteeringSettings = field(default_factory=SteeringSettings)
 
 
 @dataclass
@@ -84,14 +60,20 @@ class SubFleet:
     formation: str
     spacing: float
     side: str | None
-    perception: LeaderPerception
+    pilot: SubFleetPilot | RemotePilot  # the decision-maker's own, or a promoted leader's seen through its reports
     n_pref: float
-    smoother: CommandSmoother | None = None
     widen_since: float | None = None
     merge_since: float | None = None
     narrowed_at: float = -math.inf
     last_scale_spacing: float | None = None
-    telemetry: dict = dc_field(default_factory=dict)
+
+    @property
+    def perception(self):
+        return self.pilot.perception
+
+    @property
+    def telemetry(self) -> dict:
+        return self.pilot.telemetry
 
 
 class DecisionBrain:
@@ -124,30 +106,37 @@ class DecisionBrain:
         self.gaps: dict[int, float] = {}
         self.tr: SlotTransition | None = None
         self.t_last: float | None = None
-        self.groups = [SubFleet(0, list(range(1, n)), base.name, base.spec.spacing, None, self._perception(), math.nan)]
+        self.groups = [SubFleet(0, list(range(1, n)), base.name, base.spec.spacing, None, self.new_pilot(), math.nan)]
         self.tan_theta = math.tan(math.radians(settings.estimator.theta_deg))
         ist = settings.influence
         l0 = base.half_widths()[0] + base.spec.spacing
         self.alpha_m = alpha_limit(base.half_widths(library.spec.min_spacing_m)[0], l0, ist.K1)
         self.C = ist.C if ist.C is not None else calibrated_spacing_gain(base.spec.spacing, library.spec.min_spacing_m, self.alpha_m, ist.spacing_rule)
 
-    def _perception(self) -> LeaderPerception:
-        return LeaderPerception(self.route, self.s.corridor, self.s.estimator)
+    def new_pilot(self) -> SubFleetPilot:
+        """The perception and steering of one (sub-)fleet: its leader runs it."""
+        return SubFleetPilot(self.route, self.s, self.lib.spec.width_margin_m, self.baseline)
 
     # ------------------------------------------------------------------ plan
-    def plan(self, t: float, poses: np.ndarray, speeds: np.ndarray, scans: Mapping[int, RangeScan]) -> FleetPlan:
+    def plan(
+        self, t: float, poses: np.ndarray, speeds: np.ndarray, scans: Mapping[int, RangeScan], reports: Mapping[int, SubFleetReport] | None = None
+    ) -> FleetPlan:
+        """The fleet's plan: the decision-maker's own (v, w) in ``leader_cmd``, an
+        order for every other sub-fleet leader, whose ``reports`` it reads."""
         dt = 0.0 if self.t_last is None else t - self.t_last
         self.t_last = t
         changes: list[FormationChange] = []
         for g in self.groups:
+            if isinstance(g.pilot, RemotePilot):
+                report = (reports or {}).get(g.leader)
+                if report is not None:
+                    g.pilot.update(report, t)
+                continue
             scan = scans.get(g.leader)
             if scan is not None:
-                _, n_now, _ = self.route.heading_error(poses[g.leader])
                 if math.isnan(g.n_pref):
-                    g.n_pref = n_now
-                w_l, w_r = self._footprint(g)
-                fit = w_l + w_r + 2.0 * self.lib.spec.width_margin_m
-                g.perception.update(scan, poses[g.leader], n_now if g.side is None else g.n_pref, g.side, self.s.lane_min_width_m, fit)
+                    g.n_pref = self.route.heading_error(poses[g.leader])[1]
+                g.pilot.sense(scan, poses[g.leader], self._footprint(g), g.side, g.n_pref)
         self.gaps = self._along_gaps(poses)
         if not self.baseline:
             changes += self._decide(t, poses)
@@ -156,13 +145,15 @@ class DecisionBrain:
             if done:
                 self.tr = None
                 self.slot_rate = np.zeros_like(self.slots)
-        cmds = {}
+        cmds, orders = {}, {}
         telemetry: dict[str, float] = {}
         for g in self.groups:
-            v, w = self._command(g, poses[g.leader])
-            if g.smoother is None:
-                g.smoother = CommandSmoother(self.s.steering)
-            cmds[g.leader] = g.smoother(v, w, dt, float(speeds[g.leader, 0]), float(speeds[g.leader, 1]))
+            footprint = self._footprint(g)
+            gap = self.gaps.get(g.leader, 0.0)
+            if isinstance(g.pilot, RemotePilot):
+                orders[g.leader] = SubFleetOrder(g.formation, g.spacing, g.side, *footprint, g.n_pref, gap)
+            else:
+                cmds[g.leader] = g.pilot.command(poses[g.leader], speeds[g.leader], dt, footprint, g.spacing, gap)
             for key, val in g.telemetry.items():
                 telemetry[f"{key}[{g.leader}]"] = val
         telemetry["groups"] = float(len(self.groups))
@@ -174,6 +165,7 @@ class DecisionBrain:
             slot_rate=self.slot_rate,
             target_slots=self.target,
             leader_cmd=cmds,
+            orders=orders,
             formation=name,
             in_transition=self.tr is not None,
             changes=tuple(changes),
@@ -188,42 +180,6 @@ class DecisionBrain:
         ly = [now[i] for i in g.members] + [then[i] for i in g.members]
         e2 = 0.5 * self.e
         return max(max(ly, default=0.0), 0.0) + e2, max(-min(ly, default=0.0), 0.0) + e2
-
-    def _command(self, g: SubFleet, pose: np.ndarray) -> tuple[float, float]:
-        s_now, n_now, psi = self.route.heading_error(pose)
-        v0 = self.s.cruise_speed_mps
-        ahead = self.route.heading_at(s_now + v0 * self.s.steering.lookahead_s)
-        turn = (ahead - self.route.heading_at(s_now) + math.pi) % (2 * math.pi) - math.pi
-        route_w = turn / max(self.s.steering.lookahead_s, 1e-3)
-        lane = g.perception.lane
-        if self.baseline or lane is None:
-            # no perception (baseline, or before the first scan): hold the lateral position
-            out = steer(n_now, psi, route_w, n_now - 1e3, n_now + 1e3, 1.0, 1.0, 1.0, v0, 0.0, self.s.influence, self.s.steering, self.tan_theta)
-            g.telemetry = {"n": n_now}
-            return out.v, out.w
-        w_l, w_r = self._footprint(g)
-        beta1 = 0.0
-        road = g.perception.road
-        clear = 2.0 * self.lib.spec.width_margin_m  # keep slowing until the fleet clears it with margin
-        if road is not None and road.obstacle_valid and road.l_2 < w_l + clear and road.l_1 > -(w_r + clear):
-            # eq. 38 while the obstacle is in this (sub-)fleet's path; once the
-            # fleet is beside it, in its own channel, it no longer slows it
-            beta1 = min(obstacle_forward_factor(road.S_1, road.theta_1, self.s.influence.K2), obstacle_forward_factor(road.S_2, road.theta_2, self.s.influence.K2))
-        out = steer(n_now, psi, route_w, lane.n_lo, lane.n_hi, w_l, w_r, g.spacing, v0, beta1, self.s.influence, self.s.steering, self.tan_theta)
-        # split: close the along-road gap between the sub-fleets.  Scaling the
-        # steering speed (not adding to it) keeps every slow-down the factors
-        # ask for near a boundary or the obstacle, and bounds the speed by
-        # v_0 + catch_up_mps.
-        gap = self.gaps.get(g.leader, 0.0)
-        dv = min(max(self.s.catch_up_gain * gap, -self.s.catch_up_mps), self.s.catch_up_mps)
-        v = out.v * (v0 + dv) / v0
-        g.telemetry = {
-            "alpha_l": out.alpha_l, "alpha_r": out.alpha_r, "beta": out.beta, "spacing": g.spacing,
-            "lane_width": lane.width, "n": n_now, "n_target": out.n_target, "gap": gap,
-        }
-        if road is not None:
-            g.telemetry.update({"W_1": road.W_1 if road.W_1_valid else math.nan, "W_2": road.W_2 if road.W_2_valid else math.nan})
-        return v, out.w
 
     def _along_gaps(self, poses: np.ndarray) -> dict[int, float]:
         """While split: metres each sub-leader is behind (> 0) or ahead (< 0)
@@ -371,9 +327,9 @@ class DecisionBrain:
         self.tr = SlotTransition(start=self.slots.copy(), target=self.target, stages=(), path="straight")
         self.groups = []
         for sf in f.spec.subfleet:
-            per = g.perception if sf.leader == g.leader else self._perception()
+            pilot = g.pilot if sf.leader == g.leader else RemotePilot()  # a promoted leader pilots itself
             _, n_sf, _ = self.route.heading_error(poses[sf.leader])
-            self.groups.append(SubFleet(sf.leader, list(sf.members), f.name, spacing, sf.side, per, n_sf))
+            self.groups.append(SubFleet(sf.leader, list(sf.members), f.name, spacing, sf.side, pilot, n_sf))
         factors = {"W_1": round(w1, 3), "W_2": round(w2, 3)}
         if road is not None and road.obstacle_valid:
             factors.update({"S_1": round(road.S_1, 3), "theta_1": round(road.theta_1, 4), "S_2": round(road.S_2, 3), "theta_2": round(road.theta_2, 4)})
@@ -450,7 +406,7 @@ class DecisionBrain:
         self.slots = cur
         self.target = f.vehicle_slots(spacing)
         self.tr = SlotTransition(start=cur.copy(), target=self.target.copy(), stages=(), path="straight")
-        self.groups = [SubFleet(0, list(range(1, self.n)), f.name, spacing, None, main.perception, math.nan)]
+        self.groups = [SubFleet(0, list(range(1, self.n)), f.name, spacing, None, main.pilot, math.nan)]
         return FormationChange(round(t, 3), "merge", f.name, f"one lane of {lane.width:.1f} m again", {"lane_width_m": round(lane.width, 3), "spacing_m": round(spacing, 3)})
 
     def _hold(self, g: SubFleet) -> None:

@@ -1,8 +1,9 @@
 """What a fleet "brain" decides each control tick, and the interface it implements.
 
-A brain sees estimated poses and scans and returns a :class:`FleetPlan`:
-who leads whom, the slot of every follower in its leader's frame, and the
-(v, w) of every vehicle that is currently a (sub-)leader.  The scripted route
+A brain runs on the fleet's decision-maker.  It sees estimated poses, its own
+scans and the sub-fleet leaders' reports, and returns a :class:`FleetPlan`:
+who leads whom, the slot of every follower in its leader's frame, its own
+(v, w), and an order for every other (sub-)leader, which pilots itself.  The scripted route
 of the formation-keeping scenarios and the influence-factor decision layer are
 both brains, so the lockstep simulator and the distributed runtime run either.
 """
@@ -15,6 +16,7 @@ from typing import Mapping, Protocol
 import numpy as np
 
 from fleetctl.core.interfaces import RangeScan
+from fleetctl.core.pilot import SubFleetOrder, SubFleetReport
 
 
 @dataclass(frozen=True)
@@ -35,7 +37,8 @@ class FleetPlan:
     slots: np.ndarray  # (n, 2) guide-point slot in the leader's frame (rows of leaders unused)
     slot_rate: np.ndarray  # (n, 2) d(slot)/dt, feed-forward for moving slots
     target_slots: np.ndarray  # (n, 2) slots of the formation the fleet is changing to (== slots once a change is done)
-    leader_cmd: Mapping[int, tuple[float, float]]  # (sub-)leader index -> (v, w)
+    leader_cmd: Mapping[int, tuple[float, float]]  # the decision-maker's own (v, w), by its index
+    orders: Mapping[int, SubFleetOrder] = field(default_factory=dict)  # every other sub-fleet leader: what to pilot
     formation: str = ""
     in_transition: bool = False  # slots are moving: excluded from steady-state error metrics
     changes: tuple[FormationChange, ...] = ()
@@ -45,5 +48,6 @@ class FleetPlan:
 class FleetBrain(Protocol):
     needs_fleet_state: bool  # False: plan() reads no pose but the leader's own (the vehicle program then listens to no fleet state)
 
-    def plan(self, t: float, poses: np.ndarray, speeds: np.ndarray, scans: Mapping[int, RangeScan]) -> FleetPlan:
-        """``poses[n, 3]`` estimated poses, ``speeds[n, 2]`` (v, w), ``scans`` by vehicle."""
+    def plan(self, t: float, poses: np.ndarray, speeds: np.ndarray, scans: Mapping[int, RangeScan], reports: Mapping[int, SubFleetReport]) -> FleetPlan:
+        """``poses[n, 3]`` estimated poses, ``speeds[n, 2]`` (v, w), ``scans`` by
+        vehicle (the decision-maker's own), ``reports`` of the sub-fleet leaders."""

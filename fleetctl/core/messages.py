@@ -18,6 +18,8 @@ import math
 import struct
 from typing import NamedTuple
 
+from fleetctl.core.pilot import SubFleetOrder, SubFleetReport
+
 MAGIC = b"FC"
 VERSION = 2
 
@@ -25,12 +27,14 @@ _HEADER = struct.Struct("<2sBBHIId")  # magic, version, type, sender, epoch, seq
 _VEHICLE_STATE = struct.Struct("<5dHB")  # x, y, theta, v, w, leader, health
 _FORMATION = struct.Struct("<HH4d16sB")  # vehicle, leader, lx, ly, dlx/dt, dly/dt, formation name, flags
 _SCAN_HEAD = struct.Struct("<4dH")  # first bearing, increment, min range, max range, sectors
-_SETPOINT = struct.Struct("<H2d")  # vehicle, v, w
+_ORDER = struct.Struct("<H16sB5d")  # vehicle, formation name, side, spacing, w_l, w_r, n_pref, gap
+_REPORT = struct.Struct("<B9d")  # flags, n_lo, n_hi, n, n_target, alpha_l, alpha_r, beta, W_1, W_2
 
 TYPE_VEHICLE_STATE = 1
 TYPE_FORMATION = 2
 TYPE_SCAN = 3
-TYPE_SETPOINT = 4
+TYPE_ORDER = 4
+TYPE_REPORT = 5
 
 MAX_VEHICLES = 1024  # vehicle ids are 0..MAX_VEHICLES-1
 MAX_SECTORS = 1024
@@ -39,6 +43,9 @@ MAX_COORD_M = 1.0e6  # a fleet frame larger than 1000 km is a corrupted value
 MAX_SPEED = 100.0
 MAX_STAMP_S = 1.0e12
 FLAG_IN_TRANSITION = 1
+FLAG_OBSTACLE_AHEAD = 1
+SIDES = (None, "left", "right")  # side byte of a PilotOrder
+MAX_FACTOR = 1.0e6  # influence factors are unbounded in principle; beyond this they are corrupted values
 
 # health byte <-> fleetctl.core.interfaces.HealthState values
 HEALTH_CODES = ("connecting", "ok", "degraded", "fault", "stopped")
@@ -48,7 +55,8 @@ MAX_MESSAGE_BYTES = max(
     _HEADER.size + _VEHICLE_STATE.size,
     _HEADER.size + _FORMATION.size,
     _HEADER.size + _SCAN_HEAD.size + 4 * MAX_SECTORS,
-    _HEADER.size + _SETPOINT.size,
+    _HEADER.size + _ORDER.size,
+    _HEADER.size + _REPORT.size,
 )
 
 
@@ -117,19 +125,28 @@ class ScanMessage(NamedTuple):
     epoch: int = 0
 
 
-class Setpoint(NamedTuple):
-    """(v, w) the fleet's decision layer sets for the sub-fleet leader ``vehicle``."""
+class PilotOrder(NamedTuple):
+    """The decision-maker's order to the sub-fleet leader ``vehicle``: what to pilot."""
 
     sender: int
     seq: int
     stamp_s: float
     vehicle: int
-    v: float
-    w: float
+    order: SubFleetOrder
     epoch: int = 0
 
 
-Message = VehicleState | FormationCommand | ScanMessage | Setpoint
+class PilotReport(NamedTuple):
+    """A sub-fleet leader's report of its lane and factors to the decision-maker."""
+
+    sender: int
+    seq: int
+    stamp_s: float
+    report: SubFleetReport
+    epoch: int = 0
+
+
+Message = VehicleState | FormationCommand | ScanMessage | PilotOrder | PilotReport
 
 
 def _finite(name: str, fld: str, value: float, bound: float) -> float:
@@ -171,8 +188,20 @@ def encode_scan(m: ScanMessage) -> bytes:
     return _header(TYPE_SCAN, m) + head + struct.pack(f"<{n}f", *m.ranges_m)
 
 
-def encode_setpoint(m: Setpoint) -> bytes:
-    return _header(TYPE_SETPOINT, m) + _SETPOINT.pack(m.vehicle, m.v, m.w)
+def encode_order(m: PilotOrder) -> bytes:
+    o = m.order
+    name = o.formation.encode("utf-8")
+    if len(name) > MAX_NAME_BYTES:
+        raise MessageError("PilotOrder", "formation", f"name longer than {MAX_NAME_BYTES} bytes")
+    if o.side not in SIDES:
+        raise MessageError("PilotOrder", "side", f"{o.side!r} is not one of {SIDES}")
+    return _header(TYPE_ORDER, m) + _ORDER.pack(m.vehicle, name, SIDES.index(o.side), o.spacing, o.w_l, o.w_r, o.n_pref, o.gap_m)
+
+
+def encode_report(m: PilotReport) -> bytes:
+    r = m.report
+    flags = FLAG_OBSTACLE_AHEAD if r.obstacle_ahead else 0
+    return _header(TYPE_REPORT, m) + _REPORT.pack(flags, r.n_lo, r.n_hi, r.n, r.n_target, r.alpha_l, r.alpha_r, r.beta, r.W_1, r.W_2)
 
 
 def decode(payload: bytes) -> Message:
@@ -254,21 +283,45 @@ def _decode_scan(buf: bytes, head: tuple, epoch: int) -> ScanMessage:
     return ScanMessage(*head, first, inc, lo, hi, ranges, epoch)
 
 
-def _decode_setpoint(buf: bytes, head: tuple, epoch: int) -> Setpoint:
-    name = "Setpoint"
-    body = buf[_HEADER.size :]
-    if len(body) != _SETPOINT.size:
-        raise MessageError(name, "length", f"{len(body)} bytes, need {_SETPOINT.size}")
-    vehicle, v, w = _SETPOINT.unpack(body)
+def _decode_order(buf: bytes, head: tuple, epoch: int) -> PilotOrder:
+    name = "PilotOrder"
+    if len(buf) != _HEADER.size + _ORDER.size:
+        raise MessageError(name, "length", f"{len(buf) - _HEADER.size} bytes, need {_ORDER.size}")
+    vehicle, raw_name, side, spacing, w_l, w_r, n_pref, gap = _ORDER.unpack_from(buf, _HEADER.size)
     _vehicle_id(name, "vehicle", vehicle)
-    _finite(name, "v", v, MAX_SPEED)
-    _finite(name, "w", w, MAX_SPEED)
-    return Setpoint(*head, vehicle, v, w, epoch)
+    try:
+        formation = raw_name.rstrip(b"\0").decode("utf-8")
+    except UnicodeDecodeError:
+        raise MessageError(name, "formation", "not UTF-8") from None
+    if side >= len(SIDES):
+        raise MessageError(name, "side", f"unknown side code {side}")
+    for fld, val, bound in (("spacing", spacing, MAX_COORD_M), ("w_l", w_l, MAX_COORD_M), ("w_r", w_r, MAX_COORD_M)):
+        _finite(name, fld, val, bound)
+        if val < 0.0:
+            raise MessageError(name, fld, f"negative ({val})")
+    _finite(name, "n_pref", n_pref, MAX_COORD_M)
+    _finite(name, "gap_m", gap, MAX_COORD_M)
+    return PilotOrder(*head, vehicle, SubFleetOrder(formation, spacing, SIDES[side], w_l, w_r, n_pref, gap), epoch)
+
+
+def _decode_report(buf: bytes, head: tuple, epoch: int) -> PilotReport:
+    name = "PilotReport"
+    if len(buf) != _HEADER.size + _REPORT.size:
+        raise MessageError(name, "length", f"{len(buf) - _HEADER.size} bytes, need {_REPORT.size}")
+    flags, *values = _REPORT.unpack_from(buf, _HEADER.size)
+    if flags & ~FLAG_OBSTACLE_AHEAD:
+        raise MessageError(name, "flags", f"unknown flags 0x{flags:02x}")
+    for fld, val in zip(SubFleetReport._fields[:2] + SubFleetReport._fields[3:], values):
+        if not math.isnan(val):  # NaN: not known yet; anything else is a number in range
+            _finite(name, fld, val, MAX_FACTOR if fld.startswith(("alpha", "beta")) else MAX_COORD_M)
+    n_lo, n_hi, n, n_target, a_l, a_r, beta, w1, w2 = values
+    return PilotReport(*head, SubFleetReport(n_lo, n_hi, bool(flags & FLAG_OBSTACLE_AHEAD), n, n_target, a_l, a_r, beta, w1, w2), epoch)
 
 
 _DECODERS = {
     TYPE_VEHICLE_STATE: ("VehicleState", _decode_vehicle_state),
     TYPE_FORMATION: ("FormationCommand", _decode_formation),
     TYPE_SCAN: ("ScanMessage", _decode_scan),
-    TYPE_SETPOINT: ("Setpoint", _decode_setpoint),
+    TYPE_ORDER: ("PilotOrder", _decode_order),
+    TYPE_REPORT: ("PilotReport", _decode_report),
 }

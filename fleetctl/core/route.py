@@ -47,7 +47,7 @@ class ScriptedRoute:
             return float(v), float(w)
         return float(cur[0]), float(cur[1])
 
-    def plan(self, t: float, poses: np.ndarray, speeds: np.ndarray, scans: Mapping[int, RangeScan]) -> FleetPlan:
+    def plan(self, t: float, poses: np.ndarray, speeds: np.ndarray, scans: Mapping[int, RangeScan], reports: Mapping | None = None) -> FleetPlan:
         return FleetPlan(
             leader_of=self.leader_of,
             slots=self.slots,

@@ -17,17 +17,20 @@ passes over the fleet and :meth:`tick` calls back to back:
 * :meth:`act`: by role,
 
   - the *decision-maker* (the fleet leader) builds the fleet's poses from
-    the states it received, adds its own scan and the scans its sub-fleet
-    leaders publish, asks the brain for a plan, commands its own driver and
+    the states it received, takes its own scan and the reports of its
+    sub-fleet leaders, asks the brain for a plan, commands its own driver and
     publishes to every vehicle its :class:`FormationCommand` (whom to follow,
     where; on change and every ``formation_period_s``, since a late joiner
-    must learn its slot) and to each sub-fleet leader a :class:`Setpoint`;
-  - a *sub-fleet leader* (after a split) drives the decision-maker's
-    setpoint and publishes its scans;
+    must learn its slot) and to each sub-fleet leader a :class:`PilotOrder`
+    (formation, spacing, side, footprint, the along-road gap to close);
+  - a *sub-fleet leader* (after a split) senses the road with its own
+    scanner and steers itself with a :class:`SubFleetPilot` on that order,
+    and reports its lane and factors back (:class:`PilotReport`);
   - a *follower* steps its controller against its leader's newest state.
 
-  Anything stale (leader state or setpoint older than 300 ms, own pose older
-  than ``own_pose_timeout_s``) means ``driver.stop()``.
+  Anything stale (leader state or order older than 300 ms, own pose older
+  than ``own_pose_timeout_s``) means ``driver.stop()``.  Leaders publish their
+  scans too, for recorders and status tools.
 
 Payload callbacks run on the transport's threads, the ticks on the control
 loop's; one lock guards what both touch, and nothing received can raise into
@@ -56,9 +59,10 @@ from fleetctl.core.fleet import FleetBrain, FleetPlan
 from fleetctl.core.follower import FollowerCommand, FollowerController
 from fleetctl.core.interfaces import HealthState, MotionDriver, PoseEstimate, PoseSource, RangeScan, RangeSource
 from fleetctl.core.messages import (
-    HEALTH_CODE, FormationCommand, MessageError, ScanMessage, Setpoint, VehicleState, decode,
-    encode_formation, encode_scan, encode_setpoint, encode_vehicle_state,
+    HEALTH_CODE, FormationCommand, MessageError, PilotOrder, PilotReport, ScanMessage, VehicleState, decode,
+    encode_formation, encode_order, encode_report, encode_scan, encode_vehicle_state,
 )
+from fleetctl.core.pilot import SubFleetPilot
 from fleetctl.core.prediction import predict_leader_one
 from fleetctl.transport.base import Bus, Subscription
 from fleetctl.transport.keys import FleetKeys
@@ -72,7 +76,7 @@ STOP = FollowerCommand(0.0, 0.0, stale=True, saturated=False)
 @dataclass(frozen=True)
 class NodeTimings:
     own_pose_timeout_s: float = 0.5  # an own pose older than this is no pose
-    setpoint_timeout_s: float = 0.3  # a sub-fleet leader's command watchdog, as the followers' 300 ms
+    order_timeout_s: float = 0.3  # a sub-fleet leader's watchdog on the decision-maker's orders, as the followers' 300 ms
     fleet_state_timeout_s: float = 0.5  # the decision-maker treats older vehicle states as unknown (NaN)
     formation_period_s: float = 0.5  # FormationCommand repeated this often without a change
     health_period_s: float = 0.2  # the driver's health in the published state is this fresh
@@ -93,6 +97,7 @@ class VehicleNode:
         brain: FleetBrain | None = None,
         ranges: RangeSource | None = None,
         decision_maker: int = 0,
+        pilot_factory: Callable[[], SubFleetPilot] | None = None,
         clock: Callable[[], float] = time.monotonic,
         timings: NodeTimings = NodeTimings(),
         predict_own_pose: bool = True,
@@ -112,6 +117,8 @@ class VehicleNode:
         self.limits = limits
         self.brain = brain
         self.decision_maker = decision_maker
+        self.pilot_factory = pilot_factory
+        self.pilot: SubFleetPilot | None = None  # while this vehicle leads a sub-fleet
         self.clock = clock
         self.timings = timings
         self.predict_own_pose = predict_own_pose
@@ -128,8 +135,9 @@ class VehicleNode:
         self._last_scan_stamp = -math.inf
         self._last_formation_stamp = -math.inf
         self._states: dict[int, VehicleState] = {}
-        self._scans: dict[int, ScanMessage] = {}
-        self._setpoint: Setpoint | None = None
+        self._reports: dict[int, PilotReport] = {}
+        self._order: PilotOrder | None = None
+        self._last_pilot_s: float | None = None
         self._published: tuple | None = None  # (leader_of, slots, slot_rate, in_transition) of the plan last sent
         self._next_formation_s = -math.inf
         self._wanted_leader = self.leader_id
@@ -147,9 +155,9 @@ class VehicleNode:
         if self.brain is not None:
             if getattr(self.brain, "needs_fleet_state", True):  # a scripted route steers by the clock alone
                 self._subs.append(b.subscribe(k.states, self.on_state_payload))
-            self._subs.append(b.subscribe(k.scans, self.on_scan_payload))
+            self._subs.append(b.subscribe(k.reports, self.on_report_payload))
         else:
-            self._subs += [b.subscribe(k.formation(self.vehicle_id), self.on_formation_payload), b.subscribe(k.setpoint(self.vehicle_id), self.on_setpoint_payload)]
+            self._subs += [b.subscribe(k.formation(self.vehicle_id), self.on_formation_payload), b.subscribe(k.order(self.vehicle_id), self.on_order_payload)]
             self._follow(self.leader_id)
         return self
 
@@ -196,22 +204,23 @@ class VehicleNode:
             self.controller.on_slot(msg)
             self.counters["formation_accepted"] += 1
 
-    def on_setpoint_payload(self, payload: bytes) -> None:
-        msg = self._decode(payload, Setpoint, "setpoint")
+    def on_order_payload(self, payload: bytes) -> None:
+        msg = self._decode(payload, PilotOrder, "order")
         if msg is None:
             return
         if msg.sender != self.decision_maker or msg.vehicle != self.vehicle_id:
-            self._count("setpoint_other_sender")
+            self._count("order_other_sender")
             return
         with self._lock:
-            if self._setpoint is not None and msg.stamp_s <= self._setpoint.stamp_s:
-                self.counters["setpoint_out_of_order"] += 1
+            if self._order is not None and msg.stamp_s <= self._order.stamp_s:
+                self.counters["order_out_of_order"] += 1
                 return
-            self._setpoint = msg
+            self._order = msg
+            self.counters["order_accepted"] += 1
 
-    def on_scan_payload(self, payload: bytes) -> None:
-        """A sub-fleet leader's scan, for the decision-maker's brain."""
-        self._keep_newest(self._decode(payload, ScanMessage, "scan"), self._scans, "scan")
+    def on_report_payload(self, payload: bytes) -> None:
+        """A sub-fleet leader's report, for the decision-maker's brain."""
+        self._keep_newest(self._decode(payload, PilotReport, "report"), self._reports, "report")
 
     def _keep_newest(self, msg, store: dict, what: str) -> None:
         """Keep ``msg`` as its sender's newest in ``store`` (not our own, not an unknown vehicle, not older)."""
@@ -274,7 +283,7 @@ class VehicleNode:
         if self.brain is not None:
             v, w = self._decide(now)
         elif self.leads:
-            v, w = self._drive_setpoint(now)
+            v, w = self._pilot(now)
         else:
             v, w = self._follow_leader(now)
         self.last_command = (v, w)
@@ -303,8 +312,8 @@ class VehicleNode:
         if self.route_start_s is None and self.driver.health().state in _CAN_MOVE:
             self.route_start_s = now  # a route run on while the autopilot armed would start mid-route
         t = 0.0 if self.route_start_s is None else now - self.route_start_s
-        poses, speeds, scans = self._fleet_view(now)
-        plan = self.last_plan = self.brain.plan(t, poses, speeds, scans)
+        poses, speeds, scans, reports = self._fleet_view(now)
+        plan = self.last_plan = self.brain.plan(t, poses, speeds, scans, reports)
         pose = self._pose
         if self.route_start_s is None:
             v, w = self._stop("waiting_driver")
@@ -312,21 +321,24 @@ class VehicleNode:
             v, w = self._stop("no_pose")
         else:
             v, w = self._command(*plan.leader_cmd.get(self.vehicle_id, (0.0, 0.0)), now)
-        for i, (vi, wi) in plan.leader_cmd.items():
-            if i != self.vehicle_id:
-                self.bus.publish(self.keys.setpoint(i), encode_setpoint(Setpoint(self.vehicle_id, self._next_seq("setpoint"), now, i, vi, wi)))
+        for i, order in plan.orders.items():
+            try:
+                payload = encode_order(PilotOrder(self.vehicle_id, self._next_seq("order"), now, i, order))
+            except MessageError as exc:  # a brain bug (a long formation name): counted, not fatal
+                self._reject("order_unencodable", str(exc))
+                continue
+            self.bus.publish(self.keys.order(i), payload)
         self._publish_formation(plan, now)
         return v, w
 
-    def _fleet_view(self, now: float) -> tuple[np.ndarray, np.ndarray, dict[int, RangeScan]]:
+    def _fleet_view(self, now: float) -> tuple[np.ndarray, np.ndarray, dict[int, RangeScan], dict]:
         n = self.fleet_size
         poses = np.full((n, 3), np.nan)
         speeds = np.full((n, 2), np.nan)
         horizon = now - self.timings.fleet_state_timeout_s
         with self._lock:
             states = [s for s in self._states.values() if s.stamp_s >= horizon]
-            received = list(self._scans.values())
-            self._scans.clear()
+            reports = {m.sender: m.report for m in self._reports.values() if m.stamp_s >= horizon}
         for s in states:
             poses[s.sender] = (s.x, s.y, s.theta)
             speeds[s.sender] = (s.v, s.w)
@@ -334,11 +346,11 @@ class VehicleNode:
         if pose is not None:
             poses[self.vehicle_id] = (pose.x, pose.y, pose.theta)
             speeds[self.vehicle_id] = (pose.v, pose.w)
-        scans = {m.sender: RangeScan(m.stamp_s, m.first_bearing_rad, m.increment_rad, np.asarray(m.ranges_m, dtype=float), m.min_range_m, m.max_range_m) for m in received}
         own = self._new_own_scan()
-        if own is not None:
-            scans[self.vehicle_id] = own
-        return poses, speeds, scans
+        if own is None:
+            return poses, speeds, {}, reports
+        self._publish_scan(own)
+        return poses, speeds, {self.vehicle_id: own}, reports
 
     def _publish_formation(self, plan: FleetPlan, now: float) -> None:
         # brains hand out new arrays when roles or slots change (FleetPlan's contract): identity first, values second
@@ -369,19 +381,41 @@ class VehicleNode:
         self.counters["formations_published"] += 1
 
     # -- a sub-fleet leader
-    def _drive_setpoint(self, now: float) -> tuple[float, float]:
-        scan = self._new_own_scan()
-        if scan is not None:
-            msg = ScanMessage(self.vehicle_id, self._next_seq("scan"), scan.stamp_s, scan.first_bearing_rad, scan.increment_rad,
-                              scan.min_range_m, scan.max_range_m, tuple(float(r) for r in scan.ranges_m))
-            self.bus.publish(self.keys.scan(self.vehicle_id), encode_scan(msg))
+    def _pilot(self, now: float) -> tuple[float, float]:
+        """Sense with the own scanner and steer by the decision-maker's order; report back."""
+        if self.pilot is None:
+            if self.pilot_factory is None:
+                return self._stop("no_pilot")  # told to lead, but this program has no decision layer
+            self.pilot, self._last_pilot_s = self.pilot_factory(), None
         with self._lock:
-            sp = self._setpoint
-        if self._pose is None:
+            msg = self._order
+        raw, pose = self._raw_pose, self._pose
+        if pose is None or raw is None:
             return self._stop("no_pose")
-        if sp is None or now - sp.stamp_s > self.timings.setpoint_timeout_s:
-            return self._stop("stale_setpoint")
-        return self._command(sp.v, sp.w, now)
+        if msg is None or now - msg.stamp_s > self.timings.order_timeout_s:
+            return self._stop("stale_order")
+        order = msg.order
+        footprint = (order.w_l, order.w_r)
+        scan = self._new_own_scan()
+        own = np.array([raw.x, raw.y, raw.theta])
+        if scan is not None:
+            self.pilot.sense(scan, own, footprint, order.side, order.n_pref)
+            self._publish_scan(scan)
+        dt = 0.0 if self._last_pilot_s is None else now - self._last_pilot_s
+        self._last_pilot_s = now
+        v, w = self.pilot.command(own, (raw.v, raw.w), dt, footprint, order.spacing, order.gap_m)
+        report = PilotReport(self.vehicle_id, self._next_seq("report"), now, self.pilot.report())
+        self.bus.publish(self.keys.report(self.vehicle_id), encode_report(report))
+        return self._command(v, w, now)
+
+    def _publish_scan(self, scan: RangeScan) -> None:
+        """A leader's scans on the bus: for recorders and status tools."""
+        msg = ScanMessage(self.vehicle_id, self._next_seq("scan"), scan.stamp_s, scan.first_bearing_rad, scan.increment_rad,
+                          scan.min_range_m, scan.max_range_m, tuple(float(r) for r in scan.ranges_m))
+        try:
+            self.bus.publish(self.keys.scan(self.vehicle_id), encode_scan(msg))
+        except MessageError as exc:  # a scanner with more sectors than the protocol carries
+            self._reject("scan_unencodable", str(exc))
 
     def _new_own_scan(self) -> RangeScan | None:
         scan = self.ranges.scan() if self.ranges is not None else None
@@ -408,6 +442,7 @@ class VehicleNode:
         with self._lock:
             self.leader_id = self._wanted_leader = leader
             self.controller.leader = None  # the old leader's state is no reference for the new slot
+        self.pilot = None  # a new role: a new pilot if it leads (orders are judged by their age)
         if leader != self.vehicle_id:
             self._leader_sub = self.bus.subscribe(self.keys.state(leader), self.on_leader_payload)
         self.counters["leader_changes"] += 1

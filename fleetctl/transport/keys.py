@@ -49,5 +49,12 @@ class FleetKeys:
     def formation(self, vehicle: int) -> str:
         return f"{self.prefix}/vehicle/{vehicle}/formation"
 
-    def setpoint(self, vehicle: int) -> str:
-        return f"{self.prefix}/vehicle/{vehicle}/setpoint"
+    def order(self, vehicle: int) -> str:
+        return f"{self.prefix}/vehicle/{vehicle}/order"
+
+    def report(self, vehicle: int) -> str:
+        return f"{self.prefix}/vehicle/{vehicle}/report"
+
+    @property
+    def reports(self) -> str:
+        return f"{self.prefix}/vehicle/*/report"

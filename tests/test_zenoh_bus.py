@@ -4,31 +4,20 @@ for zenohd), peers and a client; configs built in code and from deploy/zenoh."""
 from __future__ import annotations
 
 import json
-import socket
 import time
 from pathlib import Path
 
 import pytest
 import zenoh
+from hypothesis import given
+from hypothesis import strategies as st
 
 from fleetctl.transport.keys import FleetKeys
-from fleetctl.transport.zenoh_bus import MAX_PAYLOAD_BYTES, ZenohBus, ZenohConfigError, check_config, config_from_file, session_config
+from fleetctl.transport.zenoh_bus import (DEFAULT_BURST, DEFAULT_MAX_RATE_HZ, MAX_PAYLOAD_BYTES, KeyRateLimit, ZenohBus,
+                                          ZenohConfigError, check_config, config_from_file, session_config)
+from zenoh_sessions import free_endpoint, wait_until
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
-
-
-def _endpoint() -> str:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
-
-
-def _until(pred, what: str, timeout_s: float = 10.0) -> None:
-    end = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > end:
-            pytest.fail(f"timed out waiting for {what}")
-        time.sleep(0.02)
 
 
 def _json(cfg: zenoh.Config, key: str):
@@ -42,7 +31,8 @@ def test_deploy_configs_load_with_multicast_off_and_explicit_endpoints(name):
     assert _json(cfg, "scouting/gossip/enabled") is True
     eps = _json(cfg, "listen/endpoints") + _json(cfg, "connect/endpoints")
     assert eps and all(e.startswith("tcp/127.0.0.1:") for e in eps)
-    assert config_from_file(DEPLOY / f"{name}.json5") is not None  # our own check accepts them too
+    if name == "router":  # the vehicle's placeholder credentials: tests/test_zenoh_security.py
+        assert config_from_file(DEPLOY / f"{name}.json5") is not None
 
 
 def test_built_configs_never_scout_by_multicast():
@@ -90,7 +80,7 @@ def test_fleet_names_cannot_be_wildcards():
 
 
 def test_router_peers_and_client_carry_bytes_and_survive_bad_subscribers():
-    ep = _endpoint()
+    ep = free_endpoint()
     keys = FleetKeys("test")
     router = ZenohBus.open("router", listen=[ep])
     a = ZenohBus.open("peer", connect=[ep], listen=["tcp/127.0.0.1:0"])
@@ -101,18 +91,66 @@ def test_router_peers_and_client_carry_bytes_and_survive_bad_subscribers():
         b.subscribe(keys.leader_state, got_b.append)
         c.subscribe(keys.leader_state, got_c.append)
         c.subscribe(keys.leader_state, lambda _: 1 / 0)  # a broken callback: counted, the others still get data
-        _until(lambda: (a.publish(keys.leader_state, b"ping") or True) and got_b and got_c, "first delivery")
+        wait_until(lambda: (a.publish(keys.leader_state, b"ping") or True) and got_b and got_c, "first delivery")
         assert got_b[0] == b"ping" and isinstance(got_c[0], bytes)
         assert c.counters["rx_callback_errors"] >= 1
         a.publish(keys.leader_state, b"x" * (MAX_PAYLOAD_BYTES + 1))
-        _until(lambda: b.counters["rx_oversized"] >= 1, "the oversized sample to be dropped")
+        wait_until(lambda: b.counters["rx_oversized"] >= 1, "the oversized sample to be dropped")
         assert all(len(p) <= MAX_PAYLOAD_BYTES for p in got_b)
         # gossip: the peers learnt each other through the router and keep talking without it
         router.close()
         got_b.clear()
-        _until(lambda: (a.publish(keys.leader_state, b"direct") or True) and b"direct" in got_b, "peer-to-peer delivery")
+        wait_until(lambda: (a.publish(keys.leader_state, b"direct") or True) and b"direct" in got_b, "peer-to-peer delivery")
     finally:
         for bus in (a, b, c, router):
             bus.close()
     a.publish(keys.leader_state, b"late")  # after close: counted, never raised
     assert a.counters["tx_after_close"] == 1
+
+
+@given(st.lists(st.floats(0.0, 0.5), min_size=1, max_size=300), st.floats(1.0, 500.0), st.integers(1, 30))
+def test_rate_limit_never_lets_more_than_burst_plus_rate_times_time(gaps, rate, burst):
+    limit, now, allowed = KeyRateLimit(rate, burst), 0.0, 0
+    for gap in gaps:
+        now += gap
+        allowed += limit.allow("k", now)
+    assert allowed <= burst + rate * (now - gaps[0]) + 1e-9
+    # a stream at the rate, spaced evenly, is never cut
+    steady = KeyRateLimit(rate, burst)
+    assert all(steady.allow("k", 100.0 + n / rate) for n in range(50))
+
+
+def test_rate_limit_is_per_key_and_bounded_in_keys():
+    limit = KeyRateLimit(10.0, 2, max_keys=3)
+    assert [limit.allow("a", 0.0) for _ in range(3)] == [True, True, False]
+    assert limit.allow("b", 0.0)  # another key keeps its own budget
+    for n in range(100):  # forged keys beyond max_keys share one bucket
+        limit.allow(f"x{n}", 0.0)
+    assert len(limit._buckets) <= 4 and limit.allow("b", 0.0)
+    for bad in ((0.0, 1), (float("nan"), 1), (10.0, 0)):
+        with pytest.raises(ValueError):
+            KeyRateLimit(*bad)
+
+
+def test_a_flood_is_dropped_before_the_callback_and_counted():
+    ep = free_endpoint()
+    keys = FleetKeys("test")
+    router = ZenohBus.open("router", listen=[ep])
+    flooder = ZenohBus.open("client", connect=[ep])
+    victim = ZenohBus.open("client", connect=[ep])
+    try:
+        got = []
+        victim.subscribe(keys.vehicle_state(2), got.append)
+        wait_until(lambda: (flooder.publish(keys.vehicle_state(2), b"x") or True) and got, "first delivery")
+        got.clear()
+        start = time.monotonic()
+        for _ in range(20000):
+            flooder.publish(keys.vehicle_state(2), b"garbage")
+        time.sleep(0.3)
+        elapsed = time.monotonic() - start
+        assert victim.counters["rx_rate_limited"] > 0
+        assert len(got) <= DEFAULT_BURST + DEFAULT_MAX_RATE_HZ * elapsed
+        assert victim.counters["rx"] == len(got) + 1
+    finally:
+        for bus in (flooder, victim, router):
+            bus.close()

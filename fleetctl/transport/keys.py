@@ -29,3 +29,21 @@ class FleetKeys:
     @property
     def formation(self) -> str:
         return f"fleet/{self.fleet}/formation"
+
+    @property
+    def everything(self) -> str:
+        """Every key of this fleet (what the access-control rules are scoped to)."""
+        return f"fleet/{self.fleet}/**"
+
+    def vehicle_state(self, vehicle_id: int) -> str:
+        return f"{self.vehicle_prefix(vehicle_id)}/state"
+
+    def vehicle_prefix(self, vehicle_id: int) -> str:
+        """The keys only vehicle ``vehicle_id`` may publish on, without the trailing ``/**``."""
+        return f"fleet/{self.fleet}/vehicle/{check_vehicle_id(vehicle_id)}"
+
+
+def check_vehicle_id(vehicle_id: int) -> int:
+    if not isinstance(vehicle_id, int) or isinstance(vehicle_id, bool) or vehicle_id < 0:
+        raise ValueError(f"vehicle id {vehicle_id!r}: a non-negative integer")
+    return vehicle_id

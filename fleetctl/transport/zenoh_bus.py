@@ -8,17 +8,29 @@ its endpoints.  Gossip scouting stays on: a vehicle that knows only the
 router learns the other peers' locators through it and keeps talking to them
 directly if the router goes away.
 
-Nothing received can raise into Zenoh's threads: oversized payloads are
-dropped and counted, and a callback that raises is counted and logged.
-Publishing never raises into the control loop either; failures are counted.
+Authentication (docs/security.md): a config from a file, or any config with
+an endpoint off the loopback interface, must authenticate
+(``transport/auth/usrpwd``), and a session that accepts connections must
+check them (``dictionary_file``) and filter by ``access_control`` with
+``default_permission: "deny"``.  :mod:`.security` generates such configs per
+launch.  Only a config built in code for 127.0.0.1 (tests, a bench on one
+machine) may go without.
+
+Nothing received can raise into Zenoh's threads: samples above a subscription's
+per-key rate are dropped before the callback, oversized payloads are dropped,
+and a callback that raises is counted and logged.  Publishing never raises
+into the control loop either; failures are counted.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import math
+import os
 import re
 import threading
+import time
 from collections import Counter
 from pathlib import Path
 from typing import Callable, Iterable
@@ -29,8 +41,16 @@ log = logging.getLogger(__name__)
 
 MODES = ("router", "peer", "client")
 MAX_PAYLOAD_BYTES = 64 * 1024  # fleet messages are < 4 KiB; anything bigger is not ours
+# Above the fastest control rate a node accepts (200 Hz): a legitimate stream
+# is never cut, a flood costs a dict lookup per sample instead of a decode.
+DEFAULT_MAX_RATE_HZ = 250.0
+DEFAULT_BURST = 25
+MAX_KEYS_PER_SUBSCRIPTION = 256  # a wildcard subscription cannot be made to grow a bucket per forged key
+MIN_PASSWORD_CHARS = 16
+PLACEHOLDER = "CHANGE-ME"  # what deploy/zenoh/vehicle.json5 ships instead of a password
 _WILDCARD = re.compile(r"/(\[::\]|0\.0\.0\.0):")
 _ENDPOINT = re.compile(r"(tcp|udp|tls|quic)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9.-]+):\d{1,5}")
+_LOOPBACK = re.compile(r"[a-z]+/(127\.\d+\.\d+\.\d+|localhost|\[::1\]):\d+")
 
 
 # Found on zenoh 1.x: a router does not forward between two peers; peers learn
@@ -43,7 +63,7 @@ class ZenohConfigError(ValueError):
     pass
 
 
-def _check_endpoints(what: str, endpoints: Iterable[str]) -> list[str]:
+def check_endpoints(what: str, endpoints: Iterable[str]) -> list[str]:
     out = []
     for ep in endpoints:
         if not isinstance(ep, str) or not _ENDPOINT.fullmatch(ep):
@@ -60,8 +80,8 @@ def session_config(mode: str, *, connect: Iterable[str] = (), listen: Iterable[s
     """
     if mode not in MODES:
         raise ZenohConfigError(f"mode {mode!r}: one of {', '.join(MODES)}")
-    connect_eps = _check_endpoints("connect", connect)
-    listen_eps = _check_endpoints("listen", listen)
+    connect_eps = check_endpoints("connect", connect)
+    listen_eps = check_endpoints("listen", listen)
     if mode == "client" and listen_eps:
         raise ZenohConfigError("a client does not listen; use mode 'peer' to accept connections")
     if mode != "router" and not connect_eps:
@@ -77,12 +97,14 @@ def session_config(mode: str, *, connect: Iterable[str] = (), listen: Iterable[s
     return cfg
 
 
-def check_config(cfg: zenoh.Config, source: str = "config") -> zenoh.Config:
-    """Refuse a config (e.g. from a file) that scouts by multicast or has no explicit endpoints.
+def check_config(cfg: zenoh.Config, source: str = "config", *, require_auth: bool | None = None) -> zenoh.Config:
+    """Refuse a config (e.g. from a file) that scouts by multicast, has no explicit endpoints or is not authenticated.
 
     Zenoh's endpoint lists may be per mode (``{router: [...], peer: [...]}``)
     and default to every interface for routers and peers, so the lists are
     resolved for the config's mode and a wildcard listen address is refused.
+    ``require_auth=None`` requires authentication as soon as one endpoint is
+    off the loopback interface.
     """
     if json.loads(cfg.get_json("scouting/multicast/enabled")) is not False:
         raise ZenohConfigError(f"{source}: scouting.multicast.enabled must be false (explicit endpoints only)")
@@ -93,11 +115,45 @@ def check_config(cfg: zenoh.Config, source: str = "config") -> zenoh.Config:
         raise ZenohConfigError(f"{source}: name connect and/or listen endpoints")
     if mode == "peer" and not listen:
         raise ZenohConfigError(f"{source}: {_PEER_LISTEN}")
-    _check_endpoints(f"{source} connect", connect)
-    for ep in _check_endpoints(f"{source} listen", listen):
+    check_endpoints(f"{source} connect", connect)
+    for ep in check_endpoints(f"{source} listen", listen):
         if _WILDCARD.search(ep):
             raise ZenohConfigError(f"{source}: listen endpoint {ep} is every interface; name the address")
+    if require_auth is None:
+        require_auth = not all(_LOOPBACK.fullmatch(ep) for ep in connect + listen)
+    _check_auth(cfg, source, connects=bool(connect), listens=bool(listen), required=require_auth)
     return cfg
+
+
+def _check_auth(cfg: zenoh.Config, source: str, *, connects: bool, listens: bool, required: bool) -> None:
+    """usrpwd credentials that are real; a deny-by-default ACL; when ``required``, both where they apply.
+
+    A session that connects out presents ``user``/``password``; one that
+    listens checks its peers against ``dictionary_file`` and filters what they
+    may publish or subscribe to with ``access_control`` (zenoh matches the
+    ACL's ``usernames`` to the authenticated user of each session).
+    """
+    where = f"{source}: transport.auth.usrpwd"
+    usrpwd = json.loads(cfg.get_json("transport/auth/usrpwd"))
+    user, password, dictionary = usrpwd.get("user"), usrpwd.get("password"), usrpwd.get("dictionary_file")
+    for field, value in (("user", user), ("password", password)):
+        if value is not None and PLACEHOLDER in value:
+            raise ZenohConfigError(f"{where}.{field} is still the shipped placeholder; use this vehicle's generated credentials (docs/security.md)")
+    if password is not None and len(password) < MIN_PASSWORD_CHARS:
+        raise ZenohConfigError(f"{where}.password: at least {MIN_PASSWORD_CHARS} characters")
+    if dictionary is not None and os.path.exists(dictionary) and os.stat(dictionary).st_mode & 0o077:
+        raise ZenohConfigError(f"{where}.dictionary_file {dictionary}: readable by others; chmod 600")
+    acl = json.loads(cfg.get_json("access_control"))
+    if acl.get("enabled") and acl.get("default_permission") != "deny":
+        raise ZenohConfigError(f"{source}: access_control.default_permission must be \"deny\" (allow only the fleet's rules)")
+    if not required:
+        return
+    if connects and user is None:
+        raise ZenohConfigError(f"{where}: user and password required to connect beyond 127.0.0.1 (or from a config file)")
+    if listens and dictionary is None:
+        raise ZenohConfigError(f"{where}.dictionary_file required: a listening session must authenticate who connects")
+    if listens and not acl.get("enabled"):
+        raise ZenohConfigError(f"{source}: access_control.enabled must be true on a listening session")
 
 
 def _for_mode(value, mode: str) -> list[str]:
@@ -111,7 +167,37 @@ def config_from_file(path: str | Path) -> zenoh.Config:
         cfg = zenoh.Config.from_file(str(path))
     except zenoh.ZError as exc:
         raise ZenohConfigError(f"{path}: {exc}") from None
-    return check_config(cfg, str(path))
+    return check_config(cfg, str(path), require_auth=True)  # a deployment's file always authenticates
+
+
+class KeyRateLimit:
+    """A token bucket per received key, at most ``max_keys`` of them (later keys share one)."""
+
+    _OVERFLOW = "\0overflow"  # never a key expression
+
+    def __init__(self, rate_hz: float, burst: int, max_keys: int = MAX_KEYS_PER_SUBSCRIPTION):
+        if not (isinstance(rate_hz, (int, float)) and math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"max_rate_hz {rate_hz!r}: a positive number")
+        if not (isinstance(burst, int) and burst >= 1):
+            raise ValueError(f"burst {burst!r}: an integer >= 1")
+        self.rate_hz, self.burst, self.max_keys = float(rate_hz), burst, max_keys
+        self._buckets: dict[str, list[float]] = {}  # key -> [tokens, last refill time]
+        self._lock = threading.Lock()
+
+    def allow(self, key: str, now: float) -> bool:
+        with self._lock:
+            bucket = self._buckets.get(key)
+            if bucket is None:
+                if len(self._buckets) >= self.max_keys:
+                    key = self._OVERFLOW
+                bucket = self._buckets.setdefault(key, [float(self.burst), now])
+            tokens = min(float(self.burst), bucket[0] + (now - bucket[1]) * self.rate_hz)
+            bucket[1] = now
+            if tokens < 1.0 - 1e-9:  # a stream exactly at the rate is not cut by rounding
+                bucket[0] = tokens
+                return False
+            bucket[0] = tokens - 1.0
+            return True
 
 
 class ZenohBus:
@@ -150,11 +236,23 @@ class ZenohBus:
             if first:
                 log.warning("zenoh: publish on %s failed: %s", key, exc)
 
-    def subscribe(self, key: str, callback: Callable[[bytes], None]) -> None:
-        """Call ``callback(payload_bytes)`` on Zenoh's thread for every sample on ``key``."""
+    def subscribe(self, key: str, callback: Callable[[bytes], None], *,
+                  max_rate_hz: float = DEFAULT_MAX_RATE_HZ, burst: int = DEFAULT_BURST) -> None:
+        """Call ``callback(payload_bytes)`` on Zenoh's thread for every sample on ``key``.
+
+        Each concrete key received keeps to ``max_rate_hz`` (``burst`` samples
+        at once); the rest are dropped before the callback and counted as
+        ``rx_rate_limited``.  The limit is per key, not per sender: a sample's
+        ``source_info`` is whatever the publisher wrote, so the per-sender
+        limits live in the router's ``downsampling`` (see :mod:`.security`).
+        """
+        limit = KeyRateLimit(max_rate_hz, burst)
 
         def on_sample(sample) -> None:
             try:
+                if not limit.allow(str(sample.key_expr), time.monotonic()):
+                    self._bump("rx_rate_limited")
+                    return
                 payload = sample.payload
                 if len(payload) > MAX_PAYLOAD_BYTES:
                     self._bump("rx_oversized")

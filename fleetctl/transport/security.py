@@ -1,0 +1,208 @@
+"""Per-launch Zenoh credentials and configs for one fleet (docs/security.md).
+
+:func:`generate` writes, mode 0600 in a 0700 folder:
+
+* ``credentials.txt``: zenoh's usrpwd dictionary, one ``user:password`` line
+  per vehicle, fresh random passwords on every call;
+* ``router.json5``: the router listens on the given endpoint, authenticates
+  every session against that dictionary and filters them with a
+  deny-by-default ``access_control``: every vehicle may subscribe to and
+  receive ``fleet/<fleet>/**``; only the leaders may publish LeaderState and
+  FormationCommand; vehicle I alone publishes under ``fleet/<fleet>/vehicle/I/``.
+  Per session, ``downsampling`` caps each of those publishing rights at
+  :data:`ROUTER_RATE_HZ` and ``low_pass_filter`` drops oversized payloads, so
+  a misbehaving vehicle cannot flood the others' links;
+* ``vehicle-I.json5``: a client of that router with vehicle I's credentials.
+
+Vehicles are clients: the router is the only session that accepts
+connections, so it is the one place that authenticates and filters.  (Peers
+would each need the whole dictionary and the ACL, and would talk to each
+other past the router's rate limits.)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import secrets
+import sys
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Iterable
+
+from fleetctl.transport.keys import FleetKeys, check_vehicle_id
+from fleetctl.transport.zenoh_bus import MAX_PAYLOAD_BYTES, check_endpoints, config_from_file
+
+# Per session and publishing right (the leader keys; one vehicle's own keys).
+# The fastest node publishes LeaderState at 200 Hz; the router's gate is a
+# minimum interval, not a bucket, so it sits well below 1 / jitter.
+ROUTER_RATE_HZ = 100.0
+PASSWORD_BYTES = 24  # token_urlsafe: 32 characters of [A-Za-z0-9_-], never ':'
+
+
+@dataclass(frozen=True)
+class FleetConfigs:
+    """Where :func:`generate` wrote each file, and which zenoh user each vehicle is."""
+
+    router: Path
+    vehicles: dict[int, Path]
+    dictionary: Path
+    usernames: dict[int, str]
+
+
+def username(fleet: str, vehicle_id: int) -> str:
+    return f"{FleetKeys(fleet).fleet}-vehicle-{vehicle_id}"
+
+
+def access_control(fleet: str, vehicle_ids: Iterable[int], leaders: Iterable[int]) -> dict:
+    """The router's ACL: deny by default, the fleet's rights by authenticated username."""
+    keys = FleetKeys(fleet)
+    ids, leader_ids = _ids(vehicle_ids, leaders)
+
+    def allow(rule_id: str, messages: list[str], flows: list[str], key_exprs: list[str]) -> dict:
+        return {"id": rule_id, "permission": "allow", "messages": messages, "flows": flows, "key_exprs": key_exprs}
+
+    rules = [
+        allow("fleet-subscribe", ["declare_subscriber"], ["ingress", "egress"], [keys.everything]),
+        allow("fleet-deliver", ["put", "delete"], ["egress"], [keys.everything]),
+        allow("leader-publish", ["put"], ["ingress"], [keys.leader_state, keys.formation]),
+    ]
+    subjects = [
+        {"id": "fleet-vehicles", "usernames": [username(fleet, i) for i in ids]},
+        {"id": "fleet-leaders", "usernames": [username(fleet, i) for i in leader_ids]},
+    ]
+    policies = [
+        {"rules": ["fleet-subscribe", "fleet-deliver"], "subjects": ["fleet-vehicles"]},
+        {"rules": ["leader-publish"], "subjects": ["fleet-leaders"]},
+    ]
+    for i in ids:
+        rules.append(allow(f"vehicle-{i}-publish", ["put", "delete"], ["ingress"], [f"{keys.vehicle_prefix(i)}/**"]))
+        subjects.append({"id": f"vehicle-{i}", "usernames": [username(fleet, i)]})
+        policies.append({"rules": [f"vehicle-{i}-publish"], "subjects": [f"vehicle-{i}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def flood_limits(fleet: str, vehicle_ids: Iterable[int]) -> dict:
+    """``downsampling`` and ``low_pass_filter`` of the router: per session, so one sender's flood is its own loss."""
+    keys = FleetKeys(fleet)
+    ids, _ = _ids(vehicle_ids, ())
+    rate_keys = [keys.leader_state, keys.formation, *(f"{keys.vehicle_prefix(i)}/**" for i in ids)]
+    return {
+        "downsampling": [{
+            "id": "fleet-rate-per-session", "flows": ["ingress"], "messages": ["put", "delete"],
+            "rules": [{"key_expr": k, "freq": ROUTER_RATE_HZ} for k in rate_keys],
+        }],
+        "low_pass_filter": [{
+            "id": "fleet-payload-size", "flows": ["ingress"], "messages": ["put"],
+            "key_exprs": [keys.everything], "size_limit": MAX_PAYLOAD_BYTES,
+        }],
+    }
+
+
+def router_config(fleet: str, vehicle_ids: Iterable[int], leaders: Iterable[int], endpoint: str, dictionary_file: str) -> dict:
+    ids = list(vehicle_ids)
+    return {
+        "mode": "router",
+        "listen": {"endpoints": check_endpoints("router", [endpoint])},
+        "connect": {"endpoints": []},
+        "scouting": _SCOUTING,
+        "transport": {"auth": {"usrpwd": {"dictionary_file": dictionary_file}}},
+        "access_control": access_control(fleet, ids, leaders),
+        **flood_limits(fleet, ids),
+    }
+
+
+def vehicle_config(endpoint: str, user: str, password: str) -> dict:
+    return {
+        "mode": "client",
+        "connect": {"endpoints": check_endpoints("router", [endpoint])},
+        "listen": {"endpoints": []},
+        "scouting": _SCOUTING,
+        "transport": {"auth": {"usrpwd": {"user": user, "password": password}}},
+    }
+
+
+def generate(out_dir: str | Path, fleet: str, vehicle_ids: Iterable[int], router_endpoint: str, *,
+             leaders: Iterable[int] = (0,), dictionary_path: str | None = None) -> FleetConfigs:
+    """Fresh credentials and the router's and every vehicle's config in ``out_dir``.
+
+    ``leaders``: the vehicles allowed to publish LeaderState and
+    FormationCommand (``fleetctl node leader`` is vehicle 0).
+    ``dictionary_path``: where the router will read ``credentials.txt``
+    (default: the file written here).  Every file is checked with
+    :func:`config_from_file` before it is returned.
+    """
+    ids, leader_ids = _ids(vehicle_ids, leaders)
+    out = Path(out_dir)
+    out.mkdir(mode=0o700, parents=True, exist_ok=True)
+    os.chmod(out, 0o700)
+    stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    users = {i: username(fleet, i) for i in ids}
+    passwords = {i: secrets.token_urlsafe(PASSWORD_BYTES) for i in ids}
+    dictionary = out / "credentials.txt"
+    _write_private(dictionary, "".join(f"{users[i]}:{passwords[i]}\n" for i in ids))
+    router = out / "router.json5"
+    dict_for_router = dictionary_path or str(dictionary.resolve())
+    _write_private(router, _json5(f"Zenoh router of fleet {fleet}, generated {stamp}; reads {dict_for_router}",
+                                  router_config(fleet, ids, leader_ids, router_endpoint, dict_for_router)))
+    vehicles = {}
+    for i in ids:
+        vehicles[i] = out / f"vehicle-{i}.json5"
+        _write_private(vehicles[i], _json5(f"Zenoh session of vehicle {i} of fleet {fleet}, generated {stamp}",
+                                           vehicle_config(router_endpoint, users[i], passwords[i])))
+    for path in (router, *vehicles.values()):
+        config_from_file(path)
+    return FleetConfigs(router=router, vehicles=vehicles, dictionary=dictionary, usernames=users)
+
+
+_SCOUTING = {"multicast": {"enabled": False}, "gossip": {"enabled": True}}
+
+
+def _ids(vehicle_ids: Iterable[int], leaders: Iterable[int]) -> tuple[list[int], list[int]]:
+    ids = [check_vehicle_id(i) for i in vehicle_ids]
+    leader_ids = [check_vehicle_id(i) for i in leaders]
+    if not ids or len(set(ids)) != len(ids):
+        raise ValueError(f"vehicle ids {ids}: at least one, each once")
+    if not set(leader_ids) <= set(ids):
+        raise ValueError(f"leaders {leader_ids}: must be among the vehicle ids {ids}")
+    return sorted(ids), sorted(set(leader_ids))
+
+
+def _json5(comment: str, config: dict) -> str:
+    return f"// {comment}.\n// Holds or points at secrets: keep it mode 0600. See docs/security.md.\n{json.dumps(config, indent=2)}\n"
+
+
+def _write_private(path: Path, text: str) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
+    try:
+        os.fchmod(fd, 0o600)  # an older file of the same name may have been wider
+        os.write(fd, text.encode())
+    finally:
+        os.close(fd)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m fleetctl.transport.security",
+                                description="write per-launch Zenoh credentials and configs of one fleet")
+    p.add_argument("out_dir")
+    p.add_argument("--fleet", required=True)
+    p.add_argument("--vehicles", type=int, nargs="+", required=True, help="vehicle ids, e.g. 0 1 2 3 4")
+    p.add_argument("--leader", type=int, action="append", default=None, help="vehicle allowed to lead (default 0; repeatable)")
+    p.add_argument("--router", required=True, help="the router's endpoint as vehicles reach it, e.g. tcp/10.0.0.1:7447")
+    p.add_argument("--dictionary-path", default=None, help="where the router reads credentials.txt (default: as written)")
+    args = p.parse_args(argv)
+    try:
+        made = generate(args.out_dir, args.fleet, args.vehicles, args.router,
+                        leaders=args.leader or (0,), dictionary_path=args.dictionary_path)
+    except (ValueError, OSError) as exc:  # ZenohConfigError is a ValueError
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps({"router": str(made.router), "dictionary": str(made.dictionary),
+                      "vehicles": {str(i): str(path) for i, path in made.vehicles.items()}}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,268 @@
+"""Authenticated Zenoh with real sessions on 127.0.0.1: a router session (the
+stand-in for zenohd) from generated or shipped configs, vehicles as clients,
+and attackers without credentials, with a wrong password, or authenticated but
+misbehaving."""
+
+from __future__ import annotations
+
+import json
+import stat
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from fleetctl.transport.keys import FleetKeys
+from fleetctl.transport.security import ROUTER_RATE_HZ, access_control, flood_limits, generate
+from fleetctl.transport.zenoh_bus import (MAX_PAYLOAD_BYTES, ZenohBus, ZenohConfigError, check_config,
+                                          config_from_file, session_config)
+from zenoh_sessions import free_endpoint, wait_until
+
+DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
+FLEET = "sec"
+KEYS = FleetKeys(FLEET)
+
+
+def _raw(mode: str, endpoint: str, **settings) -> zenoh.Config:
+    """A config as an attacker would write it: Zenoh's own, none of our checks."""
+    cfg = zenoh.Config()
+    cfg.insert_json5("mode", json.dumps(mode))
+    cfg.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    cfg.insert_json5("listen/endpoints", json.dumps(["tcp/127.0.0.1:0"] if mode == "peer" else []))
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+    for key, value in settings.items():
+        cfg.insert_json5(key, json.dumps(value))
+    return cfg
+
+
+def _password(path: Path) -> str:
+    return json.loads(zenoh.Config.from_file(str(path)).get_json("transport/auth/usrpwd/password"))
+
+
+@pytest.fixture
+def fleet(tmp_path):
+    """Generated configs for vehicles 0 (leader), 1, 2; the router and vehicles 0 and 1 open."""
+    made = generate(tmp_path / "zenoh", FLEET, [0, 1, 2], free_endpoint())
+    router = ZenohBus(config_from_file(made.router))
+    buses = {i: ZenohBus(config_from_file(made.vehicles[i])) for i in (0, 1)}
+    try:
+        yield made, router, buses
+    finally:
+        for bus in (*buses.values(), router):
+            bus.close()
+
+
+def _leader_reaches(leader: ZenohBus, got: list, payload: bytes = b"legit") -> None:
+    wait_until(lambda: (leader.publish(KEYS.leader_state, payload) or True) and payload in got, "the leader's stream")
+
+
+def test_generated_files_are_private_fresh_per_launch_and_load(tmp_path):
+    ep = free_endpoint()
+    made = generate(tmp_path / "a", FLEET, [0, 1, 2], ep)
+    assert stat.S_IMODE((tmp_path / "a").stat().st_mode) == 0o700
+    for path in (made.router, made.dictionary, *made.vehicles.values()):
+        assert stat.S_IMODE(path.stat().st_mode) == 0o600, path
+    lines = made.dictionary.read_text().splitlines()
+    assert [line.split(":")[0] for line in lines] == [made.usernames[i] for i in (0, 1, 2)]
+    for i, path in made.vehicles.items():
+        cfg = config_from_file(path)
+        assert json.loads(cfg.get_json("mode")) == "client"
+        assert json.loads(cfg.get_json("connect/endpoints")) == [ep]
+        assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+        assert json.loads(cfg.get_json("scouting/gossip/enabled")) is True
+        assert f"{made.usernames[i]}:{_password(path)}" == lines[i]
+    router = config_from_file(made.router)
+    assert json.loads(router.get_json("access_control/default_permission")) == "deny"
+    assert json.loads(router.get_json("transport/auth/usrpwd/dictionary_file")) == str(made.dictionary.resolve())
+    again = generate(tmp_path / "b", FLEET, [0, 1, 2], ep)
+    assert all(_password(again.vehicles[i]) != _password(made.vehicles[i]) for i in (0, 1, 2))
+    made.dictionary.chmod(0o644)  # someone copied it carelessly: the router refuses to start on it
+    with pytest.raises(ZenohConfigError, match="readable by others"):
+        config_from_file(made.router)
+
+
+@pytest.mark.parametrize("ids, kw", [
+    ([], {}), ([1, 1], {}), ([0, -1], {}), ([0, True], {}), ([1, 2], {}),  # default leader 0 is not in the fleet
+    ([0, 1], {"leaders": [5]}),
+])
+def test_generate_refuses_bad_fleets(tmp_path, ids, kw):
+    with pytest.raises(ValueError):
+        generate(tmp_path, FLEET, ids, "tcp/127.0.0.1:7447", **kw)
+    with pytest.raises(ValueError):
+        generate(tmp_path, "a/b", [0], "tcp/127.0.0.1:7447")
+    with pytest.raises(ZenohConfigError):
+        generate(tmp_path, FLEET, [0], "127.0.0.1:7447")
+
+
+def _file(tmp_path: Path, text: str) -> Path:
+    path = tmp_path / "cfg.json5"
+    path.write_text(text)
+    return path
+
+
+_BASE = 'scouting: {multicast: {enabled: false}}, connect: {endpoints: ["tcp/127.0.0.1:7447"]}'
+_ROUTER = 'mode: "router", scouting: {multicast: {enabled: false}}, listen: {endpoints: ["tcp/127.0.0.1:7447"]}'
+_ACL = 'access_control: {enabled: true, default_permission: "deny"}'
+
+
+@pytest.mark.parametrize("text, match", [
+    (f'{{mode: "client", {_BASE}}}', "user and password required"),  # the old vehicle.json5
+    (f'{{mode: "client", {_BASE}, transport: {{auth: {{usrpwd: {{user: "v"}}}}}}}}', "Invalid configuration"),  # zenoh's own check
+    (f'{{mode: "client", {_BASE}, transport: {{auth: {{usrpwd: {{user: "v", password: "short"}}}}}}}}', "16 characters"),
+    (f'{{mode: "client", {_BASE}, transport: {{auth: {{usrpwd: {{user: "v", password: "CHANGE-ME-0123456789"}}}}}}}}', "placeholder"),
+    (f'{{{_ROUTER}}}', "dictionary_file required"),  # the old router.json5
+    (f'{{{_ROUTER}, transport: {{auth: {{usrpwd: {{dictionary_file: "/nonexistent"}}}}}}}}', "access_control.enabled"),
+    (f'{{{_ROUTER}, transport: {{auth: {{usrpwd: {{dictionary_file: "/x"}}}}}}, '
+     'access_control: {enabled: true, default_permission: "allow"}}', "deny"),
+])
+def test_config_files_must_authenticate(tmp_path, text, match):
+    with pytest.raises(ZenohConfigError, match=match):
+        config_from_file(_file(tmp_path, text))
+
+
+def test_unauthenticated_sessions_only_in_code_on_loopback(tmp_path):
+    assert check_config(session_config("client", connect=["tcp/127.0.0.1:7447"])) is not None  # tests, one-machine bench
+    for cfg in (session_config("client", connect=["tcp/10.1.2.3:7447"]),
+                session_config("router", listen=["tcp/192.168.1.5:7447"]),
+                session_config("peer", connect=["tcp/127.0.0.1:7447"], listen=["tcp/10.1.2.3:0"])):
+        with pytest.raises(ZenohConfigError, match="required"):
+            ZenohBus(cfg)
+    ok = f'{{{_ROUTER}, transport: {{auth: {{usrpwd: {{dictionary_file: "/x"}}}}}}, {_ACL}}}'
+    assert config_from_file(_file(tmp_path, ok)) is not None
+
+
+def test_unauthenticated_or_wrong_password_sessions_neither_read_nor_write(fleet):
+    made, _router, buses = fleet
+    ep = json.loads(zenoh.Config.from_file(str(made.router)).get_json("listen/endpoints"))[0]
+    got = []
+    buses[1].subscribe(KEYS.leader_state, got.append)
+    buses[1].subscribe(KEYS.formation, got.append)
+    _leader_reaches(buses[0], got)
+    wrong = {"transport/auth/usrpwd": {"user": made.usernames[2], "password": _password(made.vehicles[2])[::-1]}}
+    # A client that cannot log in is refused at the handshake...
+    for settings in ({}, wrong):
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(_raw("client", ep, **settings))
+    # ...and a peer that keeps retrying stays alone: no sample in, none out.
+    retry = {"connect/exit_on_failure": False, "connect/timeout_ms": 0}
+    attackers = [zenoh.open(_raw("peer", ep, **retry)), zenoh.open(_raw("peer", ep, **retry, **wrong))]
+    stolen, subs = [], []
+    try:
+        for attacker in attackers:
+            subs.append(attacker.declare_subscriber(KEYS.everything, lambda s: stolen.append(s.payload.to_bytes())))
+        for n in range(20):
+            for attacker in attackers:
+                attacker.put(KEYS.leader_state, b"FORGED")
+                attacker.put(KEYS.formation, b"FORGED")
+            buses[0].publish(KEYS.leader_state, b"legit-%d" % n)
+            time.sleep(0.02)
+        _leader_reaches(buses[0], got, b"legit-last")
+        assert stolen and set(stolen) == {b"FORGED"}  # each hears its own puts, never the fleet's
+        assert b"FORGED" not in got
+        assert all(not list(a.info.routers_zid()) and not list(a.info.peers_zid()) for a in attackers)
+    finally:
+        for attacker in attackers:
+            attacker.close()
+
+
+def test_authenticated_vehicles_keep_to_their_rights(fleet):
+    made, _router, buses = fleet
+    buses[2] = ZenohBus(config_from_file(made.vehicles[2]))  # closed by the fixture
+    got = []
+    for key in (KEYS.leader_state, KEYS.formation, KEYS.vehicle_state(1), KEYS.vehicle_state(2)):
+        buses[1].subscribe(key, got.append)
+    _leader_reaches(buses[0], got)
+    # a follower's own state gets through; forging the leader's keys or another vehicle's does not
+    follower = buses[2]
+    forged = {KEYS.leader_state: b"forged-leader", KEYS.formation: b"forged-formation",
+              KEYS.vehicle_state(1): b"forged-vehicle-1"}
+    for key, payload in forged.items():
+        follower.publish(key, payload)
+    wait_until(lambda: (follower.publish(KEYS.vehicle_state(2), b"own") or True) and b"own" in got, "vehicle 2's own state")
+    # the router drops an oversized payload even from the leader (the subscriber never sees it)
+    buses[0].publish(KEYS.leader_state, b"x" * (MAX_PAYLOAD_BYTES + 1))
+    _leader_reaches(buses[0], got, b"after-oversized")
+    assert not set(forged.values()) & set(got)
+    assert follower.counters["tx_errors"] == 0  # the router dropped them, nobody told the follower
+    assert buses[1].counters["rx_oversized"] == 0 and max(map(len, got)) <= MAX_PAYLOAD_BYTES
+
+
+def test_a_flooding_vehicle_cannot_starve_the_leaders_stream(fleet):
+    """Vehicle 2 (authenticated) floods the leader's key and its own as fast as it can:
+    the router's ACL drops the first, its per-session rate the second, and every
+    one of the leader's 60 states reaches follower 1 in order."""
+    made, _router, buses = fleet
+    flooder = ZenohBus(config_from_file(made.vehicles[2]))
+    leader_states, flood = [], []
+    buses[1].subscribe(KEYS.leader_state, leader_states.append)
+    buses[1].subscribe(KEYS.vehicle_state(2), flood.append)
+    _leader_reaches(buses[0], leader_states, b"warm-up")
+    wait_until(lambda: (flooder.publish(KEYS.vehicle_state(2), b"G") or True) and flood, "the flooder's own key")
+    leader_states.clear(), flood.clear()
+    stop = threading.Event()
+
+    def garbage() -> None:
+        junk = b"\xff" * 1000
+        while not stop.is_set():
+            flooder.publish(KEYS.leader_state, junk)
+            flooder.publish(KEYS.vehicle_state(2), junk)
+
+    thread = threading.Thread(target=garbage, daemon=True)
+    start = time.monotonic()
+    thread.start()
+    try:
+        for n in range(60):  # the leader's 20 Hz stream
+            buses[0].publish(KEYS.leader_state, b"L%02d" % n)
+            time.sleep(0.05)
+        time.sleep(0.3)
+    finally:
+        stop.set()
+        thread.join()
+    elapsed = time.monotonic() - start
+    try:
+        assert leader_states == [b"L%02d" % n for n in range(60)]
+        assert flooder.counters["tx"] > 10 * len(flood)  # it did flood
+        assert 0 < len(flood) <= ROUTER_RATE_HZ * elapsed + 1
+    finally:
+        flooder.close()
+
+
+def test_shipped_configs_are_secure_and_work_once_filled_in(tmp_path):
+    router_cfg = config_from_file(DEPLOY / "router.json5")
+    reference = zenoh.Config()
+    reference.insert_json5("access_control", json.dumps(access_control("default", range(5), [0])))
+    for key, value in flood_limits("default", range(5)).items():
+        reference.insert_json5(key, json.dumps(value))
+    for key in ("access_control", "downsampling", "low_pass_filter"):  # the file is what generate() writes
+        assert json.loads(router_cfg.get_json(key)) == json.loads(reference.get_json(key)), key
+    with pytest.raises(ZenohConfigError, match="placeholder"):
+        config_from_file(DEPLOY / "vehicle.json5")
+    # filled in as docs/security.md says: the router's dictionary, the vehicles' lines of it
+    ep = free_endpoint()
+    dictionary = tmp_path / "credentials.txt"
+    secrets = {i: f"pw-of-vehicle-{i}-0123456789" for i in (0, 1)}
+    dictionary.write_text("".join(f"default-vehicle-{i}:{pw}\n" for i, pw in secrets.items()))
+    dictionary.chmod(0o600)
+    router_cfg.insert_json5("listen/endpoints", json.dumps([ep]))
+    router_cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(dictionary)))
+    vehicles = {}
+    for i, pw in secrets.items():
+        cfg = zenoh.Config.from_file(str(DEPLOY / "vehicle.json5"))
+        cfg.insert_json5("connect/endpoints", json.dumps([ep]))
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": f"default-vehicle-{i}", "password": pw}))
+        vehicles[i] = check_config(cfg, f"vehicle {i}", require_auth=True)
+    keys = FleetKeys("default")
+    router = ZenohBus(router_cfg)
+    buses = {}
+    try:
+        buses = {i: ZenohBus(cfg) for i, cfg in vehicles.items()}
+        got = []
+        buses[1].subscribe(keys.leader_state, got.append)
+        wait_until(lambda: (buses[0].publish(keys.leader_state, b"hi") or True) and b"hi" in got, "leader to vehicle 1")
+        with pytest.raises(zenoh.ZError):
+            zenoh.open(_raw("client", ep))
+    finally:
+        for bus in (*buses.values(), router):
+            bus.close()

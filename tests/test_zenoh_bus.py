@@ -30,7 +30,7 @@ def test_deploy_configs_load_with_multicast_off_and_explicit_endpoints(name):
     assert _json(cfg, "scouting/multicast/enabled") is False
     assert _json(cfg, "scouting/gossip/enabled") is True
     eps = _json(cfg, "listen/endpoints") + _json(cfg, "connect/endpoints")
-    assert eps and all(e.startswith("tcp/127.0.0.1:") for e in eps)
+    assert eps and all(e.startswith("tls/127.0.0.1:") for e in eps)
     if name == "router":  # the vehicle's placeholder credentials: tests/test_zenoh_security.py
         assert config_from_file(DEPLOY / f"{name}.json5") is not None
 

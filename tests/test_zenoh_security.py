@@ -41,10 +41,14 @@ def _password(path: Path) -> str:
     return json.loads(zenoh.Config.from_file(str(path)).get_json("transport/auth/usrpwd/password"))
 
 
-@pytest.fixture
-def fleet(tmp_path):
+def _generate(where: Path, tls: bool = True, **kw):
+    return generate(where, FLEET, [0, 1, 2], free_endpoint("tls" if tls else "tcp"), tls=tls, **kw)
+
+
+@pytest.fixture(params=[True], ids=["mtls"])
+def fleet(request, tmp_path):
     """Generated configs for vehicles 0 (leader), 1, 2; the router and vehicles 0 and 1 open."""
-    made = generate(tmp_path / "zenoh", FLEET, [0, 1, 2], free_endpoint())
+    made = _generate(tmp_path / "zenoh", tls=request.param)
     router = ZenohBus(config_from_file(made.router))
     buses = {i: ZenohBus(config_from_file(made.vehicles[i])) for i in (0, 1)}
     try:
@@ -54,18 +58,26 @@ def fleet(tmp_path):
             bus.close()
 
 
+both_kinds = pytest.mark.parametrize("fleet", [True, False], ids=["mtls", "usrpwd"], indirect=True)
+
+
 def _leader_reaches(leader: ZenohBus, got: list, payload: bytes = b"legit") -> None:
     wait_until(lambda: (leader.publish(KEYS.leader_state, payload) or True) and payload in got, "the leader's stream")
 
 
-def test_generated_files_are_private_fresh_per_launch_and_load(tmp_path):
-    ep = free_endpoint()
-    made = generate(tmp_path / "a", FLEET, [0, 1, 2], ep)
+@pytest.mark.parametrize("tls", [True, False], ids=["mtls", "usrpwd"])
+def test_generated_files_are_private_fresh_per_launch_and_load(tmp_path, tls):
+    made = _generate(tmp_path / "a", tls)
     assert stat.S_IMODE((tmp_path / "a").stat().st_mode) == 0o700
-    for path in (made.router, made.dictionary, *made.vehicles.values()):
-        assert stat.S_IMODE(path.stat().st_mode) == 0o600, path
+    written = sorted((tmp_path / "a").iterdir())
+    assert written == sorted({p for paths in made.machine_files.values() for p in paths})  # no CA key, no leftovers
+    assert all(stat.S_IMODE(path.stat().st_mode) == 0o600 for path in written)
     lines = made.dictionary.read_text().splitlines()
     assert [line.split(":")[0] for line in lines] == [made.usernames[i] for i in (0, 1, 2)]
+    router = config_from_file(made.router)
+    ep = json.loads(router.get_json("listen/endpoints"))[0]
+    assert json.loads(router.get_json("access_control/default_permission")) == "deny"
+    assert json.loads(router.get_json("transport/auth/usrpwd/dictionary_file")) == str(made.dictionary.resolve())
     for i, path in made.vehicles.items():
         cfg = config_from_file(path)
         assert json.loads(cfg.get_json("mode")) == "client"
@@ -73,14 +85,21 @@ def test_generated_files_are_private_fresh_per_launch_and_load(tmp_path):
         assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
         assert json.loads(cfg.get_json("scouting/gossip/enabled")) is True
         assert f"{made.usernames[i]}:{_password(path)}" == lines[i]
-    router = config_from_file(made.router)
-    assert json.loads(router.get_json("access_control/default_permission")) == "deny"
-    assert json.loads(router.get_json("transport/auth/usrpwd/dictionary_file")) == str(made.dictionary.resolve())
-    again = generate(tmp_path / "b", FLEET, [0, 1, 2], ep)
+        assert json.loads(cfg.get_json("transport/link/tls/enable_mtls")) is (True if tls else None)
+    again = _generate(tmp_path / "b", tls)
     assert all(_password(again.vehicles[i]) != _password(made.vehicles[i]) for i in (0, 1, 2))
     made.dictionary.chmod(0o644)  # someone copied it carelessly: the router refuses to start on it
     with pytest.raises(ZenohConfigError, match="readable by others"):
         config_from_file(made.router)
+
+
+def test_generated_paths_follow_install_dir(tmp_path):
+    made = _generate(tmp_path / "a", install_dir="/etc/fleetctl/zenoh")
+    router = zenoh.Config.from_file(str(made.router))
+    assert json.loads(router.get_json("transport/auth/usrpwd/dictionary_file")) == "/etc/fleetctl/zenoh/credentials.txt"
+    assert json.loads(router.get_json("transport/link/tls/listen_private_key")) == f"/etc/fleetctl/zenoh/{FLEET}-router.key"
+    vehicle = zenoh.Config.from_file(str(made.vehicles[2]))
+    assert json.loads(vehicle.get_json("transport/link/tls/connect_certificate")) == f"/etc/fleetctl/zenoh/{FLEET}-vehicle-2.pem"
 
 
 @pytest.mark.parametrize("ids, kw", [
@@ -89,11 +108,15 @@ def test_generated_files_are_private_fresh_per_launch_and_load(tmp_path):
 ])
 def test_generate_refuses_bad_fleets(tmp_path, ids, kw):
     with pytest.raises(ValueError):
-        generate(tmp_path, FLEET, ids, "tcp/127.0.0.1:7447", **kw)
+        generate(tmp_path, FLEET, ids, "tls/127.0.0.1:7447", **kw)
     with pytest.raises(ValueError):
-        generate(tmp_path, "a/b", [0], "tcp/127.0.0.1:7447")
+        generate(tmp_path, "a/b", [0], "tls/127.0.0.1:7447")
     with pytest.raises(ZenohConfigError):
         generate(tmp_path, FLEET, [0], "127.0.0.1:7447")
+    with pytest.raises(ValueError, match="tls"):  # a tcp endpoint for a TLS fleet, or the reverse
+        generate(tmp_path, FLEET, [0], "tcp/127.0.0.1:7447")
+    with pytest.raises(ValueError, match="tls"):
+        generate(tmp_path, FLEET, [0], "tls/127.0.0.1:7447", tls=False)
 
 
 def _file(tmp_path: Path, text: str) -> Path:
@@ -122,6 +145,25 @@ def test_config_files_must_authenticate(tmp_path, text, match):
         config_from_file(_file(tmp_path, text))
 
 
+@pytest.mark.parametrize("which, field, value, match", [
+    ("vehicle", "root_ca_certificate", None, "root_ca_certificate required"),  # else any public CA passes
+    ("vehicle", "verify_name_on_connect", False, "verify_name_on_connect"),
+    ("vehicle", "enable_mtls", False, "enable_mtls"),
+    ("vehicle", "connect_certificate", None, "connect_certificate required"),
+    ("router", "listen_private_key", None, "listen_private_key required"),
+    ("router", "enable_mtls", None, "enable_mtls"),
+])
+def test_tls_configs_must_be_mutual_against_our_own_ca(tmp_path, which, field, value, match):
+    made = _generate(tmp_path)
+    cfg = zenoh.Config.from_file(str(made.router if which == "router" else made.vehicles[1]))
+    cfg.insert_json5(f"transport/link/tls/{field}", json.dumps(value))
+    with pytest.raises(ZenohConfigError, match=match):
+        check_config(cfg, which, require_auth=True)
+    (tmp_path / f"{FLEET}-vehicle-1.key").chmod(0o640)
+    with pytest.raises(ZenohConfigError, match="readable by others"):
+        config_from_file(made.vehicles[1])
+
+
 def test_unauthenticated_sessions_only_in_code_on_loopback(tmp_path):
     assert check_config(session_config("client", connect=["tcp/127.0.0.1:7447"])) is not None  # tests, one-machine bench
     for cfg in (session_config("client", connect=["tcp/10.1.2.3:7447"]),
@@ -133,21 +175,46 @@ def test_unauthenticated_sessions_only_in_code_on_loopback(tmp_path):
     assert config_from_file(_file(tmp_path, ok)) is not None
 
 
-def test_unauthenticated_or_wrong_password_sessions_neither_read_nor_write(fleet):
-    made, _router, buses = fleet
+def _tls_of(path: Path) -> dict:
+    return json.loads(zenoh.Config.from_file(str(path)).get_json("transport/link/tls"))
+
+
+def _attacks(made, tls: bool, rogue) -> dict[str, tuple[str, dict]]:
+    """name: (endpoint, zenoh settings) of sessions that must not get in."""
     ep = json.loads(zenoh.Config.from_file(str(made.router)).get_json("listen/endpoints"))[0]
+    tcp = ep.replace("tls/", "tcp/")
+    user, password = made.usernames[2], _password(made.vehicles[2])
+    wrong = {"transport/auth/usrpwd": {"user": user, "password": password[::-1]}}
+    right = {"transport/auth/usrpwd": {"user": user, "password": password}}
+    attacks = {"anonymous": (ep, {}), "anonymous over tcp": (tcp, {}), "wrong password": (ep, wrong)}
+    if tls:
+        own = {"transport/link/tls": _tls_of(made.vehicles[2])}
+        ca_only = {"transport/link/tls": {"root_ca_certificate": own["transport/link/tls"]["root_ca_certificate"]}}
+        other_ca = {"transport/link/tls": {**_tls_of(rogue.vehicles[2]), **ca_only["transport/link/tls"]}}
+        attacks |= {"wrong password, own certificate": (ep, {**wrong, **own}),
+                    "password, no certificate": (ep, {**right, **ca_only}),
+                    "password, certificate of another launch": (ep, {**right, **other_ca}),
+                    "password over tcp": (tcp, right)}
+    return attacks
+
+
+@both_kinds
+def test_unauthenticated_or_wrong_password_sessions_neither_read_nor_write(fleet, tmp_path):
+    made, _router, buses = fleet
+    tls = made.router.with_name("ca.pem").exists()
+    attacks = _attacks(made, tls, _generate(tmp_path / "rogue") if tls else None)
     got = []
     buses[1].subscribe(KEYS.leader_state, got.append)
     buses[1].subscribe(KEYS.formation, got.append)
     _leader_reaches(buses[0], got)
-    wrong = {"transport/auth/usrpwd": {"user": made.usernames[2], "password": _password(made.vehicles[2])[::-1]}}
     # A client that cannot log in is refused at the handshake...
-    for settings in ({}, wrong):
+    for name, (ep, settings) in attacks.items():
         with pytest.raises(zenoh.ZError):
             zenoh.open(_raw("client", ep, **settings))
+            pytest.fail(f"{name}: opened")
     # ...and a peer that keeps retrying stays alone: no sample in, none out.
     retry = {"connect/exit_on_failure": False, "connect/timeout_ms": 0}
-    attackers = [zenoh.open(_raw("peer", ep, **retry)), zenoh.open(_raw("peer", ep, **retry, **wrong))]
+    attackers = [zenoh.open(_raw("peer", ep, **retry, **settings)) for ep, settings in attacks.values()]
     stolen, subs = [], []
     try:
         for attacker in attackers:
@@ -167,6 +234,30 @@ def test_unauthenticated_or_wrong_password_sessions_neither_read_nor_write(fleet
             attacker.close()
 
 
+def test_a_certificate_and_a_password_of_two_vehicles_are_nobody(fleet):
+    """Both valid, so the session opens; but no ACL subject has both, so it may do nothing."""
+    made, _router, buses = fleet
+    mixed = zenoh.Config.from_file(str(made.vehicles[2]))
+    mixed.insert_json5("transport/auth/usrpwd/password", json.dumps(_password(made.vehicles[1])))
+    mixed.insert_json5("transport/auth/usrpwd/user", json.dumps(made.usernames[1]))
+    mixed = ZenohBus(mixed)
+    try:
+        got, stolen = [], []
+        buses[1].subscribe(KEYS.everything, got.append)
+        mixed.subscribe(KEYS.everything, stolen.append)
+        _leader_reaches(buses[0], got)
+        for _ in range(10):
+            mixed.publish(KEYS.vehicle_state(1), b"FORGED")
+            mixed.publish(KEYS.vehicle_state(2), b"FORGED")
+            time.sleep(0.02)
+        _leader_reaches(buses[0], got, b"legit-last")
+        assert mixed.peers() == 1  # it is connected...
+        assert set(stolen) == {b"FORGED"} and b"FORGED" not in got  # ...and hears only itself, reaches nobody
+    finally:
+        mixed.close()
+
+
+@both_kinds
 def test_authenticated_vehicles_keep_to_their_rights(fleet):
     made, _router, buses = fleet
     buses[2] = ZenohBus(config_from_file(made.vehicles[2]))  # closed by the fixture
@@ -232,29 +323,29 @@ def test_a_flooding_vehicle_cannot_starve_the_leaders_stream(fleet):
 def test_shipped_configs_are_secure_and_work_once_filled_in(tmp_path):
     router_cfg = config_from_file(DEPLOY / "router.json5")
     reference = zenoh.Config()
-    reference.insert_json5("access_control", json.dumps(access_control("default", range(5), [0])))
+    reference.insert_json5("access_control", json.dumps(access_control("default", range(5), [0], tls=True)))
     for key, value in flood_limits("default", range(5)).items():
         reference.insert_json5(key, json.dumps(value))
     for key in ("access_control", "downsampling", "low_pass_filter"):  # the file is what generate() writes
         assert json.loads(router_cfg.get_json(key)) == json.loads(reference.get_json(key)), key
+    assert json.loads(router_cfg.get_json("transport/link/protocols")) == ["tls"]
     with pytest.raises(ZenohConfigError, match="placeholder"):
         config_from_file(DEPLOY / "vehicle.json5")
-    # filled in as docs/security.md says: the router's dictionary, the vehicles' lines of it
-    ep = free_endpoint()
-    dictionary = tmp_path / "credentials.txt"
-    secrets = {i: f"pw-of-vehicle-{i}-0123456789" for i in (0, 1)}
-    dictionary.write_text("".join(f"default-vehicle-{i}:{pw}\n" for i, pw in secrets.items()))
-    dictionary.chmod(0o600)
+    # filled in as docs/security.md says, with a launch's files: the router's, vehicles 0 and 1's
+    made = generate(tmp_path, "default", range(5), free_endpoint("tls"))
+    ep = json.loads(zenoh.Config.from_file(str(made.router)).get_json("listen/endpoints"))[0]
     router_cfg.insert_json5("listen/endpoints", json.dumps([ep]))
-    router_cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(dictionary)))
+    router_cfg.insert_json5("transport/auth/usrpwd/dictionary_file", json.dumps(str(made.dictionary)))
+    router_cfg.insert_json5("transport/link/tls", json.dumps(_tls_of(made.router)))
     vehicles = {}
-    for i, pw in secrets.items():
+    for i in (0, 1):
         cfg = zenoh.Config.from_file(str(DEPLOY / "vehicle.json5"))
         cfg.insert_json5("connect/endpoints", json.dumps([ep]))
-        cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": f"default-vehicle-{i}", "password": pw}))
+        cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": made.usernames[i], "password": _password(made.vehicles[i])}))
+        cfg.insert_json5("transport/link/tls", json.dumps(_tls_of(made.vehicles[i])))
         vehicles[i] = check_config(cfg, f"vehicle {i}", require_auth=True)
     keys = FleetKeys("default")
-    router = ZenohBus(router_cfg)
+    router = ZenohBus(check_config(router_cfg, "router", require_auth=True))
     buses = {}
     try:
         buses = {i: ZenohBus(cfg) for i, cfg in vehicles.items()}

@@ -8,11 +8,11 @@ import time
 import pytest
 
 
-def free_endpoint() -> str:
-    """A TCP endpoint on 127.0.0.1 that nothing listens on right now."""
+def free_endpoint(proto: str = "tcp") -> str:
+    """A ``tcp`` (or ``tls``) endpoint on 127.0.0.1 that nothing listens on right now."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+        return f"{proto}/127.0.0.1:{s.getsockname()[1]}"
 
 
 def wait_until(pred, what: str, timeout_s: float = 10.0) -> None:

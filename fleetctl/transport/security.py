@@ -4,8 +4,12 @@
 
 * ``credentials.txt``: zenoh's usrpwd dictionary, one ``user:password`` line
   per vehicle, fresh random passwords on every call;
+* with ``tls=True`` (the default), a fresh CA's ``ca.pem`` and a certificate
+  and key per vehicle and for the router (:mod:`.certs`; the CA's key is
+  deleted once they are signed): links are encrypted, vehicles verify the
+  router, and the router accepts only certificates of this launch;
 * ``router.json5``: the router listens on the given endpoint, authenticates
-  every session against that dictionary and filters them with a
+  every session (password, and certificate under TLS) and filters them with a
   deny-by-default ``access_control``: every vehicle may subscribe to and
   receive ``fleet/<fleet>/**``; only the leaders may publish LeaderState and
   FormationCommand; vehicle I alone publishes under ``fleet/<fleet>/vehicle/I/``.
@@ -32,6 +36,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Iterable
 
+from fleetctl.transport import certs
 from fleetctl.transport.keys import FleetKeys, check_vehicle_id
 from fleetctl.transport.zenoh_bus import MAX_PAYLOAD_BYTES, check_endpoints, config_from_file
 
@@ -40,6 +45,7 @@ from fleetctl.transport.zenoh_bus import MAX_PAYLOAD_BYTES, check_endpoints, con
 # minimum interval, not a bucket, so it sits well below 1 / jitter.
 ROUTER_RATE_HZ = 100.0
 PASSWORD_BYTES = 24  # token_urlsafe: 32 characters of [A-Za-z0-9_-], never ':'
+CERT_DAYS = 30  # a launch's certificates; generate() again for the next one
 
 
 @dataclass(frozen=True)
@@ -50,38 +56,43 @@ class FleetConfigs:
     vehicles: dict[int, Path]
     dictionary: Path
     usernames: dict[int, str]
+    machine_files: dict[str, list[Path]]  # "router", "vehicle-I": what to copy to that machine
 
 
 def username(fleet: str, vehicle_id: int) -> str:
     return f"{FleetKeys(fleet).fleet}-vehicle-{vehicle_id}"
 
 
-def access_control(fleet: str, vehicle_ids: Iterable[int], leaders: Iterable[int]) -> dict:
-    """The router's ACL: deny by default, the fleet's rights by authenticated username."""
+def access_control(fleet: str, vehicle_ids: Iterable[int], leaders: Iterable[int], *, tls: bool) -> dict:
+    """The router's ACL: deny by default, the fleet's rights by authenticated identity.
+
+    One subject per vehicle: its username and, under TLS, its certificate's CN
+    (zenoh requires both of one subject to match, so vehicle 2's certificate
+    with vehicle 1's password is nobody).
+    """
     keys = FleetKeys(fleet)
     ids, leader_ids = _ids(vehicle_ids, leaders)
 
     def allow(rule_id: str, messages: list[str], flows: list[str], key_exprs: list[str]) -> dict:
         return {"id": rule_id, "permission": "allow", "messages": messages, "flows": flows, "key_exprs": key_exprs}
 
+    def vehicle(i: int) -> dict:
+        names = [username(fleet, i)]
+        return {"id": f"vehicle-{i}", "usernames": names, **({"cert_common_names": names} if tls else {})}
+
     rules = [
         allow("fleet-subscribe", ["declare_subscriber"], ["ingress", "egress"], [keys.everything]),
         allow("fleet-deliver", ["put", "delete"], ["egress"], [keys.everything]),
         allow("leader-publish", ["put"], ["ingress"], [keys.leader_state, keys.formation]),
-    ]
-    subjects = [
-        {"id": "fleet-vehicles", "usernames": [username(fleet, i) for i in ids]},
-        {"id": "fleet-leaders", "usernames": [username(fleet, i) for i in leader_ids]},
+        *(allow(f"vehicle-{i}-publish", ["put", "delete"], ["ingress"], [f"{keys.vehicle_prefix(i)}/**"]) for i in ids),
     ]
     policies = [
-        {"rules": ["fleet-subscribe", "fleet-deliver"], "subjects": ["fleet-vehicles"]},
-        {"rules": ["leader-publish"], "subjects": ["fleet-leaders"]},
+        {"rules": ["fleet-subscribe", "fleet-deliver"], "subjects": [f"vehicle-{i}" for i in ids]},
+        {"rules": ["leader-publish"], "subjects": [f"vehicle-{i}" for i in leader_ids]},
+        *({"rules": [f"vehicle-{i}-publish"], "subjects": [f"vehicle-{i}"]} for i in ids),
     ]
-    for i in ids:
-        rules.append(allow(f"vehicle-{i}-publish", ["put", "delete"], ["ingress"], [f"{keys.vehicle_prefix(i)}/**"]))
-        subjects.append({"id": f"vehicle-{i}", "usernames": [username(fleet, i)]})
-        policies.append({"rules": [f"vehicle-{i}-publish"], "subjects": [f"vehicle-{i}"]})
-    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": [vehicle(i) for i in ids], "policies": policies}
 
 
 def flood_limits(fleet: str, vehicle_ids: Iterable[int]) -> dict:
@@ -101,60 +112,98 @@ def flood_limits(fleet: str, vehicle_ids: Iterable[int]) -> dict:
     }
 
 
-def router_config(fleet: str, vehicle_ids: Iterable[int], leaders: Iterable[int], endpoint: str, dictionary_file: str) -> dict:
+def router_config(fleet: str, vehicle_ids: Iterable[int], leaders: Iterable[int], endpoint: str,
+                  dictionary_file: str, tls: dict | None) -> dict:
+    """``tls``: ``root_ca_certificate``, ``listen_certificate``, ``listen_private_key`` paths, or None."""
     ids = list(vehicle_ids)
     return {
         "mode": "router",
         "listen": {"endpoints": check_endpoints("router", [endpoint])},
         "connect": {"endpoints": []},
         "scouting": _SCOUTING,
-        "transport": {"auth": {"usrpwd": {"dictionary_file": dictionary_file}}},
-        "access_control": access_control(fleet, ids, leaders),
+        "transport": {"auth": {"usrpwd": {"dictionary_file": dictionary_file}}, **_tls_link(tls)},
+        "access_control": access_control(fleet, ids, leaders, tls=tls is not None),
         **flood_limits(fleet, ids),
     }
 
 
-def vehicle_config(endpoint: str, user: str, password: str) -> dict:
+def vehicle_config(endpoint: str, user: str, password: str, tls: dict | None) -> dict:
+    """``tls``: ``root_ca_certificate``, ``connect_certificate``, ``connect_private_key`` paths, or None."""
     return {
         "mode": "client",
         "connect": {"endpoints": check_endpoints("router", [endpoint])},
         "listen": {"endpoints": []},
         "scouting": _SCOUTING,
-        "transport": {"auth": {"usrpwd": {"user": user, "password": password}}},
+        "transport": {"auth": {"usrpwd": {"user": user, "password": password}}, **_tls_link(tls)},
     }
 
 
-def generate(out_dir: str | Path, fleet: str, vehicle_ids: Iterable[int], router_endpoint: str, *,
-             leaders: Iterable[int] = (0,), dictionary_path: str | None = None) -> FleetConfigs:
-    """Fresh credentials and the router's and every vehicle's config in ``out_dir``.
+def _tls_link(tls: dict | None) -> dict:
+    if tls is None:
+        return {}
+    # only TLS links; the certificate's expiry ends the link, not just new handshakes
+    return {"link": {"protocols": ["tls"], "tls": {**tls, "enable_mtls": True, "close_link_on_expiration": True}}}
 
-    ``leaders``: the vehicles allowed to publish LeaderState and
-    FormationCommand (``fleetctl node leader`` is vehicle 0).
-    ``dictionary_path``: where the router will read ``credentials.txt``
-    (default: the file written here).  Every file is checked with
-    :func:`config_from_file` before it is returned.
+
+def generate(out_dir: str | Path, fleet: str, vehicle_ids: Iterable[int], router_endpoint: str, *,
+             leaders: Iterable[int] = (0,), tls: bool = True, install_dir: str | None = None) -> FleetConfigs:
+    """Fresh credentials, certificates (``tls``) and the router's and every vehicle's config in ``out_dir``.
+
+    ``router_endpoint``: as vehicles reach the router, ``tls/HOST:PORT`` (or
+    ``tcp/`` with ``tls=False``).  ``leaders``: the vehicles allowed to publish
+    LeaderState and FormationCommand (``fleetctl node leader`` is vehicle 0).
+    ``install_dir``: where the files will be on each machine (default: here).
+    Every config is checked with :func:`config_from_file` before returning.
     """
     ids, leader_ids = _ids(vehicle_ids, leaders)
+    proto, address = check_endpoints("router", [router_endpoint])[0].split("/", 1)
+    if (proto == "tls") != tls:
+        raise ValueError(f"router endpoint {router_endpoint}: {'tls/HOST:PORT' if tls else 'not tls/'} with tls={tls}")
     out = Path(out_dir)
     out.mkdir(mode=0o700, parents=True, exist_ok=True)
     os.chmod(out, 0o700)
+    there = Path(install_dir) if install_dir else out.resolve()
     stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
     users = {i: username(fleet, i) for i in ids}
     passwords = {i: secrets.token_urlsafe(PASSWORD_BYTES) for i in ids}
     dictionary = out / "credentials.txt"
     _write_private(dictionary, "".join(f"{users[i]}:{passwords[i]}\n" for i in ids))
+    tls_files = _certificates(out, there, fleet, users, address.rsplit(":", 1)[0]) if tls else None
     router = out / "router.json5"
-    dict_for_router = dictionary_path or str(dictionary.resolve())
-    _write_private(router, _json5(f"Zenoh router of fleet {fleet}, generated {stamp}; reads {dict_for_router}",
-                                  router_config(fleet, ids, leader_ids, router_endpoint, dict_for_router)))
-    vehicles = {}
-    for i in ids:
-        vehicles[i] = out / f"vehicle-{i}.json5"
-        _write_private(vehicles[i], _json5(f"Zenoh session of vehicle {i} of fleet {fleet}, generated {stamp}",
-                                           vehicle_config(router_endpoint, users[i], passwords[i])))
+    _write_private(router, _json5(f"Zenoh router of fleet {fleet}, generated {stamp}", router_config(
+        fleet, ids, leader_ids, router_endpoint, str(there / dictionary.name), tls_files and tls_files.router)))
+    vehicles = {i: out / f"vehicle-{i}.json5" for i in ids}
+    for i, path in vehicles.items():
+        _write_private(path, _json5(f"Zenoh session of vehicle {i} of fleet {fleet}, generated {stamp}", vehicle_config(
+            router_endpoint, users[i], passwords[i], tls_files and tls_files.vehicles[i])))
     for path in (router, *vehicles.values()):
         config_from_file(path)
-    return FleetConfigs(router=router, vehicles=vehicles, dictionary=dictionary, usernames=users)
+    tls_of = tls_files.files if tls_files else {}
+    files = {"router": [router, dictionary, *tls_of.get("router", [])],
+             **{f"vehicle-{i}": [vehicles[i], *tls_of.get(f"vehicle-{i}", [])] for i in ids}}
+    return FleetConfigs(router=router, vehicles=vehicles, dictionary=dictionary, usernames=users, machine_files=files)
+
+
+@dataclass(frozen=True)
+class _TlsFiles:
+    router: dict  # transport/link/tls paths as the router reads them
+    vehicles: dict[int, dict]
+    files: dict[str, list[Path]]  # machine -> the files written here for it
+
+
+def _certificates(out: Path, there: Path, fleet: str, users: dict[int, str], router_host: str) -> _TlsFiles:
+    router_cn = f"{fleet}-router"
+    ca, leaves = certs.issue(out, f"{fleet}-ca-{secrets.token_hex(4)}",
+                             {router_cn: certs.subject_alt_name(router_host), **{u: f"DNS:{u}" for u in users.values()}},
+                             CERT_DAYS)
+
+    def side(cn: str, which: str) -> dict:
+        return {"root_ca_certificate": str(there / ca.name), f"{which}_certificate": str(there / leaves[cn].certificate.name),
+                f"{which}_private_key": str(there / leaves[cn].private_key.name)}
+
+    files = {"router": [ca, leaves[router_cn].certificate, leaves[router_cn].private_key],
+             **{f"vehicle-{i}": [ca, leaves[u].certificate, leaves[u].private_key] for i, u in users.items()}}
+    return _TlsFiles(router=side(router_cn, "listen"), vehicles={i: side(u, "connect") for i, u in users.items()}, files=files)
 
 
 _SCOUTING = {"multicast": {"enabled": False}, "gossip": {"enabled": True}}
@@ -190,17 +239,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fleet", required=True)
     p.add_argument("--vehicles", type=int, nargs="+", required=True, help="vehicle ids, e.g. 0 1 2 3 4")
     p.add_argument("--leader", type=int, action="append", default=None, help="vehicle allowed to lead (default 0; repeatable)")
-    p.add_argument("--router", required=True, help="the router's endpoint as vehicles reach it, e.g. tcp/10.0.0.1:7447")
-    p.add_argument("--dictionary-path", default=None, help="where the router reads credentials.txt (default: as written)")
+    p.add_argument("--router", required=True, help="the router's endpoint as vehicles reach it, e.g. tls/10.0.0.1:7447")
+    p.add_argument("--no-tls", action="store_true", help="password authentication only, unencrypted tcp links")
+    p.add_argument("--install-dir", default=None, help="where the files will be on each machine (default: OUT_DIR)")
     args = p.parse_args(argv)
     try:
-        made = generate(args.out_dir, args.fleet, args.vehicles, args.router,
-                        leaders=args.leader or (0,), dictionary_path=args.dictionary_path)
-    except (ValueError, OSError) as exc:  # ZenohConfigError is a ValueError
+        made = generate(args.out_dir, args.fleet, args.vehicles, args.router, leaders=args.leader or (0,),
+                        tls=not args.no_tls, install_dir=args.install_dir)
+    except (ValueError, OSError, certs.CertificateError) as exc:  # ZenohConfigError is a ValueError
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(json.dumps({"router": str(made.router), "dictionary": str(made.dictionary),
-                      "vehicles": {str(i): str(path) for i, path in made.vehicles.items()}}))
+    print(json.dumps({machine: [str(path) for path in paths] for machine, paths in made.machine_files.items()}, indent=2))
     return 0
 
 

@@ -122,7 +122,33 @@ def check_config(cfg: zenoh.Config, source: str = "config", *, require_auth: boo
     if require_auth is None:
         require_auth = not all(_LOOPBACK.fullmatch(ep) for ep in connect + listen)
     _check_auth(cfg, source, connects=bool(connect), listens=bool(listen), required=require_auth)
+    _check_tls(cfg, source, connect=connect, listen=listen)
     return cfg
+
+
+def _check_tls(cfg: zenoh.Config, source: str, *, connect: list[str], listen: list[str]) -> None:
+    """TLS endpoints are mutual TLS against our own CA, with the router's name verified."""
+    where = f"{source}: transport.link.tls"
+    tls = json.loads(cfg.get_json("transport/link/tls"))
+    for side, endpoints in (("connect", connect), ("listen", listen)):
+        if not any(ep.startswith("tls/") for ep in endpoints):
+            continue
+        if not tls.get("root_ca_certificate"):
+            raise ZenohConfigError(f"{where}.root_ca_certificate required: without it any public CA's certificate passes")
+        if tls.get("verify_name_on_connect") is False:
+            raise ZenohConfigError(f"{where}.verify_name_on_connect must not be false: the router's certificate must name it")
+        if tls.get("enable_mtls") is not True:
+            raise ZenohConfigError(f"{where}.enable_mtls must be true (both sides show a certificate)")
+        for field in (f"{side}_certificate", f"{side}_private_key"):
+            if not tls.get(field):
+                raise ZenohConfigError(f"{where}.{field} required for a tls {side} endpoint (mutual TLS)")
+        _check_private(tls[f"{side}_private_key"], f"{where}.{side}_private_key")
+
+
+def _check_private(path: str, what: str) -> None:
+    """A secret file readable by others is refused (a missing one is Zenoh's error when it opens)."""
+    if os.path.exists(path) and os.stat(path).st_mode & 0o077:
+        raise ZenohConfigError(f"{what} {path}: readable by others; chmod 600")
 
 
 def _check_auth(cfg: zenoh.Config, source: str, *, connects: bool, listens: bool, required: bool) -> None:
@@ -141,8 +167,8 @@ def _check_auth(cfg: zenoh.Config, source: str, *, connects: bool, listens: bool
             raise ZenohConfigError(f"{where}.{field} is still the shipped placeholder; use this vehicle's generated credentials (docs/security.md)")
     if password is not None and len(password) < MIN_PASSWORD_CHARS:
         raise ZenohConfigError(f"{where}.password: at least {MIN_PASSWORD_CHARS} characters")
-    if dictionary is not None and os.path.exists(dictionary) and os.stat(dictionary).st_mode & 0o077:
-        raise ZenohConfigError(f"{where}.dictionary_file {dictionary}: readable by others; chmod 600")
+    if dictionary is not None:
+        _check_private(dictionary, f"{where}.dictionary_file")
     acl = json.loads(cfg.get_json("access_control"))
     if acl.get("enabled") and acl.get("default_permission") != "deny":
         raise ZenohConfigError(f"{source}: access_control.default_permission must be \"deny\" (allow only the fleet's rules)")

@@ -4,6 +4,7 @@ for zenohd), peers and a client; configs built in code and from deploy/zenoh."""
 from __future__ import annotations
 
 import json
+import threading
 import time
 from pathlib import Path
 
@@ -132,25 +133,57 @@ def test_rate_limit_is_per_key_and_bounded_in_keys():
             KeyRateLimit(*bad)
 
 
-def test_a_flood_is_dropped_before_the_callback_and_counted():
+def test_a_flood_is_dropped_before_the_callback_within_each_senders_budget():
+    """No router limits here (an unauthenticated loopback bench). Another ZenohBus floods
+    the leader's key at ~4 kHz, 16 times the budget (a faster flood congests the link
+    itself, which only the router's limits prevent, tests/test_zenoh_security.py): it has
+    its own budget, so all 60 of the leader's states reach the callback; with one budget
+    per key the leader would get about one in 16. A bare Zenoh session (no source_info)
+    floods too: its samples share one budget. The callback never sees more than the
+    budgets, and the rest is counted."""
     ep = free_endpoint()
     keys = FleetKeys("test")
     router = ZenohBus.open("router", listen=[ep])
-    flooder = ZenohBus.open("client", connect=[ep])
-    victim = ZenohBus.open("client", connect=[ep])
+    leader, victim, flooder = (ZenohBus.open("client", connect=[ep]) for _ in range(3))
+    bare = zenoh.open(session_config("client", connect=[ep]))
+    stop = threading.Event()
+
+    def flood() -> None:
+        while not stop.is_set():
+            for _ in range(40):
+                flooder.publish(keys.leader_state, b"\xff" * 100)
+            time.sleep(0.01)
+
+    thread = threading.Thread(target=flood, daemon=True)
     try:
         got = []
-        victim.subscribe(keys.vehicle_state(2), got.append)
-        wait_until(lambda: (flooder.publish(keys.vehicle_state(2), b"x") or True) and got, "first delivery")
+        victim.subscribe(keys.leader_state, got.append)
+        wait_until(lambda: (leader.publish(keys.leader_state, b"warm") or True) and b"warm" in got, "first delivery")
         got.clear()
         start = time.monotonic()
+        thread.start()
+        for n in range(60):
+            leader.publish(keys.leader_state, b"L%02d" % n)
+            time.sleep(0.05)
+        time.sleep(0.3)
+        stop.set()
+        thread.join()
+        elapsed = time.monotonic() - start
+        assert [p for p in got if p.startswith(b"L")] == [b"L%02d" % n for n in range(60)]
+        flood_in = len(got) - 60
+        assert victim.counters["rx_rate_limited"] > 5 * flood_in > 0
+        assert flood_in <= DEFAULT_BURST + DEFAULT_MAX_RATE_HZ * elapsed
+        got.clear()
+        limited = victim.counters["rx_rate_limited"]
+        start = time.monotonic()
         for _ in range(20000):
-            flooder.publish(keys.vehicle_state(2), b"garbage")
+            bare.put(keys.leader_state, b"\xfe")
         time.sleep(0.3)
         elapsed = time.monotonic() - start
-        assert victim.counters["rx_rate_limited"] > 0
-        assert len(got) <= DEFAULT_BURST + DEFAULT_MAX_RATE_HZ * elapsed
-        assert victim.counters["rx"] == len(got) + 1
+        assert 0 < len(got) <= DEFAULT_BURST + DEFAULT_MAX_RATE_HZ * elapsed
+        assert victim.counters["rx_rate_limited"] > limited
     finally:
-        for bus in (flooder, victim, router):
+        stop.set()
+        bare.close()
+        for bus in (flooder, victim, leader, router):
             bus.close()

@@ -281,26 +281,30 @@ def test_authenticated_vehicles_keep_to_their_rights(fleet):
 
 
 def test_a_flooding_vehicle_cannot_starve_the_leaders_stream(fleet):
-    """Vehicle 2 (authenticated) floods the leader's key and its own as fast as it can:
-    the router's ACL drops the first, its per-session rate the second, and every
-    one of the leader's 60 states reaches follower 1 in order."""
+    """Vehicle 2 logs in with its own credentials and floods, from a bare Zenoh session
+    (nothing of ZenohBus's own limits), the leader's key and its own as fast as it can:
+    the router's ACL drops the first, its per-session rate the second, and every one of
+    the leader's 60 states reaches follower 1 in order."""
     made, _router, buses = fleet
-    flooder = ZenohBus(config_from_file(made.vehicles[2]))
+    flooder = zenoh.open(config_from_file(made.vehicles[2]))
     leader_states, flood = [], []
     buses[1].subscribe(KEYS.leader_state, leader_states.append)
     buses[1].subscribe(KEYS.vehicle_state(2), flood.append)
     _leader_reaches(buses[0], leader_states, b"warm-up")
-    wait_until(lambda: (flooder.publish(KEYS.vehicle_state(2), b"G") or True) and flood, "the flooder's own key")
-    leader_states.clear(), flood.clear()
-    stop = threading.Event()
+    wait_until(lambda: (flooder.put(KEYS.vehicle_state(2), b"G") or True) and flood, "the flooder's own key")
+    stop, sent = threading.Event(), [0]
 
     def garbage() -> None:
         junk = b"\xff" * 1000
+        to_leader, to_own = flooder.declare_publisher(KEYS.leader_state), flooder.declare_publisher(KEYS.vehicle_state(2))
         while not stop.is_set():
-            flooder.publish(KEYS.leader_state, junk)
-            flooder.publish(KEYS.vehicle_state(2), junk)
+            to_leader.put(junk)
+            to_own.put(junk)
+            sent[0] += 2
 
     thread = threading.Thread(target=garbage, daemon=True)
+    time.sleep(0.1)
+    leader_states.clear(), flood.clear()
     start = time.monotonic()
     thread.start()
     try:
@@ -311,13 +315,12 @@ def test_a_flooding_vehicle_cannot_starve_the_leaders_stream(fleet):
     finally:
         stop.set()
         thread.join()
-    elapsed = time.monotonic() - start
-    try:
-        assert leader_states == [b"L%02d" % n for n in range(60)]
-        assert flooder.counters["tx"] > 10 * len(flood)  # it did flood
-        assert 0 < len(flood) <= ROUTER_RATE_HZ * elapsed + 1
-    finally:
         flooder.close()
+    elapsed = time.monotonic() - start
+    assert leader_states == [b"L%02d" % n for n in range(60)]
+    assert sent[0] > 100 * len(flood)  # it did flood
+    assert 0 < len(flood) <= ROUTER_RATE_HZ * elapsed + 2
+    assert buses[1].counters["rx_rate_limited"] == 0  # the router's limit, not the bus's, did it
 
 
 def test_shipped_configs_are_secure_and_work_once_filled_in(tmp_path):

@@ -17,7 +17,7 @@ launch.  Only a config built in code for 127.0.0.1 (tests, a bench on one
 machine) may go without.
 
 Nothing received can raise into Zenoh's threads: samples above a subscription's
-per-key rate are dropped before the callback, oversized payloads are dropped,
+rate per key and sender are dropped before the callback, oversized payloads are dropped,
 and a callback that raises is counted and logged.  Publishing never raises
 into the control loop either; failures are counted.
 """
@@ -45,7 +45,7 @@ MAX_PAYLOAD_BYTES = 64 * 1024  # fleet messages are < 4 KiB; anything bigger is 
 # is never cut, a flood costs a dict lookup per sample instead of a decode.
 DEFAULT_MAX_RATE_HZ = 250.0
 DEFAULT_BURST = 25
-MAX_KEYS_PER_SUBSCRIPTION = 256  # a wildcard subscription cannot be made to grow a bucket per forged key
+MAX_KEYS_PER_SUBSCRIPTION = 256  # forged keys or sender ids cannot grow a bucket each
 MIN_PASSWORD_CHARS = 16
 PLACEHOLDER = "CHANGE-ME"  # what deploy/zenoh/vehicle.json5 ships instead of a password
 _WILDCARD = re.compile(r"/(\[::\]|0\.0\.0\.0):")
@@ -175,7 +175,7 @@ def _check_auth(cfg: zenoh.Config, source: str, *, connects: bool, listens: bool
     if not required:
         return
     if connects and user is None:
-        raise ZenohConfigError(f"{where}: user and password required to connect beyond 127.0.0.1 (or from a config file)")
+        raise ZenohConfigError(f"{where}: user and password required off 127.0.0.1 and in every config file (docs/security.md)")
     if listens and dictionary is None:
         raise ZenohConfigError(f"{where}.dictionary_file required: a listening session must authenticate who connects")
     if listens and not acl.get("enabled"):
@@ -197,7 +197,7 @@ def config_from_file(path: str | Path) -> zenoh.Config:
 
 
 class KeyRateLimit:
-    """A token bucket per received key, at most ``max_keys`` of them (later keys share one)."""
+    """A token bucket per key (key expression and sender), at most ``max_keys`` of them (later keys share one)."""
 
     _OVERFLOW = "\0overflow"  # never a key expression
 
@@ -234,6 +234,7 @@ class ZenohBus:
         self.session = zenoh.open(config)
         self._lock = threading.Lock()
         self._publishers: dict[str, zenoh.Publisher] = {}
+        self._sequence: Counter[str] = Counter()
         self._subscribers: list = []
         self.counters: Counter[str] = Counter()
         self._closed = False
@@ -252,7 +253,9 @@ class ZenohBus:
                 pub = self._publishers.get(key)
                 if pub is None:
                     pub = self._publishers[key] = self.session.declare_publisher(key)
-            pub.put(bytes(payload))
+                self._sequence[key] += 1
+                source = zenoh.SourceInfo(pub.id, self._sequence[key])
+            pub.put(bytes(payload), source_info=source)  # the sender's bucket at the subscriber (subscribe)
             with self._lock:
                 self.counters["tx"] += 1
         except Exception as exc:  # zenoh.ZError and friends: the control loop goes on
@@ -266,17 +269,21 @@ class ZenohBus:
                   max_rate_hz: float = DEFAULT_MAX_RATE_HZ, burst: int = DEFAULT_BURST) -> None:
         """Call ``callback(payload_bytes)`` on Zenoh's thread for every sample on ``key``.
 
-        Each concrete key received keeps to ``max_rate_hz`` (``burst`` samples
-        at once); the rest are dropped before the callback and counted as
-        ``rx_rate_limited``.  The limit is per key, not per sender: a sample's
-        ``source_info`` is whatever the publisher wrote, so the per-sender
-        limits live in the router's ``downsampling`` (see :mod:`.security`).
+        Each concrete key and sending session keeps to ``max_rate_hz``
+        (``burst`` samples at once); the rest are dropped before the callback
+        and counted as ``rx_rate_limited``.  The sender is the session id in
+        the sample's ``source_info`` (:meth:`publish` sets it), which the
+        publisher writes itself: a flood without the leader's id cannot use up
+        the leader's budget, one that forges it can.  Senders that cannot be
+        trusted are kept out and limited by the router (:mod:`.security`).
         """
         limit = KeyRateLimit(max_rate_hz, burst)
 
         def on_sample(sample) -> None:
             try:
-                if not limit.allow(str(sample.key_expr), time.monotonic()):
+                source = sample.source_info
+                sender = str(source.source_id.zid) if source is not None else ""
+                if not limit.allow(f"{sample.key_expr}\0{sender}", time.monotonic()):
                     self._bump("rx_rate_limited")
                     return
                 payload = sample.payload

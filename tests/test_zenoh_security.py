@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from fleetctl.core.messages import FormationCommand, LeaderState, encode_formation, encode_leader_state
 from fleetctl.transport.keys import FleetKeys
 from fleetctl.transport.security import ROUTER_RATE_HZ, access_control, flood_limits, generate
 from fleetctl.transport.zenoh_bus import (MAX_PAYLOAD_BYTES, ZenohBus, ZenohConfigError, check_config,
@@ -23,6 +24,12 @@ from zenoh_sessions import free_endpoint, wait_until
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
 FLEET = "sec"
 KEYS = FleetKeys(FLEET)
+# What took a follower over before (issue 8): the leader's next state, an hour in the future
+# and 50 m away, and a formation without slots (every follower holds still).
+FORGED_STATE = encode_leader_state(LeaderState(sender=0, seq=10**6, stamp_s=time.monotonic() + 3600.0,
+                                               x=50.0, y=0.0, theta=0.0, v=2.0, w=0.0))
+FORGED_FORMATION = encode_formation(FormationCommand(sender=0, seq=10**6, stamp_s=time.monotonic() + 3600.0,
+                                                     leader=0, formation="none", slots=()))
 
 
 def _raw(mode: str, endpoint: str, **settings) -> zenoh.Config:
@@ -221,13 +228,13 @@ def test_unauthenticated_or_wrong_password_sessions_neither_read_nor_write(fleet
             subs.append(attacker.declare_subscriber(KEYS.everything, lambda s: stolen.append(s.payload.to_bytes())))
         for n in range(20):
             for attacker in attackers:
-                attacker.put(KEYS.leader_state, b"FORGED")
-                attacker.put(KEYS.formation, b"FORGED")
+                attacker.put(KEYS.leader_state, FORGED_STATE)
+                attacker.put(KEYS.formation, FORGED_FORMATION)
             buses[0].publish(KEYS.leader_state, b"legit-%d" % n)
             time.sleep(0.02)
         _leader_reaches(buses[0], got, b"legit-last")
-        assert stolen and set(stolen) == {b"FORGED"}  # each hears its own puts, never the fleet's
-        assert b"FORGED" not in got
+        assert stolen and set(stolen) == {FORGED_STATE, FORGED_FORMATION}  # each hears its own puts, never the fleet's
+        assert FORGED_STATE not in got and FORGED_FORMATION not in got
         assert all(not list(a.info.routers_zid()) and not list(a.info.peers_zid()) for a in attackers)
     finally:
         for attacker in attackers:
@@ -267,7 +274,7 @@ def test_authenticated_vehicles_keep_to_their_rights(fleet):
     _leader_reaches(buses[0], got)
     # a follower's own state gets through; forging the leader's keys or another vehicle's does not
     follower = buses[2]
-    forged = {KEYS.leader_state: b"forged-leader", KEYS.formation: b"forged-formation",
+    forged = {KEYS.leader_state: FORGED_STATE, KEYS.formation: FORGED_FORMATION,
               KEYS.vehicle_state(1): b"forged-vehicle-1"}
     for key, payload in forged.items():
         follower.publish(key, payload)

@@ -12,13 +12,15 @@ Authentication (docs/security.md): a config from a file, or any config with
 an endpoint off the loopback interface, must authenticate
 (``transport/auth/usrpwd``), and a session that accepts connections must
 check them (``dictionary_file``) and filter by ``access_control`` with
-``default_permission: "deny"``.  :mod:`.security` generates such configs per
-launch.  Only a config built in code for 127.0.0.1 (tests, a bench on one
-machine) may go without.
+``default_permission: "deny"``; a ``tls/`` endpoint must be mutual TLS
+against a named root CA.  :mod:`.security` generates such configs per launch.
+Only a config built in code for 127.0.0.1 (tests, a bench on one machine) may
+go without.
 
-Nothing received can raise into Zenoh's threads: samples above a subscription's
-rate per key and sender are dropped before the callback, oversized payloads are dropped,
-and a callback that raises is counted and logged.  Publishing never raises
+Nothing received can raise into Zenoh's threads: samples above a
+subscription's rate per key and sender are dropped before the callback,
+oversized payloads are dropped, and a callback that raises is counted and
+logged.  Publishing never raises
 into the control loop either; failures are counted.
 """
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import stat
-import threading
 import time
 from pathlib import Path
 
@@ -19,7 +18,7 @@ from fleetctl.transport.keys import FleetKeys
 from fleetctl.transport.security import ROUTER_RATE_HZ, access_control, flood_limits, generate
 from fleetctl.transport.zenoh_bus import (MAX_PAYLOAD_BYTES, ZenohBus, ZenohConfigError, check_config,
                                           config_from_file, session_config)
-from zenoh_sessions import free_endpoint, wait_until
+from zenoh_sessions import Flood, free_endpoint, wait_until
 
 DEPLOY = Path(__file__).resolve().parents[1] / "deploy" / "zenoh"
 FLEET = "sec"
@@ -288,45 +287,28 @@ def test_authenticated_vehicles_keep_to_their_rights(fleet):
 
 
 def test_a_flooding_vehicle_cannot_starve_the_leaders_stream(fleet):
-    """Vehicle 2 logs in with its own credentials and floods, from a bare Zenoh session
-    (nothing of ZenohBus's own limits), the leader's key and its own as fast as it can:
-    the router's ACL drops the first, its per-session rate the second, and every one of
-    the leader's 60 states reaches follower 1 in order."""
+    """Vehicle 2 logs in with its own credentials and, from its own process and a bare
+    Zenoh session (none of ZenohBus's limits), floods the leader's key and its own as
+    fast as it can: the router's ACL drops the first, its per-session rate the second,
+    and every one of the leader's 60 states reaches follower 1 in order."""
     made, _router, buses = fleet
-    flooder = zenoh.open(config_from_file(made.vehicles[2]))
     leader_states, flood = [], []
     buses[1].subscribe(KEYS.leader_state, leader_states.append)
     buses[1].subscribe(KEYS.vehicle_state(2), flood.append)
     _leader_reaches(buses[0], leader_states, b"warm-up")
-    wait_until(lambda: (flooder.put(KEYS.vehicle_state(2), b"G") or True) and flood, "the flooder's own key")
-    stop, sent = threading.Event(), [0]
-
-    def garbage() -> None:
-        junk = b"\xff" * 1000
-        to_leader, to_own = flooder.declare_publisher(KEYS.leader_state), flooder.declare_publisher(KEYS.vehicle_state(2))
-        while not stop.is_set():
-            to_leader.put(junk)
-            to_own.put(junk)
-            sent[0] += 2
-
-    thread = threading.Thread(target=garbage, daemon=True)
-    time.sleep(0.1)
-    leader_states.clear(), flood.clear()
-    start = time.monotonic()
-    thread.start()
-    try:
+    with Flood(made.vehicles[2], 3.6, KEYS.leader_state, KEYS.vehicle_state(2)) as flooder:
+        wait_until(lambda: flood, "the flood on vehicle 2's own key")
+        leader_states.clear()
+        start = time.monotonic()
         for n in range(60):  # the leader's 20 Hz stream
             buses[0].publish(KEYS.leader_state, b"L%02d" % n)
             time.sleep(0.05)
-        time.sleep(0.3)
-    finally:
-        stop.set()
-        thread.join()
-        flooder.close()
+    time.sleep(0.3)
     elapsed = time.monotonic() - start
-    assert leader_states == [b"L%02d" % n for n in range(60)]
-    assert sent[0] > 100 * len(flood)  # it did flood
-    assert 0 < len(flood) <= ROUTER_RATE_HZ * elapsed + 2
+    assert [s for s in leader_states if s.startswith(b"L")] == [b"L%02d" % n for n in range(60)]
+    assert all(s.startswith(b"L") for s in leader_states)  # none of the flood on the leader's key
+    assert flooder.sent > 100 * len(flood)  # it did flood
+    assert 0 < len(flood) <= ROUTER_RATE_HZ * (elapsed + 1.0) + 2  # +1 s: it ran before the leader started
     assert buses[1].counters["rx_rate_limited"] == 0  # the router's limit, not the bus's, did it
 
 

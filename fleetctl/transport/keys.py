@@ -32,6 +32,10 @@ class FleetKeys:
         """Every key of the fleet (access control, recorders)."""
         return f"{self.prefix}/**"
 
+    def vehicle_prefix(self, vehicle: int) -> str:
+        """The subtree of vehicle ``vehicle``'s keys, without the trailing ``/**``."""
+        return f"{self.prefix}/vehicle/{check_vehicle_id(vehicle)}"
+
     def state(self, vehicle: int) -> str:
         return f"{self.prefix}/vehicle/{vehicle}/state"
 
@@ -58,3 +62,9 @@ class FleetKeys:
     @property
     def reports(self) -> str:
         return f"{self.prefix}/vehicle/*/report"
+
+
+def check_vehicle_id(vehicle_id: int) -> int:
+    if not isinstance(vehicle_id, int) or isinstance(vehicle_id, bool) or vehicle_id < 0:
+        raise ValueError(f"vehicle id {vehicle_id!r}: a non-negative integer")
+    return vehicle_id

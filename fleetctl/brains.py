@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import Callable
 
 from fleetctl.core.decision import DecisionBrain
-from fleetctl.core.fleet import FleetBrain
+from fleetctl.core.fleet import FleetBrain, Takeover
 from fleetctl.core.formations import FormationLibrary, paper_library_path
 from fleetctl.core.frenet import Route
 from fleetctl.core.pilot import SubFleetPilot
@@ -52,6 +52,16 @@ def build_pilot_factory(scenario: Scenario) -> Callable[[], SubFleetPilot] | Non
     margin = load_library(scenario.decision.library, scenario).spec.width_margin_m
     route = Route(scenario.mission.waypoints)
     return lambda: SubFleetPilot(route, scenario.decision, margin)
+
+
+def build_takeover_factory(scenario: Scenario) -> Callable[[Takeover], FleetBrain] | None:
+    """What a successor decides with when the decision-maker is lost: the
+    scripted route, led by the successor with the formation held around it.
+    The decision layer cannot be taken over yet (None: the fleet stays
+    stopped on its watchdogs, which is safe, and the run is not completed)."""
+    if scenario.decision is not None:
+        return None
+    return lambda takeover: build_brain(scenario).led_by(takeover.vehicle)
 
 
 def library_path(name: str, scenario: Scenario) -> Path:

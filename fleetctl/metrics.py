@@ -135,7 +135,9 @@ def target_slot_error(result: Any) -> np.ndarray:
     """(K, n) true distance of each follower from its *target* slot (the
     formation the fleet is changing to, not the slot on its way there); NaN
     for leaders."""
-    return np.hypot(result.target_slots[..., 0] - result.lx, result.target_slots[..., 1] - result.ly)
+    err = np.hypot(result.target_slots[..., 0] - result.lx, result.target_slots[..., 1] - result.ly)
+    err[result.lost] = np.nan  # a vehicle whose program is dead follows nothing
+    return err
 
 
 def transition_max_error(err: np.ndarray, changing: np.ndarray) -> float | None:
@@ -154,7 +156,7 @@ def mission_outcome(result: Any) -> dict:
     monitor = mission_monitor(result.scenario)
     k_final = len(result.t) - 1
     for k in range(len(result.t)):
-        if monitor.observe(float(result.t[k]), result.pose[k], result.leader_of[k], result.target_slots[k], bool(result.in_transition[k])):
+        if monitor.observe(float(result.t[k]), result.pose[k], result.leader_of[k], result.target_slots[k], bool(result.in_transition[k]), result.lost[k]):
             k_final = k
             break
     done = monitor.completed_at is not None

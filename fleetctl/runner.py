@@ -23,7 +23,8 @@ from typing import Callable
 
 import numpy as np
 
-from fleetctl.brains import build_brain, build_pilot_factory
+from fleetctl.brains import build_brain, build_pilot_factory, build_takeover_factory
+from fleetctl.faults import Fault, FaultSchedule
 from fleetctl.core.fleet import FleetBrain, FleetPlan, FormationChange
 from fleetctl.core.follower import FollowerController
 from fleetctl.core.geometry import relative_state
@@ -67,6 +68,11 @@ class SimResult:
     wall_time_s: float
     stale_commands: int = 0
     formation: list[str] = field(default_factory=list)
+    lost: np.ndarray | None = None  # (K, n) bool: the vehicle's program is dead (killed by a fault)
+
+    def __post_init__(self) -> None:
+        if self.lost is None:
+            self.lost = np.zeros(self.pose.shape[:2], dtype=bool)
 
     @property
     def slot_error(self) -> np.ndarray:
@@ -100,23 +106,25 @@ def build_world(scenario: Scenario, seed: int) -> LockstepWorld:
 
 
 def build_nodes(scenario: Scenario, world: LockstepWorld, bus: InProcBus, brain, clock: Callable[[], float]) -> list[VehicleNode]:
-    """One vehicle program per simulated vehicle, each on its own ``sim`` driver."""
+    """One vehicle program per simulated vehicle, each on its own ``sim`` driver
+    and its own link to the bus."""
     keys = FleetKeys(LOCKSTEP_FLEET)
     limits = scenario.vehicle.limits
     pilots = build_pilot_factory(scenario)
+    successors = build_takeover_factory(scenario)
     nodes = []
     for i, driver in enumerate(world.drivers):
         controller = FollowerController(scenario.controller, limits, compensate_latency=scenario.sim.latency_compensation)
         node = VehicleNode(
-            i, world.n, driver, driver, bus, keys, controller, limits,
+            i, world.n, driver, driver, bus.link(f"vehicle-{i}"), keys, controller, limits,
             brain=brain if i == DECISION_MAKER else None, ranges=driver if scenario.sensor is not None else None,
-            decision_maker=DECISION_MAKER, pilot_factory=pilots, clock=clock,
+            decision_maker=DECISION_MAKER, pilot_factory=pilots, brain_factory=successors, clock=clock,
         )
         nodes.append(node.start())
     return nodes
 
 
-UntilFn = Callable[[float, np.ndarray, FleetPlan], bool]  # (t, true poses, plan) -> stop now (a MissionMonitor)
+UntilFn = Callable[[float, np.ndarray, FleetPlan, np.ndarray], bool]  # (t, true poses, plan, lost) -> stop now (a MissionMonitor)
 
 
 def simulate(
@@ -127,11 +135,13 @@ def simulate(
     *,
     brain: FleetBrain | None = None,
     until: UntilFn | None = None,
+    faults: tuple[Fault, ...] = (),
 ) -> SimResult:
     """One lockstep run of ``scenario`` with ``seed``: to ``sim.duration_s``, or
     until ``until(t, true poses, plan)`` says stop after a recorded tick (the
     mission is complete).  ``brain`` replaces the scenario's (``baseline`` as
-    :func:`~fleetctl.brains.build_brain`)."""
+    :func:`~fleetctl.brains.build_brain`); ``faults`` kill, freeze or cut off
+    vehicle programs at given times (:mod:`fleetctl.faults`)."""
     sc = scenario
     tc = sc.sim.control_period_s
     ticks = int(math.floor(sc.sim.duration_s / tc + 1e-9)) + 1
@@ -139,22 +149,26 @@ def simulate(
     bus = InProcBus(latency_s=sc.sim.command_latency_s)
     clock = VirtualClock()
     nodes = build_nodes(sc, world, bus, brain if brain is not None else build_brain(sc, baseline), clock)
-    lead = nodes[DECISION_MAKER]
+    schedule = FaultSchedule(faults, nodes)
     n = world.n
     rec = _Recorder(ticks, n)
     wall0 = time.perf_counter()
     last_progress = -1.0
+    plan = None
     for k in range(ticks):
         t = clock.t = k * tc
+        schedule.apply(t)
         world.sense(t)
         bus.deliver(t)  # what was sent in earlier ticks' act halves
-        for node in nodes:
+        running = schedule.running()
+        for node in running:
             node.publish_state(t)
         bus.deliver(t)
-        for node in nodes:
+        for node in running:
             node.act(t)
-        rec.record(k, world, lead.last_plan)
-        if until is not None and until(t, world.physics.pose, lead.last_plan):
+        plan = schedule.decision_maker_plan() or plan  # between a loss and an election: the last word
+        rec.record(k, world, plan, schedule.lost)
+        if until is not None and until(t, world.physics.pose, plan, schedule.lost):
             rec.truncate(k + 1)
             ticks = k + 1
         if k == ticks - 1:
@@ -170,7 +184,8 @@ def simulate(
     for node in nodes:
         node.close()
     stale = sum(node.counters["stops_stale"] for node in nodes)
-    return rec.result(sc, seed, tc, world.contacts, wall, stale)
+    events = schedule.events + [e for node in nodes for e in node.events]
+    return rec.result(sc, seed, tc, world.contacts, wall, stale, events)
 
 
 class _Recorder:
@@ -184,11 +199,12 @@ class _Recorder:
         self.slots = np.empty((ticks, n, 2))
         self.target_slots = np.empty((ticks, n, 2))
         self.in_transition = np.zeros(ticks, dtype=bool)
+        self.lost = np.zeros((ticks, n), dtype=bool)
         self.telemetry: dict[str, list[float]] = {}
         self.changes: list[FormationChange] = []
         self.formation: list[str] = []
 
-    def record(self, k: int, world: LockstepWorld, plan: FleetPlan) -> None:
+    def record(self, k: int, world: LockstepWorld, plan: FleetPlan, lost: np.ndarray) -> None:
         ph = world.physics
         self.pose[k] = ph.pose
         self.v[k] = ph.v
@@ -197,6 +213,7 @@ class _Recorder:
         self.slots[k] = plan.slots
         self.target_slots[k] = plan.target_slots
         self.in_transition[k] = plan.in_transition
+        self.lost[k] = lost
         self.changes.extend(plan.changes)
         self.formation.append(plan.formation)
         telemetry = self.telemetry
@@ -208,17 +225,17 @@ class _Recorder:
 
     def truncate(self, ticks: int) -> None:
         """The run stopped early: keep the recorded ticks only."""
-        for name in ("pose", "v", "w", "leader_of", "slots", "target_slots", "in_transition"):
+        for name in ("pose", "v", "w", "leader_of", "slots", "target_slots", "in_transition", "lost"):
             setattr(self, name, getattr(self, name)[:ticks])
 
-    def result(self, sc: Scenario, seed: int, tc: float, contacts: ContactMonitor, wall: float, stale: int) -> SimResult:
+    def result(self, sc: Scenario, seed: int, tc: float, contacts: ContactMonitor, wall: float, stale: int, events: list[dict]) -> SimResult:
         lx, ly, eth = _relative_to_leaders(self.pose, self.leader_of, sc.vehicle.guide_offset_m)
-        events = sorted(contacts.events, key=lambda e: e["t"])
+        events = sorted(contacts.events + events, key=lambda e: e["t"])
         return SimResult(
             scenario=sc, seed=seed, t=np.arange(len(self.pose)) * tc, pose=self.pose, v=self.v, w=self.w,
             leader_of=self.leader_of, slots=self.slots, target_slots=self.target_slots, lx=lx, ly=ly, e_theta=eth, in_transition=self.in_transition,
             telemetry={k: np.asarray(v) for k, v in self.telemetry.items()}, contacts=contacts, changes=self.changes,
-            events=events, wall_time_s=wall, stale_commands=stale, formation=self.formation,
+            events=events, wall_time_s=wall, stale_commands=stale, formation=self.formation, lost=self.lost,
         )
 
 
@@ -233,10 +250,11 @@ def _relative_to_leaders(pose: np.ndarray, leader_of: np.ndarray, d: float):
     return lx, ly, eth
 
 
-def run_once(scenario: Scenario, seed: int, out: Path | None, plots: bool, progress_label: str | None = None, baseline: str | None = None) -> dict:
+def run_once(scenario: Scenario, seed: int, out: Path | None, plots: bool, progress_label: str | None = None, baseline: str | None = None,
+             faults: tuple[Fault, ...] = ()) -> dict:
     """:func:`simulate` until the mission is complete (or the time limit), its
     metrics, and (with ``out``) metrics.json, trajectory.csv and plots."""
-    result = simulate(scenario, seed, baseline, progress=Progress(progress_label or scenario.name), until=mission_monitor(scenario))
+    result = simulate(scenario, seed, baseline, progress=Progress(progress_label or scenario.name), until=mission_monitor(scenario), faults=faults)
     metrics = compute_metrics(result)
     if out is not None:
         write_json(out / "metrics.json", metrics)

@@ -31,6 +31,8 @@ class Timings:
     own_pose_s: float = field(0.5, gt=0.0, le=5.0, doc="an own pose older than this is no pose: stop")
     fleet_state_s: float = field(0.5, gt=0.0, le=5.0, doc="the decision-maker ignores vehicle states older than this")
     formation_period_s: float = field(0.5, gt=0.0, le=10.0, doc="formation commands repeated this often without a change")
+    leader_lease_s: float = field(0.5, gt=0.0, le=10.0, doc="the decision-maker silent this long: its successor takes over")
+    max_clock_skew_s: float = field(0.25, ge=0.0, le=10.0, doc="a message stamped further ahead of this vehicle's clock is refused")
 
 
 @dataclass(frozen=True)

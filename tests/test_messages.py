@@ -27,9 +27,9 @@ def test_vehicle_state_round_trip(sender, seq, stamp, x, y, th, v, w, leader, he
     assert decode(encode_vehicle_state(m)) == m
 
 
-@given(ids, seqs, stamps, ids, ids, fin, fin, st.floats(-10, 10), st.floats(-10, 10), st.text(max_size=5), st.booleans())
-def test_formation_round_trip(sender, seq, stamp, vehicle, leader, lx, ly, rx, ry, name, moving):
-    m = FormationCommand(sender, seq, stamp, vehicle, leader, lx, ly, rx, ry, name, moving)
+@given(ids, seqs, stamps, ids, ids, fin, fin, st.floats(-10, 10), st.floats(-10, 10), st.text(max_size=5), st.booleans(), ids, stamps, seqs)
+def test_formation_round_trip(sender, seq, stamp, vehicle, leader, lx, ly, rx, ry, name, moving, successor, mission_t, epoch):
+    m = FormationCommand(sender, seq, stamp, vehicle, leader, lx, ly, rx, ry, name, moving, successor, mission_t, epoch)
     assert decode(encode_formation(m)) == m
 
 
@@ -154,7 +154,8 @@ def test_formation_name_limits():
     with pytest.raises(MessageError, match="formation"):
         encode_formation(FormationCommand(0, 1, 1.0, 1, 0, 0.0, 0.0, formation="x" * 17))
     good = GOOD[1]
+    tail = 1 + 2 + 8  # flags, successor, mission_t_s after the name
     with pytest.raises(MessageError, match="formation"):
-        decode(good[:-17] + b"\xff" * 16 + good[-1:])
+        decode(good[:-16 - tail] + b"\xff" * 16 + good[-tail:])
     with pytest.raises(MessageError, match="flags"):
-        decode(good[:-1] + bytes([0x80]))
+        decode(good[:-tail] + bytes([0x80]) + good[-tail + 1:])

@@ -151,7 +151,7 @@ def test_follower_takes_its_slot_only_from_the_decision_maker_and_in_order():
     _send(bus, clock, KEYS.formation(2), _formation(clock, vehicle=2, sender=1))
     assert node.controller.slot is None and node.counters["formation_other_sender"] == 1
     _send(bus, clock, KEYS.formation(2), _formation(clock, vehicle=1))  # someone else's slot on our key
-    assert node.controller.slot is None and node.counters["formation_other_sender"] == 2
+    assert node.controller.slot is None and node.counters["formation_other_vehicle"] == 1
     _send(bus, clock, KEYS.formation(2), _formation(clock, vehicle=2, ly=5.0))
     _send(bus, clock, KEYS.formation(2), _formation(clock, vehicle=2, ly=9.0, dt=-1.0))  # late
     assert node.controller.slot.ly == 5.0 and node.counters["formation_out_of_order"] == 1
@@ -306,7 +306,7 @@ def test_orders_for_another_vehicle_or_from_another_sender_are_refused():
     order = SubFleetOrder("split", 4.0, None, 1.0, 1.0, 0.0, 0.0)
     _send(bus, clock, KEYS.order(1), encode_order(PilotOrder(2, 1, clock(), 1, order)))
     _send(bus, clock, KEYS.order(1), encode_order(PilotOrder(0, 1, clock(), 2, order)))
-    assert node.counters["order_other_sender"] == 2
+    assert node.counters["order_other_sender"] == 1 and node.counters["order_other_vehicle"] == 1
     _send(bus, clock, KEYS.formation(1), _formation(clock, leader=1))  # now it leads, with no order yet
     node.publish_state()
     assert node.act() == (0.0, 0.0) and node.counters["stops_stale_order"] == 1

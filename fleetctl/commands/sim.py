@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from fleetctl.faults import parse_fault
 from fleetctl.inputs import check_run
 from fleetctl.montecarlo import run_many
 from fleetctl.runner import run_once
@@ -23,6 +24,8 @@ def register(sub) -> None:
     p.add_argument("--runs", type=int, default=None, help="Monte Carlo: N seeded runs (seeds S, S+1, ...); writes DIR/summary.json")
     p.add_argument("--jobs", type=int, default=None, help="worker processes for --runs (default: all cores)")
     p.add_argument("--baseline", choices=("traditional",), default=None, help="run the paper's comparison fleet: no influence factor, no formation change")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault (repeatable): kill-leader@T, kill:V@T, freeze:V@T+D, drop-link:V@T+D")
     p.set_defaults(func=run)
 
 
@@ -40,6 +43,12 @@ def run(args) -> int:
         raise SettingsError("fleetctl sim", "--seed", "must be >= 0")
     if args.runs is not None and not 1 <= args.runs <= 100000:
         raise SettingsError("fleetctl sim", "--runs", "must be between 1 and 100000")
+    faults = tuple(parse_fault(spec) for spec in args.fault)
+    for f in faults:
+        if f.vehicle is not None and f.vehicle >= scenario.vehicle_count:
+            raise SettingsError("--fault", "", f"{f.label}: vehicle {f.vehicle} is not in the fleet (0..{scenario.vehicle_count - 1})")
+    if faults and args.runs is not None:
+        raise SettingsError("fleetctl sim", "--fault", "faults apply to single runs, not to --runs")
     check_run(scenario)  # library and route too: nothing is written to --out before every input is good
     seed = scenario.seed if args.seed is None else args.seed
     out = args.out or Path("out") / scenario.name
@@ -51,7 +60,7 @@ def run(args) -> int:
             f"worst_min_clearance={_fmt(summary['worst_min_clearance_m'])} m, worst_min_vehicle_distance={_fmt(summary['worst_min_vehicle_distance_m'])} m -> {out}/summary.json"
         )
         return 0 if summary["pass_rate"] == 1.0 else 1
-    metrics = run_once(scenario, seed, out, plots=not args.no_plots, baseline=args.baseline)
+    metrics = run_once(scenario, seed, out, plots=not args.no_plots, baseline=args.baseline, faults=faults)
     verdict = "PASSED" if metrics["passed"] else "FAILED"
     print(
         f"{scenario.name} seed {seed}: {verdict}  collisions={metrics['collisions']}  "

@@ -14,7 +14,7 @@ import math
 import time
 
 from fleetctl import registry
-from fleetctl.brains import build_brain, build_pilot_factory
+from fleetctl.brains import build_brain, build_pilot_factory, build_takeover_factory
 from fleetctl.commands.options import run_until_signalled, zenoh_bus
 from fleetctl.core.follower import FollowerController
 from fleetctl.node.loop import RateLoop
@@ -60,12 +60,14 @@ def build_node(cfg: VehicleConfig, scenario, bus, driver, clock) -> VehicleNode:
     controller = FollowerController(scenario.controller, limits, compensate_latency=scenario.sim.latency_compensation,
                                     leader_timeout_s=t.leader_state_s)
     timings = NodeTimings(own_pose_timeout_s=t.own_pose_s, order_timeout_s=t.order_s,
-                          fleet_state_timeout_s=t.fleet_state_s, formation_period_s=t.formation_period_s)
+                          fleet_state_timeout_s=t.fleet_state_s, formation_period_s=t.formation_period_s,
+                          leader_lease_s=t.leader_lease_s, max_clock_skew_s=t.max_clock_skew_s)
     leads = cfg.role == "leader"
     return VehicleNode(
         cfg.vehicle_id, scenario.vehicle_count, driver, driver, bus, FleetKeys(cfg.fleet), controller, limits,
         brain=build_brain(scenario) if leads else None, ranges=driver if hasattr(driver, "scan") else None,
-        decision_maker=cfg.decision_maker, pilot_factory=build_pilot_factory(scenario), clock=clock, timings=timings,
+        decision_maker=cfg.decision_maker, pilot_factory=build_pilot_factory(scenario),
+        brain_factory=build_takeover_factory(scenario), clock=clock, timings=timings,
     )
 
 

@@ -45,6 +45,16 @@ class FleetPlan:
     telemetry: Mapping[str, float] = field(default_factory=dict)  # factors, spacing, ... for plots
 
 
+@dataclass(frozen=True)
+class Takeover:
+    """A brain that starts mid-mission: vehicle ``vehicle`` leads now, in place
+    of ``previous``, ``mission_t_s`` into the mission."""
+
+    vehicle: int
+    previous: int
+    mission_t_s: float
+
+
 class FleetBrain(Protocol):
     needs_fleet_state: bool  # False: plan() reads no pose but the leader's own (the vehicle program then listens to no fleet state)
 

@@ -7,7 +7,9 @@ lockstep SITL, in real time over Zenoh and in tests.
 
 Stale input is not hidden: if the leader state is older than
 ``leader_timeout_s`` (the 300 ms command watchdog of the runtime) ``step``
-returns a stop command and :attr:`stale` is True.
+returns a stop command and :attr:`stale` is True.  Its speed never exceeds
+the leader's by more than ``catch_up_mps``: a follower that stopped on the
+watchdog, or starts far behind, closes in at a bounded speed, not at v_max.
 """
 
 from __future__ import annotations
@@ -36,11 +38,13 @@ class FollowerController:
         *,
         compensate_latency: bool = True,
         leader_timeout_s: float = 0.3,
+        catch_up_mps: float = 1.5,
     ):
         self.gains = gains
         self.limits = limits
         self.compensate_latency = compensate_latency
         self.leader_timeout_s = leader_timeout_s
+        self.catch_up_mps = catch_up_mps  # never faster than the leader by more: a follower rejoining after a stop closes in gently
         self.leader: VehicleState | None = None
         self.slot: FormationCommand | None = None
         self.rejected_out_of_order = 0
@@ -65,4 +69,7 @@ class FollowerController:
         v, w, sat = follower_law_one(
             (own.x, own.y, own.theta), lpose, lead.v, lead.w, (slot.lx, slot.ly), self.gains, self.limits, (slot.rate_x, slot.rate_y)
         )
+        cap = lead.v + self.catch_up_mps
+        if v > cap:
+            v, sat = cap, True
         return FollowerCommand(v, w, stale=False, saturated=sat)

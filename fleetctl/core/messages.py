@@ -25,7 +25,7 @@ VERSION = 2
 
 _HEADER = struct.Struct("<2sBBHIId")  # magic, version, type, sender, epoch, seq, stamp
 _VEHICLE_STATE = struct.Struct("<5dHB")  # x, y, theta, v, w, leader, health
-_FORMATION = struct.Struct("<HH4d16sB")  # vehicle, leader, lx, ly, dlx/dt, dly/dt, formation name, flags
+_FORMATION = struct.Struct("<HH4d16sBHd")  # vehicle, leader, lx, ly, dlx/dt, dly/dt, formation name, flags, successor, mission t
 _SCAN_HEAD = struct.Struct("<4dH")  # first bearing, increment, min range, max range, sectors
 _ORDER = struct.Struct("<H16sB5d")  # vehicle, formation name, side, spacing, w_l, w_r, n_pref, gap
 _REPORT = struct.Struct("<B9d")  # flags, n_lo, n_hi, n, n_target, alpha_l, alpha_r, beta, W_1, W_2
@@ -95,7 +95,10 @@ class FormationCommand(NamedTuple):
     """The decision-maker's word to one vehicle: follow ``leader`` at (lx, ly) in
     the leader's frame (guide point), the slot moving at (rate_x, rate_y);
     ``leader == vehicle`` means "you lead a (sub-)fleet" (and a zero slot).
-    One per vehicle, on that vehicle's key: each decodes only its own."""
+    One per vehicle, on that vehicle's key: each decodes only its own.
+    ``successor`` takes over if the decision-maker falls silent (the sender
+    itself: nobody); ``mission_t_s`` is the mission's clock when it was sent,
+    so a successor resumes the mission where it was."""
 
     sender: int
     seq: int
@@ -108,6 +111,8 @@ class FormationCommand(NamedTuple):
     rate_y: float = 0.0
     formation: str = ""
     in_transition: bool = False
+    successor: int = 0
+    mission_t_s: float = 0.0
     epoch: int = 0
 
 
@@ -177,7 +182,7 @@ def encode_formation(m: FormationCommand) -> bytes:
     if len(name) > MAX_NAME_BYTES:
         raise MessageError("FormationCommand", "formation", f"name longer than {MAX_NAME_BYTES} bytes")
     flags = FLAG_IN_TRANSITION if m.in_transition else 0
-    return _header(TYPE_FORMATION, m) + _FORMATION.pack(m.vehicle, m.leader, m.lx, m.ly, m.rate_x, m.rate_y, name, flags)
+    return _header(TYPE_FORMATION, m) + _FORMATION.pack(m.vehicle, m.leader, m.lx, m.ly, m.rate_x, m.rate_y, name, flags, m.successor, m.mission_t_s)
 
 
 def encode_scan(m: ScanMessage) -> bytes:
@@ -246,9 +251,11 @@ def _decode_formation(buf: bytes, head: tuple, epoch: int) -> FormationCommand:
     name = "FormationCommand"
     if len(buf) != _HEADER.size + _FORMATION.size:
         raise MessageError(name, "length", f"{len(buf) - _HEADER.size} bytes, need {_FORMATION.size}")
-    vehicle, leader, lx, ly, rx, ry, raw_name, flags = _FORMATION.unpack_from(buf, _HEADER.size)
+    vehicle, leader, lx, ly, rx, ry, raw_name, flags, successor, mission_t = _FORMATION.unpack_from(buf, _HEADER.size)
     _vehicle_id(name, "vehicle", vehicle)
     _vehicle_id(name, "leader", leader)
+    _vehicle_id(name, "successor", successor)
+    _finite(name, "mission_t_s", mission_t, MAX_STAMP_S)
     for fld, val, bound in (("lx", lx, MAX_COORD_M), ("ly", ly, MAX_COORD_M), ("rate_x", rx, MAX_SPEED), ("rate_y", ry, MAX_SPEED)):
         _finite(name, fld, val, bound)
     if flags & ~FLAG_IN_TRANSITION:
@@ -257,7 +264,7 @@ def _decode_formation(buf: bytes, head: tuple, epoch: int) -> FormationCommand:
         formation = raw_name.rstrip(b"\0").decode("utf-8")
     except UnicodeDecodeError:
         raise MessageError(name, "formation", "not UTF-8") from None
-    return FormationCommand(*head, vehicle, leader, lx, ly, rx, ry, formation, bool(flags & FLAG_IN_TRANSITION), epoch)
+    return FormationCommand(*head, vehicle, leader, lx, ly, rx, ry, formation, bool(flags & FLAG_IN_TRANSITION), successor, mission_t, epoch)
 
 
 def _decode_scan(buf: bytes, head: tuple, epoch: int) -> ScanMessage:

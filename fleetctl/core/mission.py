@@ -14,6 +14,12 @@ Complete means, at one tick, all of:
   (one leader, the base roles, target slots equal to the base slots);
 * every follower is within ``tolerance_m`` of its target slot, and has been
   for the last ``hold_s`` (a follower sweeping through its slot is not in it).
+
+After leader loss, when one other vehicle leads the whole fleet, the base
+formation is the old one held relative to it (what a successor keeps, see
+:meth:`ScriptedRoute.led_by`), the script's distance counts on from where the
+new leader took over, and vehicles ``lost`` (their program dead) are not
+waited for.
 """
 
 from __future__ import annotations
@@ -107,22 +113,27 @@ class MissionMonitor:
         self.last = TickStatus()
         self._inside_since: float | None = None
         self._prev_xy: np.ndarray | None = None
-        self._travelled = 0.0  # vehicle 0's path length: the scripted leader's distance
+        self._travelled = 0.0  # the fleet leader's path length: the scripted leader's distance
+        self._origin_slots = self.base_slots.copy()
+        self._leader = int(np.flatnonzero(self.base_leader_of < 0)[0])
         self._anchor: dict[int, tuple[float, float, float]] = {}  # leader -> (t, x, y) where it last moved
 
-    def __call__(self, t: float, poses: np.ndarray, plan: FleetPlan) -> bool:
+    def __call__(self, t: float, poses: np.ndarray, plan: FleetPlan, lost: np.ndarray | None = None) -> bool:
         """The simulator's hook: True once the mission is complete."""
-        return self.observe(t, poses, plan.leader_of, plan.target_slots, plan.in_transition)
+        return self.observe(t, poses, plan.leader_of, plan.target_slots, plan.in_transition, lost)
 
-    def observe(self, t: float, poses: np.ndarray, leader_of: np.ndarray, target_slots: np.ndarray, in_transition: bool) -> bool:
+    def observe(self, t: float, poses: np.ndarray, leader_of: np.ndarray, target_slots: np.ndarray, in_transition: bool,
+                lost: np.ndarray | None = None) -> bool:
         if self.completed_at is not None:
             return True
         poses = np.asarray(poses, dtype=float)
         leader_of = np.asarray(leader_of)
-        if self._prev_xy is not None:
-            self._travelled += float(np.hypot(*(poses[0, :2] - self._prev_xy)))
-        self._prev_xy = poses[0, :2].copy()
         leaders = np.flatnonzero(leader_of < 0)
+        if len(leaders) == 1 and int(leaders[0]) != self._leader and (self.base_leader_of < 0).sum() == 1:
+            self._rebase(int(leaders[0]))
+        if self._prev_xy is not None:
+            self._travelled += float(np.hypot(*(poses[self._leader, :2] - self._prev_xy)))
+        self._prev_xy = poses[self._leader, :2].copy()
         st = TickStatus(t=t)
         st.progress = min(self.end.progress(t, poses[i, :2], self._travelled) for i in leaders)
         st.leaders_at_end = all(self.end.reached(t, poses[i, :2], self._travelled) for i in leaders)
@@ -131,7 +142,7 @@ class MissionMonitor:
             and np.array_equal(leader_of, self.base_leader_of)
             and float(np.abs(np.asarray(target_slots) - self.base_slots).max(initial=0.0)) <= BASE_SLOT_MATCH_M
         )
-        followers = np.flatnonzero(leader_of >= 0)
+        followers = np.flatnonzero((leader_of >= 0) & (True if lost is None else ~np.asarray(lost, dtype=bool)))
         if len(followers):
             lx, ly, _ = relative_state(poses[followers], poses[leader_of[followers]], self.d)
             tgt = np.asarray(target_slots)[followers]
@@ -147,6 +158,15 @@ class MissionMonitor:
             return True
         self._watch_stalls(t, poses, leaders, st.progress)
         return False
+
+    def _rebase(self, leader: int) -> None:
+        """A successor leads: the base formation held relative to it."""
+        self._leader = leader
+        self.base_leader_of = np.full(len(self.base_leader_of), leader, dtype=int)
+        self.base_leader_of[leader] = -1
+        self.base_slots = self._origin_slots - self._origin_slots[leader]
+        self.base_slots[leader] = 0.0
+        self._prev_xy = None
 
     def _watch_stalls(self, t: float, poses: np.ndarray, leaders: np.ndarray, progress: float) -> None:
         for i in list(self._anchor):

@@ -9,6 +9,7 @@ its speed either, and a step would be an artefact the followers chase.
 from __future__ import annotations
 
 import math
+import copy
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -31,6 +32,21 @@ class ScriptedRoute:
         self.leader_of[0] = -1
         self.slots = np.vstack([np.zeros((1, 2)), np.asarray(slots, dtype=float).reshape(-1, 2)])
         self.slot_rate = np.zeros_like(self.slots)
+        self.leader = 0
+
+    def led_by(self, vehicle: int) -> "ScriptedRoute":
+        """The same route and formation with ``vehicle`` leading (a successor
+        after leader loss): every other vehicle keeps its place in the formation,
+        now held relative to ``vehicle`` (the old leader's place stays free for it)."""
+        out = copy.copy(self)
+        out.leader = vehicle
+        out.leader_of = np.full(len(self.slots), vehicle, dtype=int)
+        out.leader_of[vehicle] = -1
+        # slots are in the leader's frame, and leader and formation share a heading: a shift
+        out.slots = self.slots - self.slots[vehicle]
+        out.slots[vehicle] = 0.0
+        out.slot_rate = np.zeros_like(out.slots)
+        return out
 
     def command(self, t: float) -> tuple[float, float]:
         if len(self.values) == 0:
@@ -53,7 +69,7 @@ class ScriptedRoute:
             slots=self.slots,
             slot_rate=self.slot_rate,
             target_slots=self.slots,  # fixed slots: always the target
-            leader_cmd={0: self.command(t)},
+            leader_cmd={self.leader: self.command(t)},
             formation="base",
         )
 

@@ -55,7 +55,7 @@ from typing import Callable
 import numpy as np
 
 from fleetctl.core.control import VehicleLimits
-from fleetctl.core.fleet import FleetBrain, FleetPlan
+from fleetctl.core.fleet import FleetBrain, FleetPlan, Takeover
 from fleetctl.core.follower import FollowerCommand, FollowerController
 from fleetctl.core.interfaces import HealthState, MotionDriver, PoseEstimate, PoseSource, RangeScan, RangeSource
 from fleetctl.core.messages import (
@@ -64,6 +64,7 @@ from fleetctl.core.messages import (
 )
 from fleetctl.core.pilot import SubFleetPilot
 from fleetctl.core.prediction import predict_leader_one
+from fleetctl.node.authority import Authority
 from fleetctl.transport.base import Bus, Subscription
 from fleetctl.transport.keys import FleetKeys
 
@@ -80,6 +81,8 @@ class NodeTimings:
     fleet_state_timeout_s: float = 0.5  # the decision-maker treats older vehicle states as unknown (NaN)
     formation_period_s: float = 0.5  # FormationCommand repeated this often without a change
     health_period_s: float = 0.2  # the driver's health in the published state is this fresh
+    leader_lease_s: float = 0.5  # the decision-maker silent this long: its successor takes over
+    max_clock_skew_s: float = 0.25  # a message stamped further ahead of our clock is refused
 
 
 class VehicleNode:
@@ -98,6 +101,7 @@ class VehicleNode:
         ranges: RangeSource | None = None,
         decision_maker: int = 0,
         pilot_factory: Callable[[], SubFleetPilot] | None = None,
+        brain_factory: Callable[[Takeover], FleetBrain] | None = None,
         clock: Callable[[], float] = time.monotonic,
         timings: NodeTimings = NodeTimings(),
         predict_own_pose: bool = True,
@@ -116,8 +120,10 @@ class VehicleNode:
         self.controller = controller
         self.limits = limits
         self.brain = brain
-        self.decision_maker = decision_maker
+        self.authority = Authority(vehicle_id, decision_maker, timings.leader_lease_s)
         self.pilot_factory = pilot_factory
+        self.brain_factory = brain_factory  # what this vehicle decides with if it takes over
+        self.events: list[dict] = []  # watchdog stops and resumes, leader loss and election
         self.pilot: SubFleetPilot | None = None  # while this vehicle leads a sub-fleet
         self.clock = clock
         self.timings = timings
@@ -144,27 +150,43 @@ class VehicleNode:
         self._health_code = HEALTH_CODE["connecting"]
         self._next_health_s = -math.inf
         self._subs: list[Subscription] = []
+        self._dm_subs: list[Subscription] = []  # what only the decision-maker listens to
+        self._watch_sub: Subscription | None = None  # the successor's ear on the decision-maker
         self._state_key = keys.state(vehicle_id)  # built once: published every tick
-        self._formation_keys = [keys.formation(i) for i in range(fleet_size)] if brain is not None else []
+        self._formation_keys = [keys.formation(i) for i in range(fleet_size)]
         self._leader_sub: Subscription | None = None
+        self._mission_clock: tuple[float, float] | None = None  # (mission t, stamp) of the newest formation
+        self._stopped_why: str | None = None  # why the watchdog holds this vehicle, None while it drives
+        self._commanded = False
+        self._watching: int | None = None
+        self._lost: set[int] = set()  # decision-makers this vehicle replaced
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> "VehicleNode":
         """Subscribe to what this vehicle's role needs."""
         b, k = self.bus, self.keys
+        self._subs += [b.subscribe(k.formation(self.vehicle_id), self.on_formation_payload), b.subscribe(k.order(self.vehicle_id), self.on_order_payload)]
         if self.brain is not None:
-            if getattr(self.brain, "needs_fleet_state", True):  # a scripted route steers by the clock alone
-                self._subs.append(b.subscribe(k.states, self.on_state_payload))
-            self._subs.append(b.subscribe(k.reports, self.on_report_payload))
+            self._listen_as_decision_maker()
+            self.leader_id = self._wanted_leader = self.vehicle_id
         else:
-            self._subs += [b.subscribe(k.formation(self.vehicle_id), self.on_formation_payload), b.subscribe(k.order(self.vehicle_id), self.on_order_payload)]
             self._follow(self.leader_id)
         return self
 
     def close(self) -> None:
-        for sub in self._subs + ([self._leader_sub] if self._leader_sub else []):
+        for sub in self._subs + self._dm_subs + [s for s in (self._leader_sub, self._watch_sub) if s]:
             sub.close()
-        self._subs, self._leader_sub = [], None
+        self._subs, self._dm_subs, self._leader_sub, self._watch_sub = [], [], None, None
+
+    @property
+    def decision_maker(self) -> int:
+        return self.authority.decision_maker
+
+    def _listen_as_decision_maker(self) -> None:
+        b, k = self.bus, self.keys
+        if getattr(self.brain, "needs_fleet_state", True):  # a scripted route steers by the clock alone
+            self._dm_subs.append(b.subscribe(k.states, self.on_state_payload))
+        self._dm_subs.append(b.subscribe(k.reports, self.on_report_payload))
 
     @property
     def leads(self) -> bool:
@@ -192,26 +214,32 @@ class VehicleNode:
         msg = self._decode(payload, FormationCommand, "formation")
         if msg is None:
             return
-        if msg.sender != self.decision_maker or msg.vehicle != self.vehicle_id:
-            self._count("formation_other_sender")
+        if msg.vehicle != self.vehicle_id:
+            self._count("formation_other_vehicle")
             return
         with self._lock:
+            if not self.authority.judge(msg.sender, msg.epoch, self.counters, "formation"):
+                return
             if msg.stamp_s <= self._last_formation_stamp:
                 self.counters["formation_out_of_order"] += 1
                 return
             self._last_formation_stamp = msg.stamp_s
             self._wanted_leader = msg.leader
+            self._mission_clock = (msg.mission_t_s, msg.stamp_s)
             self.controller.on_slot(msg)
             self.counters["formation_accepted"] += 1
+        self.authority.name_successor(msg.successor, msg.stamp_s)
 
     def on_order_payload(self, payload: bytes) -> None:
         msg = self._decode(payload, PilotOrder, "order")
         if msg is None:
             return
-        if msg.sender != self.decision_maker or msg.vehicle != self.vehicle_id:
-            self._count("order_other_sender")
+        if msg.vehicle != self.vehicle_id:
+            self._count("order_other_vehicle")
             return
         with self._lock:
+            if not self.authority.judge(msg.sender, msg.epoch, self.counters, "order"):
+                return
             if self._order is not None and msg.stamp_s <= self._order.stamp_s:
                 self.counters["order_out_of_order"] += 1
                 return
@@ -249,6 +277,10 @@ class VehicleNode:
         if not isinstance(msg, kind):
             self._reject(f"{what}_wrong_type", type(msg).__name__)
             return None
+        if msg.stamp_s > self.clock() + self.timings.max_clock_skew_s:
+            # from the future: a forged or a wrong clock; kept, it would outrank every true message after it
+            self._reject(f"{what}_future_stamp", f"{msg.stamp_s - self.clock():.3f} s ahead")
+            return None
         return msg
 
     # ------------------------------------------------------------ control side
@@ -272,12 +304,14 @@ class VehicleNode:
             self._health_code = HEALTH_CODE[self.driver.health().state.value]
             self._next_health_s = now + self.timings.health_period_s
         health = self._health_code
-        msg = VehicleState(self.vehicle_id, self._next_seq("state"), pose.stamp_s, pose.x, pose.y, pose.theta, v, w, self.leader_id, health)
+        msg = VehicleState(self.vehicle_id, self._next_seq("state"), pose.stamp_s, pose.x, pose.y, pose.theta, v, w, self.leader_id, health,
+                           self.authority.epoch)
         self.bus.publish(self._state_key, encode_vehicle_state(msg))
 
     def act(self, now: float | None = None) -> tuple[float, float]:
         """Decide and command by role, with the pose :meth:`publish_state` read. Returns (v, w)."""
         now = self.clock() if now is None else now
+        self._settle_roles(now)
         if self._wanted_leader != self.leader_id:
             self._follow(self._wanted_leader)
         if self.brain is not None:
@@ -289,12 +323,78 @@ class VehicleNode:
         self.last_command = (v, w)
         return v, w
 
+    # -- leader loss: who decides
+    def _settle_roles(self, now: float) -> None:
+        """Step down for a successor's higher epoch; take over when this is the
+        successor and the decision-maker fell silent; keep the successor's ear on it."""
+        me = self.vehicle_id
+        if self.brain is not None and self.decision_maker != me:
+            self._step_down(now)
+        elif self.brain is None and self.authority.lost(now):
+            self._take_over(now)
+        watch = self.decision_maker if self.brain is None and self.authority.successor == me else None
+        if watch != self._watching:
+            if self._watch_sub is not None:
+                self._watch_sub.close()
+            self._watch_sub = self.bus.subscribe(self.keys.state(watch), self.on_watched_payload) if watch is not None else None
+            self._watching = watch
+
+    def on_watched_payload(self, payload: bytes) -> None:
+        """The decision-maker's state, on its successor: the heartbeat it watches."""
+        msg = self._decode(payload, VehicleState, "watch")
+        if msg is not None:
+            self.authority.heard_decision_maker(msg.sender, msg.epoch, msg.stamp_s)
+
+    def _take_over(self, now: float) -> None:
+        if self.brain_factory is None:
+            self.counters["takeover_impossible"] += 1  # named successor, but this program has no brain to decide with
+            return
+        silent = self.authority.silent_for(now)
+        previous, epoch = self.authority.take_over()
+        self._lost.add(previous)
+        self._event(now, "leader-lost", f"vehicle {previous} silent for {silent:.2f} s", vehicle=previous)
+        with self._lock:
+            clock = self._mission_clock
+        mission_t = clock[0] + (now - clock[1]) if clock is not None else 0.0
+        self.brain = self.brain_factory(Takeover(self.vehicle_id, previous, mission_t))
+        self.route_start_s = now - mission_t  # the mission goes on where it was
+        self._published, self._next_formation_s = None, -math.inf
+        self._listen_as_decision_maker()
+        self._wanted_leader = self.vehicle_id
+        self._event(now, "leader-elected", f"epoch {epoch}, {mission_t:.2f} s into the mission")
+
+    def _step_down(self, now: float) -> None:
+        """A successor leads a higher epoch: this vehicle follows its word from now on."""
+        self.brain = None
+        for sub in self._dm_subs:
+            sub.close()
+        self._dm_subs = []
+        self.route_start_s = None
+        self._event(now, "stepped-down", f"vehicle {self.decision_maker} leads epoch {self.authority.epoch}")
+
+    def _successor(self, now: float) -> int:
+        """The lowest-id vehicle heard within the lease (any but the lost ones, for a brain that hears none)."""
+        me = self.vehicle_id
+        if self._dm_subs and getattr(self.brain, "needs_fleet_state", True):
+            horizon = now - self.timings.leader_lease_s
+            with self._lock:
+                heard = sorted(i for i, st in self._states.items() if st.stamp_s >= horizon and i != me)
+            return heard[0] if heard else me
+        return next((i for i in range(self.fleet_size) if i != me and i not in self._lost), me)
+
+    def _event(self, now: float, kind: str, detail: str, vehicle: int | None = None) -> None:
+        self.events.append({"t": round(now, 3), "kind": kind, "vehicle": self.vehicle_id if vehicle is None else vehicle, "detail": detail})
+        log.info("vehicle %d: %s (%s)", self.vehicle_id, kind, detail)
+
     def stop_motion(self) -> None:
         """Best-effort zero command (the loop's on_error / on_exit)."""
         self.driver.stop()
         self.last_command = (0.0, 0.0)
 
     def _command(self, v: float, w: float, now: float) -> tuple[float, float]:
+        if self._stopped_why is not None and self._commanded:
+            self._event(now, "watchdog-resume", f"after: {self._stopped_why}")
+        self._stopped_why, self._commanded = None, True
         lim = self.limits
         v = min(max(v, lim.v_min_mps), lim.v_max_mps)
         w = min(max(w, -lim.w_max_radps), lim.w_max_radps)
@@ -302,9 +402,14 @@ class VehicleNode:
         self.counters["commands"] += 1
         return v, w
 
-    def _stop(self, why: str) -> tuple[float, float]:
+    def _stop(self, why: str, now: float | None = None, reason: str = "") -> tuple[float, float]:
+        """Command zero; with a ``reason``, a watchdog stop: an event when it interrupts driving."""
         self.counters[f"stops_{why}"] += 1
         self.driver.stop()
+        if reason and self._stopped_why is None and self._commanded:
+            self._event(self.clock() if now is None else now, "watchdog-stop", reason)
+        if reason:
+            self._stopped_why = reason
         return 0.0, 0.0
 
     # -- the decision-maker
@@ -323,12 +428,12 @@ class VehicleNode:
             v, w = self._command(*plan.leader_cmd.get(self.vehicle_id, (0.0, 0.0)), now)
         for i, order in plan.orders.items():
             try:
-                payload = encode_order(PilotOrder(self.vehicle_id, self._next_seq("order"), now, i, order))
+                payload = encode_order(PilotOrder(self.vehicle_id, self._next_seq("order"), now, i, order, self.authority.epoch))
             except MessageError as exc:  # a brain bug (a long formation name): counted, not fatal
                 self._reject("order_unencodable", str(exc))
                 continue
             self.bus.publish(self.keys.order(i), payload)
-        self._publish_formation(plan, now)
+        self._publish_formation(plan, now, t)
         return v, w
 
     def _fleet_view(self, now: float) -> tuple[np.ndarray, np.ndarray, dict[int, RangeScan], dict]:
@@ -352,7 +457,7 @@ class VehicleNode:
         self._publish_scan(own)
         return poses, speeds, {self.vehicle_id: own}, reports
 
-    def _publish_formation(self, plan: FleetPlan, now: float) -> None:
+    def _publish_formation(self, plan: FleetPlan, now: float, mission_t: float) -> None:
         # brains hand out new arrays when roles or slots change (FleetPlan's contract): identity first, values second
         current = (plan.leader_of, plan.slots, plan.slot_rate, plan.in_transition)
         last = self._published
@@ -366,10 +471,11 @@ class VehicleNode:
         if not (np.isfinite(plan.slots).all() and np.isfinite(rates).all()):
             self.counters["formation_not_finite"] += 1  # a slot from an unknown pose: send nothing rather than garbage
             return
-        seq = self._next_seq("formation")
+        seq, successor, epoch = self._next_seq("formation"), self._successor(now), self.authority.epoch
+        self.authority.name_successor(successor, now)
         for i in range(len(leader_of)):
             msg = FormationCommand(self.vehicle_id, seq, now, i, int(leader_of[i]), float(plan.slots[i, 0]), float(plan.slots[i, 1]),
-                                   float(rates[i, 0]), float(rates[i, 1]), plan.formation, plan.in_transition)
+                                   float(rates[i, 0]), float(rates[i, 1]), plan.formation, plan.in_transition, successor, mission_t, epoch)
             try:
                 payload = encode_formation(msg)
             except MessageError as exc:  # a brain bug (a long formation name): counted, not fatal
@@ -391,9 +497,10 @@ class VehicleNode:
             msg = self._order
         raw, pose = self._raw_pose, self._pose
         if pose is None or raw is None:
-            return self._stop("no_pose")
+            return self._stop("no_pose", now, "no fresh own pose")
         if msg is None or now - msg.stamp_s > self.timings.order_timeout_s:
-            return self._stop("stale_order")
+            age = "none yet" if msg is None else f"{now - msg.stamp_s:.2f} s old"
+            return self._stop("stale_order", now, f"order from vehicle {self.decision_maker}: {age}")
         order = msg.order
         footprint = (order.w_l, order.w_r)
         scan = self._new_own_scan()
@@ -404,7 +511,7 @@ class VehicleNode:
         dt = 0.0 if self._last_pilot_s is None else now - self._last_pilot_s
         self._last_pilot_s = now
         v, w = self.pilot.command(own, (raw.v, raw.w), dt, footprint, order.spacing, order.gap_m)
-        report = PilotReport(self.vehicle_id, self._next_seq("report"), now, self.pilot.report())
+        report = PilotReport(self.vehicle_id, self._next_seq("report"), now, self.pilot.report(), self.authority.epoch)
         self.bus.publish(self.keys.report(self.vehicle_id), encode_report(report))
         return self._command(v, w, now)
 
@@ -430,9 +537,19 @@ class VehicleNode:
         with self._lock:
             cmd = STOP if own is None else self.controller.step(now, own)
         if cmd.stale:
-            return self._stop("stale" if own is not None else "no_pose")
+            if own is None:
+                return self._stop("no_pose", now, "no fresh own pose")
+            return self._stop("stale", now, self._stale_reason(now))
         self.counters["saturated"] += int(cmd.saturated)
         return self._command(cmd.v, cmd.w, now)
+
+    def _stale_reason(self, now: float) -> str:
+        lead, slot = self.controller.leader, self.controller.slot
+        if slot is None:
+            return "no slot from the decision-maker"
+        if lead is None:
+            return f"no state from leader {self.leader_id}"
+        return f"leader {self.leader_id} state {now - lead.stamp_s:.2f} s old"
 
     def _follow(self, leader: int) -> None:
         """Listen to ``leader``'s state (or to nobody's: this vehicle now leads)."""

@@ -21,14 +21,35 @@ log = logging.getLogger(__name__)
 
 
 class _Subscription:
-    def __init__(self, bus: "InProcBus", key_expr: str, callback: Callable[[bytes], None]):
-        self.bus, self.key_expr, self.callback = bus, key_expr, callback
+    def __init__(self, bus: "InProcBus", key_expr: str, callback: Callable[[bytes], None], link: "Link | None" = None):
+        self.bus, self.key_expr, self.callback, self.link = bus, key_expr, callback, link
         self.open = True
 
     def close(self) -> None:
         if self.open:
             self.open = False
             self.bus._remove(self)
+
+
+class Link:
+    """One vehicle's connection to the bus, as a Zenoh session is: a harness cuts
+    it (``up = False``: nothing in or out) or deafens it (``receiving = False``:
+    a frozen process hears nothing) to inject faults."""
+
+    def __init__(self, bus: "InProcBus", name: str):
+        self.bus, self.name = bus, name
+        self.up = True
+        self.receiving = True
+        self.dropped = 0
+
+    def publish(self, key: str, payload: bytes) -> None:
+        if self.up:
+            self.bus.publish(key, payload)
+        else:
+            self.dropped += 1
+
+    def subscribe(self, key_expr: str, callback: Callable[[bytes], None]) -> _Subscription:
+        return self.bus.subscribe(key_expr, callback, link=self)
 
 
 class InProcBus:
@@ -47,10 +68,14 @@ class InProcBus:
             self.counters["tx_oversized"] += 1
             return
         self.counters["tx"] += 1
-        self._queue.append((self.now + self.latency_s, key, bytes(payload)))
+        self._queue.append((self.now + self.latency_s, key, payload if type(payload) is bytes else bytes(payload)))
 
-    def subscribe(self, key_expr: str, callback: Callable[[bytes], None]) -> _Subscription:
-        sub = _Subscription(self, key_expr, callback)
+    def link(self, name: str) -> Link:
+        """A vehicle's own connection (fault injection cuts it)."""
+        return Link(self, name)
+
+    def subscribe(self, key_expr: str, callback: Callable[[bytes], None], *, link: Link | None = None) -> _Subscription:
+        sub = _Subscription(self, key_expr, callback, link)
         self._subs.append(sub)
         self._routes.clear()
         return sub
@@ -71,6 +96,10 @@ class InProcBus:
                 subs = self._routes[key] = [s for s in self._subs if key_matches(s.key_expr, key)]
             for sub in tuple(subs):  # a callback may (un)subscribe
                 if not sub.open:
+                    continue
+                link = sub.link
+                if link is not None and not (link.up and link.receiving):
+                    link.dropped += 1
                     continue
                 delivered += 1
                 try:

@@ -1,0 +1,83 @@
+"""Whom a vehicle obeys: the decision-maker, its leader epoch and its successor.
+
+Every command (FormationCommand, PilotOrder) carries the epoch of the
+decision-maker that sent it.  A vehicle obeys the decision-maker of the epoch
+it is in, and moves to a higher epoch only when the vehicle the decision-maker
+named as its ``successor`` announces it: a returning old leader (a lower
+epoch), a forged takeover (a higher epoch from anyone else) or a stale one are
+refused and counted, so a fleet never obeys two leaders.
+
+Loss is detected by the successor alone: the decision-maker's VehicleState is
+its heartbeat, and no state for ``lease_s`` (0.5 s; the followers' 300 ms
+watchdog has stopped them by then) means it is gone.  The rule that picks the
+successor is the decision-maker's (the lowest-id vehicle it hears, or the
+lowest id but its own), sent in every FormationCommand, so every vehicle
+agrees on it before anything fails.
+
+Thread-safety: :meth:`judge` and :meth:`heard_decision_maker` run on the
+transport's threads, the rest on the control loop's; a lock guards the state.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections import Counter
+
+
+class Authority:
+    def __init__(self, vehicle_id: int, decision_maker: int, lease_s: float):
+        self.vehicle_id = vehicle_id
+        self.decision_maker = decision_maker
+        self.epoch = 0
+        self.successor: int | None = None
+        self.lease_s = lease_s
+        self._heard_s: float | None = None  # stamp of the decision-maker's newest state (the successor watches)
+        self._lock = threading.Lock()
+
+    def judge(self, sender: int, epoch: int, counters: Counter, what: str) -> bool:
+        """Is a command from ``sender`` in ``epoch`` one to obey?  Moves to the
+        successor's higher epoch when the successor announces it."""
+        with self._lock:
+            if epoch < self.epoch:
+                counters[f"{what}_stale_epoch"] += 1
+                return False
+            if epoch == self.epoch and sender == self.decision_maker:
+                return True
+            if epoch > self.epoch and sender == self.successor:
+                self.epoch, self.decision_maker = epoch, sender
+                self._heard_s = None
+                counters["epoch_changes"] += 1
+                return True
+            counters[f"{what}_other_sender"] += 1
+            return False
+
+    def name_successor(self, successor: int, now: float) -> None:
+        """The decision-maker said who takes over; the successor starts watching."""
+        with self._lock:
+            if successor != self.successor and successor == self.vehicle_id:
+                self._heard_s = now  # a grace of one lease from the moment it knows
+            self.successor = successor
+
+    def heard_decision_maker(self, sender: int, epoch: int, stamp_s: float) -> None:
+        with self._lock:
+            if sender == self.decision_maker and epoch >= self.epoch:
+                self._heard_s = stamp_s if self._heard_s is None else max(self._heard_s, stamp_s)
+
+    def lost(self, now: float) -> bool:
+        """True on the successor once the decision-maker has been silent for the lease."""
+        with self._lock:
+            return (self.successor == self.vehicle_id and self.decision_maker != self.vehicle_id
+                    and self._heard_s is not None and now - self._heard_s > self.lease_s)
+
+    def silent_for(self, now: float) -> float:
+        with self._lock:
+            return float("inf") if self._heard_s is None else now - self._heard_s
+
+    def take_over(self) -> tuple[int, int]:
+        """This vehicle becomes the decision-maker of the next epoch: (previous one, new epoch)."""
+        with self._lock:
+            previous = self.decision_maker
+            self.epoch += 1
+            self.decision_maker = self.vehicle_id
+            self.successor = None
+            return previous, self.epoch

@@ -1,0 +1,138 @@
+"""Leader loss: epochs, successors, watchdogs, and the attacks of issue 8 that
+reach a vehicle program (forged, future-stamped, replayed, returning-leader
+messages), on the real codec and the in-process bus; then whole lockstep runs
+with kill / freeze / drop-link faults."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from fleetctl.cli import main
+from fleetctl.core.messages import FormationCommand, VehicleState, encode_formation, encode_vehicle_state
+from fleetctl.faults import Fault, parse_fault
+from fleetctl.metrics import compute_metrics
+from fleetctl.missions import mission_monitor
+from fleetctl.runner import simulate
+from fleetctl.scenario import load_scenario
+from fleetctl.settings import SettingsError
+from test_node_programs import KEYS, Clock, _follower, _formation, _send, _state
+
+
+def _cmd(clock, sender=0, epoch=0, leader=0, successor=1, dt=0.0, vehicle=1):
+    return encode_formation(FormationCommand(sender, 1, clock() + dt, vehicle, leader, 0.0, -5.0, successor=successor, mission_t_s=12.0, epoch=epoch))
+
+
+def test_a_future_stamped_state_is_refused_and_the_watchdog_still_fires():
+    """The attack that took a follower over for good: one forged state an hour ahead."""
+    clock = Clock()
+    node, veh, bus = _follower(clock)
+    _send(bus, clock, KEYS.formation(1), _formation(clock))
+    _send(bus, clock, KEYS.state(0), encode_vehicle_state(VehicleState(0, 10**6, clock() + 3600.0, 300.0, 0.0, 0.0, 2.0, 0.0)))
+    assert node.counters["leader_future_stamp"] == 1
+    _send(bus, clock, KEYS.state(0), _state(clock))  # the real leader's next state is still taken
+    assert node.counters["leader_accepted"] == 1 and node.tick()[0] > 0.0
+    clock.t += 0.31  # the real leader dies: the watchdog fires as if the forgery never came
+    assert node.tick() == (0.0, 0.0)
+    assert [e["kind"] for e in node.events] == ["watchdog-stop"] and "0.31 s old" in node.events[0]["detail"]
+
+
+def test_a_replayed_state_moved_ahead_is_refused():
+    clock = Clock()
+    node, _, bus = _follower(clock)
+    _send(bus, clock, KEYS.formation(1), _formation(clock))
+    _send(bus, clock, KEYS.state(0), _state(clock))
+    _send(bus, clock, KEYS.state(0), _state(clock, dt=-0.5, x=40.0))  # an old one, 40 m ahead
+    assert node.counters["leader_out_of_order"] == 1 and node.controller.leader.x == 0.0
+
+
+def test_only_the_named_successor_opens_a_new_epoch_and_an_old_leader_is_refused_after():
+    clock = Clock()
+    node, _, bus = _follower(clock, vid=2)
+    _send(bus, clock, KEYS.formation(2), _cmd(clock, vehicle=2, successor=1))  # epoch 0, successor: 1
+    assert node.authority.successor == 1
+    clock.t += 0.1
+    _send(bus, clock, KEYS.formation(2), _cmd(clock, sender=3, epoch=1, leader=3, vehicle=2))  # a forged takeover
+    assert node.counters["formation_other_sender"] == 1 and node.decision_maker == 0
+    _send(bus, clock, KEYS.formation(2), _cmd(clock, sender=1, epoch=1, leader=1, vehicle=2, successor=2))
+    assert node.decision_maker == 1 and node.authority.epoch == 1 and node.counters["epoch_changes"] == 1
+    clock.t += 0.1
+    _send(bus, clock, KEYS.formation(2), _cmd(clock, sender=0, epoch=0, vehicle=2))  # the old leader returns
+    assert node.counters["formation_stale_epoch"] == 1 and node.decision_maker == 1
+    node.publish_state()
+    node.act()
+    assert node.leader_id == 1  # following the new leader's state now
+
+
+def _fk(duration=40.0):
+    sc = load_scenario("formation-keeping")
+    return dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, duration_s=duration))
+
+
+def _run(sc, *faults):
+    res = simulate(sc, 0, until=mission_monitor(sc), faults=tuple(parse_fault(f) for f in faults))
+    return res, compute_metrics(res)
+
+
+def _events(res, kind):
+    return [e for e in res.events if e["kind"] == kind]
+
+
+def _completed(m):
+    assert m["passed"] and m["mission_completed"] and m["collisions"] == 0, {k: m[k] for k in ("progress", "final_max_slot_error_m", "blocked")}
+
+
+def test_kill_leader_followers_stop_a_successor_leads_and_the_mission_completes():
+    res, m = _run(_fk(), "kill-leader@20")
+    _completed(m)
+    stops = _events(res, "watchdog-stop")
+    assert {e["vehicle"] for e in stops} == {1, 2, 3, 4} and all(20.0 < e["t"] <= 20.3 for e in stops)
+    (elected,) = _events(res, "leader-elected")
+    assert elected["vehicle"] == 1 and elected["t"] <= 21.0 and "epoch 1" in elected["detail"]
+    assert _events(res, "leader-lost")[0]["vehicle"] == 0
+    after = res.t > elected["t"] + 1.0  # every follower back within 1 m of its place around the new leader
+    err = np.hypot(res.target_slots[..., 0] - res.lx, res.target_slots[..., 1] - res.ly)[after][:, 2:]
+    assert np.nanmax(err) <= 1.0
+    assert res.lost[-1, 0] and not res.lost[-1, 1:].any()
+    moved = np.hypot(*(res.pose[-1, 0, :2] - res.pose[np.searchsorted(res.t, 20.5), 0, :2]))
+    assert moved < 0.5  # the dead leader's vehicle stopped on its driver's timeout
+
+
+@pytest.mark.parametrize("fault", ["freeze:0@20+2", "drop-link:0@20+2"])
+def test_a_leader_that_comes_back_steps_down_and_rejoins(fault):
+    res, m = _run(_fk(), fault)
+    _completed(m)
+    assert [e["vehicle"] for e in _events(res, "leader-elected")] == [1]
+    (down,) = _events(res, "stepped-down")
+    assert down["vehicle"] == 0 and 22.0 <= down["t"] <= 22.5
+    assert res.leader_of[-1, 0] == 1  # the old leader follows the new one
+
+
+def test_a_follower_that_freezes_rejoins_without_an_election():
+    res, m = _run(_fk(), "freeze:3@20+2")
+    _completed(m)
+    assert not _events(res, "leader-elected")
+
+
+def test_the_decision_layer_cannot_be_taken_over_yet_so_the_fleet_stays_stopped():
+    """Issue 8 is open on this: no successor can take over the influence-factor
+    brain, so after the leader dies every follower stops and stays stopped."""
+    sc = load_scenario("narrowing")
+    sc = dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, duration_s=30.0))
+    res, m = _run(sc, "kill-leader@15")
+    assert m["collisions"] == 0 and not m["mission_completed"] and not _events(res, "leader-elected")
+    assert np.abs(res.v[-1]).max() < 0.05
+
+
+@pytest.mark.parametrize("spec", ["kill-leader", "kill:1@5+2", "freeze:1@5", "drop-link:x@5+1", "freeze:1@5+0", "boom@3"])
+def test_bad_fault_specs_are_named(spec):
+    with pytest.raises(SettingsError, match="--fault"):
+        parse_fault(spec)
+
+
+def test_fault_on_a_vehicle_outside_the_fleet_exits_2(tmp_path, capsys):
+    assert main(["sim", "formation-keeping", "--no-plots", "--out", str(tmp_path / "o"), "--fault", "kill:9@3"]) == 2
+    assert "--fault" in capsys.readouterr().err and not (tmp_path / "o").exists()
+    assert Fault("kill", None, 1.0).label == "kill:leader@1"

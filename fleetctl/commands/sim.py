@@ -22,6 +22,8 @@ def register(sub) -> None:
     p.add_argument("--no-plots", action="store_true", help="skip the PNG plots")
     p.add_argument("--runs", type=int, default=None, help="Monte Carlo: N seeded runs (seeds S, S+1, ...); writes DIR/summary.json")
     p.add_argument("--jobs", type=int, default=None, help="worker processes for --runs (default: all cores)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run --runs on this dask.distributed scheduler (tcp://HOST:PORT) instead of local processes")
     p.add_argument("--baseline", choices=("traditional",), default=None, help="run the paper's comparison fleet: no influence factor, no formation change")
     p.set_defaults(func=run)
 
@@ -40,12 +42,14 @@ def run(args) -> int:
         raise SettingsError("fleetctl sim", "--seed", "must be >= 0")
     if args.runs is not None and not 1 <= args.runs <= 100000:
         raise SettingsError("fleetctl sim", "--runs", "must be between 1 and 100000")
+    if args.scheduler is not None and args.runs is None:
+        raise SettingsError("fleetctl sim", "--scheduler", "only with --runs (one run runs here)")
     check_run(scenario)  # library and route too: nothing is written to --out before every input is good
     seed = scenario.seed if args.seed is None else args.seed
     out = args.out or Path("out") / scenario.name
     out.mkdir(parents=True, exist_ok=True)
     if args.runs is not None:
-        summary = run_many(scenario, seed, args.runs, out, baseline=args.baseline, jobs=args.jobs)
+        summary = run_many(scenario, seed, args.runs, out, baseline=args.baseline, jobs=args.jobs, scheduler=args.scheduler)
         print(
             f"{scenario.name}: {summary['runs']} runs, pass_rate={summary['pass_rate']:.3f}, collisions_total={summary['collisions_total']}, "
             f"worst_min_clearance={_fmt(summary['worst_min_clearance_m'])} m, worst_min_vehicle_distance={_fmt(summary['worst_min_vehicle_distance_m'])} m -> {out}/summary.json"

@@ -15,11 +15,13 @@ import time
 
 from fleetctl import registry
 from fleetctl.brains import build_brain
+from fleetctl.clock_offset import ClockWatch
 from fleetctl.commands.options import run_until_signalled, zenoh_bus
 from fleetctl.core.follower import FollowerController
 from fleetctl.node.loop import RateLoop
 from fleetctl.node.vehicle import NodeTimings, VehicleNode
 from fleetctl.scenario import load_scenario
+from fleetctl.sdnotify import SdNotifier
 from fleetctl.settings import SettingsError
 from fleetctl.transport.keys import FleetKeys
 from fleetctl.vehicle_config import VehicleConfig, load_vehicle_config
@@ -69,6 +71,23 @@ def build_node(cfg: VehicleConfig, scenario, bus, driver, clock) -> VehicleNode:
     )
 
 
+# --- systemd supervision and clock check (deploy/systemd, docs/deploy.md) ---------------------------
+def _clock_watch(cfg: VehicleConfig, bus, clock, notifier: SdNotifier) -> ClockWatch:
+    """Followers check their clock against the decision-maker's states, the decision-maker against everyone's."""
+    keys = FleetKeys(cfg.fleet)
+    key = keys.states if cfg.role == "leader" else keys.state(cfg.decision_maker)
+    return ClockWatch(bus, key, cfg.vehicle_id, clock, report=notifier.status)
+
+
+def _supervised_tick(node: VehicleNode, watch: ClockWatch, notifier: SdNotifier):
+    def tick() -> None:
+        node.tick()  # raises: no ping this tick, and a loop that only raises is restarted by systemd
+        watch.poll()
+        notifier.watchdog()
+    return tick
+# --- end of systemd supervision and clock check --------------------------------------------------------
+
+
 def run(args) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0.0):
         raise SettingsError("fleetctl vehicle", "--duration", "must be a positive number of seconds")
@@ -77,16 +96,23 @@ def run(args) -> int:
     scenario = _mission(cfg, source)
     clock = CLOCKS[cfg.clock]
     z = cfg.zenoh
-    bus = driver = node = loop = None
+    bus = driver = node = loop = watch = None
+    notifier = SdNotifier()
     report: dict = {"vehicle": cfg.vehicle_id, "role": cfg.role}
     try:
         driver = _driver(cfg, source, clock)  # first: it validates the [driver] table
         bus = zenoh_bus(cfg.path(z.config_file) if z.config_file else None, z.mode, z.connect, z.listen, where=source)
         node = build_node(cfg, scenario, bus, driver, clock).start()
-        loop = RateLoop(node.tick, cfg.rate_hz, on_error=node.stop_motion, on_exit=node.stop_motion,
+        watch = _clock_watch(cfg, bus, clock, notifier)
+        notifier.ready(f"vehicle {cfg.vehicle_id} ({cfg.role}) of fleet {cfg.fleet} running at {cfg.rate_hz:g} Hz")  # before the first ping
+        loop = RateLoop(_supervised_tick(node, watch, notifier), cfg.rate_hz, on_error=node.stop_motion, on_exit=node.stop_motion,
                         name=f"vehicle-{cfg.vehicle_id}").start()
         run_until_signalled(args.duration)
     finally:
+        notifier.stopping()
+        if watch is not None:
+            watch.close()
+            report["clock"] = dict(watch.counters) | {"beyond_tolerance": watch.monitor.beyond}
         if loop is not None:
             loop.stop()
             report |= {"node": dict(node.counters), "loop": dict(loop.counters), "driver": driver.health().state.value}
@@ -98,5 +124,8 @@ def run(args) -> int:
         if bus is not None:
             bus.close()
     report["bus"] = dict(bus.counters)
+    if notifier.enabled:
+        report["notify"] = dict(notifier.counters)
+    notifier.close()
     print(json.dumps(report), flush=True)
     return 0

@@ -11,7 +11,7 @@ import json
 import pytest
 from dask import distributed
 
-from fleetctl import cli
+from fleetctl import cli, montecarlo
 from fleetctl.montecarlo import _one, map_runs, run_many
 from fleetctl.scenario import load_scenario
 from fleetctl.settings import SettingsError
@@ -71,7 +71,8 @@ def test_cli_runs_on_the_scheduler(cluster, tmp_path, capsys):
     assert "2 runs" in capsys.readouterr().out
 
 
-def test_an_unreachable_scheduler_is_one_clear_error():
+def test_an_unreachable_scheduler_is_one_clear_error(monkeypatch):
+    monkeypatch.setattr(montecarlo, "SCHEDULER_CONNECT_TIMEOUT_S", 1.0)  # the refusal is the point, not the wait
     with pytest.raises(SettingsError, match="cannot reach the dask scheduler"):
         map_runs(_one, [None], scheduler="tcp://127.0.0.1:9")  # port 9 (discard): nothing listens
 

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import socket
+import threading
 import time
 from collections import Counter
 from typing import Callable, Mapping
@@ -29,6 +30,8 @@ class SdNotifier:
         self._clock = clock
         self._next_ping_s = -float("inf")
         self._sock: socket.socket | None = None
+        self._stopping = False
+        self._lock = threading.RLock()  # re-entered: watchdog() and stopping() send while holding it
         self.counters: Counter[str] = Counter()
 
     @property
@@ -40,9 +43,12 @@ class SdNotifier:
         if self.address is None:
             return False
         try:
-            if self._sock is None:
-                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
-            self._sock.sendto(message.encode("utf-8", "replace"), self.address)
+            with self._lock:  # made once: the loop's thread and the main thread both send
+                if self._sock is None:
+                    self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+                    self._sock.setblocking(False)  # a supervisor that does not read must not stall the control loop
+                sock = self._sock
+            sock.sendto(message.encode("utf-8", "replace"), self.address)
         except OSError:
             self.counters["notify_errors"] += 1
             return False
@@ -56,17 +62,21 @@ class SdNotifier:
         return self.notify(f"STATUS={_one_line(text)}")
 
     def stopping(self) -> bool:
-        return self.notify("STOPPING=1")
+        """Shutdown has begun: systemd stops watching, and the loop's last ticks ping no more."""
+        with self._lock:
+            self._stopping = True
+            return self.notify("STOPPING=1")
 
     def watchdog(self) -> bool:
         """Call from every control tick: pings ``WATCHDOG=1`` a few times per ``WATCHDOG_USEC``."""
         if self.watchdog_period_s is None:
             return False
         now = self._clock()
-        if now < self._next_ping_s:
-            return False
-        self._next_ping_s = now + self.watchdog_period_s / WATCHDOG_PINGS_PER_PERIOD
-        return self.notify("WATCHDOG=1")
+        with self._lock:  # the loop's thread pings, the main thread says STOPPING: never a ping after it
+            if self._stopping or now < self._next_ping_s:
+                return False
+            self._next_ping_s = now + self.watchdog_period_s / WATCHDOG_PINGS_PER_PERIOD
+            return self.notify("WATCHDOG=1")
 
     def close(self) -> None:
         if self._sock is not None:

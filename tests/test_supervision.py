@@ -62,6 +62,8 @@ def test_notifier_speaks_the_protocol_on_a_real_socket(notify_socket):
     now[0] = 0.5
     assert n.watchdog()
     n.stopping()
+    now[0] = 5.0
+    assert not n.watchdog()  # no pings once shutdown has begun
     assert _drain(sock) == ["READY=1\nSTATUS=driving now", "WATCHDOG=1", "WATCHDOG=1", "STOPPING=1"]
     assert n.counters["notify_sent"] == 4
 

@@ -180,9 +180,11 @@ def json5_nesting(text: str) -> int:
     return deepest
 
 
-def from_table(cls: type[T], table: Any, *, source: str = "", prefix: str = "") -> T:
+def from_table(cls: type[T], table: Any, *, source: str = "", prefix: str = "", base: T | None = None) -> T:
     """Build dataclass ``cls`` from a parsed TOML table, rejecting unknown keys,
-    wrong types and out-of-range values."""
+    wrong types and out-of-range values.  With ``base``, the table changes only
+    the keys it names: a sub-table whose field defaults to a tuned instance
+    (``[decision.influence] K1 = 1.0``) keeps that instance's other values."""
     if not isinstance(table, dict):
         raise SettingsError(source, prefix, f"expected a table, got {type(table).__name__}")
     hints = typing.get_type_hints(cls)
@@ -203,11 +205,15 @@ def from_table(cls: type[T], table: Any, *, source: str = "", prefix: str = "") 
             # before converting: a huge array is refused without walking it
             named = f" ({f.metadata['limit']})" if f.metadata.get("limit") else ""
             raise SettingsError(source, key, f"has {len(table[name])} entries, more than the limit of {max_len}{named}")
-        value = _convert(hints[name], table[name], source, key)
+        default = f.default_factory() if f.default_factory is not dataclasses.MISSING else f.default
+        if dataclasses.is_dataclass(default) and not isinstance(default, type) and isinstance(table[name], dict):
+            value = from_table(type(default), table[name], source=source, prefix=key, base=default)
+        else:
+            value = _convert(hints[name], table[name], source, key)
         _check_bounds(f.metadata, value, source, key)
         kwargs[name] = value
     try:
-        return cls(**kwargs)
+        return dataclasses.replace(base, **kwargs) if base is not None else cls(**kwargs)
     except SettingsError:
         raise
     except FieldError as exc:

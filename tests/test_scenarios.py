@@ -1,6 +1,7 @@
 import json
 import subprocess
 import sys
+import tomllib
 from importlib import resources
 
 import numpy as np
@@ -105,3 +106,11 @@ def test_builtin_missions_end_within_their_time_limit_at_cruise_speed():
             continue
         length = Route(np.asarray(sc.mission.waypoints)).total
         assert length / sc.decision.cruise_speed_mps < 0.85 * sc.sim.duration_s, name
+
+
+def test_a_sub_table_changes_only_the_keys_it_names():
+    """[decision.influence] K1 = 1.0 used to reset the tuned B = 20 to the class default 0.55."""
+    table = tomllib.loads((resources.files("fleetctl.scenarios") / "narrowing.toml").read_text())
+    table["decision"]["influence"] = {"K1": 1.0}
+    influence = parse_scenario(table, source="t").decision.influence
+    assert (influence.K1, influence.B, influence.B1, influence.A) == (1.0, 20.0, 20.0, 0.0062)

@@ -10,6 +10,7 @@ from fleetctl.core.fleet import FleetBrain, Takeover
 from fleetctl.core.formations import FormationLibrary, paper_library_path
 from fleetctl.core.frenet import Route
 from fleetctl.core.pilot import SubFleetPilot
+from fleetctl.core.roles import RoleSwappedBrain
 from fleetctl.core.route import ScriptedRoute
 from fleetctl.scenario import Scenario
 from fleetctl.settings import MissingFileError, SettingsError, load_toml
@@ -54,14 +55,28 @@ def build_pilot_factory(scenario: Scenario) -> Callable[[], SubFleetPilot] | Non
     return lambda: SubFleetPilot(route, scenario.decision, margin)
 
 
-def build_takeover_factory(scenario: Scenario) -> Callable[[Takeover], FleetBrain] | None:
-    """What a successor decides with when the decision-maker is lost: the
-    scripted route, led by the successor with the formation held around it.
-    The decision layer cannot be taken over yet (None: the fleet stays
-    stopped on its watchdogs, which is safe, and the run is not completed)."""
-    if scenario.decision is not None:
-        return None
-    return lambda takeover: build_brain(scenario).led_by(takeover.vehicle)
+def build_takeover_factory(scenario: Scenario) -> Callable[[Takeover], FleetBrain | None]:
+    """What a successor decides with when the decision-maker is lost: the same
+    brain led by the successor, every formation held around it (nobody moves
+    at the takeover; the lost leader's place stays free).  The decision layer
+    runs on the library rerooted around the successor, in role space, without
+    split formations (they name the lost leader): a fleet lost while split is
+    not taken over (None: it stays stopped on its watchdogs, which is safe)."""
+    if scenario.decision is None:
+        return lambda takeover: build_brain(scenario).led_by(takeover.vehicle)
+    library = load_library(scenario.decision.library, scenario)
+    route = Route(scenario.mission.waypoints)
+
+    splits = {f.name for f in library.formations if f.kind == "split"}
+
+    def take_over(takeover: Takeover) -> FleetBrain | None:
+        if splits & set(takeover.formation.split("+")):
+            return None
+        inner = DecisionBrain(library.rerooted(takeover.vehicle), route, scenario.decision,
+                              vehicle_width=scenario.vehicle.width_m, guide_offset=scenario.vehicle.guide_offset_m)
+        return RoleSwappedBrain(inner, takeover.vehicle)
+
+    return take_over
 
 
 def library_path(name: str, scenario: Scenario) -> Path:

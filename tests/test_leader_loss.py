@@ -116,14 +116,17 @@ def test_a_follower_that_freezes_rejoins_without_an_election():
     assert not _events(res, "leader-elected")
 
 
-def test_the_decision_layer_cannot_be_taken_over_yet_so_the_fleet_stays_stopped():
-    """Issue 8 is open on this: no successor can take over the influence-factor
-    brain, so after the leader dies every follower stops and stays stopped."""
-    sc = load_scenario("narrowing")
-    sc = dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, duration_s=30.0))
-    res, m = _run(sc, "kill-leader@15")
-    assert m["collisions"] == 0 and not m["mission_completed"] and not _events(res, "leader-elected")
-    assert np.abs(res.v[-1]).max() < 0.05
+def test_a_successor_takes_over_the_decision_layer_and_finishes_the_narrowing():
+    """The influence-factor brain, rerooted around vehicle 1 in role space: the
+    fleet still scales, reshapes, passes and restores, with a hole where the
+    dead leader was."""
+    res, m = _run(load_scenario("narrowing"), "kill-leader@20")
+    _completed(m)
+    assert [e["vehicle"] for e in _events(res, "leader-elected")] == [1]
+    kinds = [c["kind"] for c in m["formation_changes"]]
+    assert "reshape" in kinds and "restore" in kinds and m["final_formation"] == "line_abreast"
+    assert m["min_clearance_m"] >= 0.5 and m["final_max_slot_error_m"] <= 0.5
+    assert (res.leader_of[-1] == np.array([1, -1, 1, 1, 1])).all()
 
 
 @pytest.mark.parametrize("spec", ["kill-leader", "kill:1@5+2", "freeze:1@5", "drop-link:x@5+1", "freeze:1@5+0", "boom@3"])
@@ -136,3 +139,13 @@ def test_fault_on_a_vehicle_outside_the_fleet_exits_2(tmp_path, capsys):
     assert main(["sim", "formation-keeping", "--no-plots", "--out", str(tmp_path / "o"), "--fault", "kill:9@3"]) == 2
     assert "--fault" in capsys.readouterr().err and not (tmp_path / "o").exists()
     assert Fault("kill", None, 1.0).label == "kill:leader@1"
+
+
+def test_a_fleet_that_loses_its_leader_while_split_stays_stopped():
+    """A split names its sub-fleet leaders: no successor takes that over; every vehicle stops."""
+    sc = load_scenario("obstruction")
+    sc = dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, duration_s=80.0))
+    res, m = _run(sc, "kill-leader@70")  # split at ~50 s
+    assert m["collisions"] == 0 and not m["mission_completed"] and not _events(res, "leader-elected")
+    assert "no takeover in formation" in _events(res, "leader-lost")[0]["detail"]
+    assert np.abs(res.v[-1]).max() < 0.05

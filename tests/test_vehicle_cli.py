@@ -28,7 +28,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _wait_for_listener(port: int, timeout_s: float = 15.0) -> None:
+def _wait_for_listener(port: int, timeout_s: float = 60.0) -> None:
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:

@@ -53,6 +53,7 @@ class Takeover:
     vehicle: int
     previous: int
     mission_t_s: float
+    formation: str = ""  # the formation the fleet was last told (a split cannot be taken over)
 
 
 class FleetBrain(Protocol):

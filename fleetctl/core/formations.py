@@ -32,6 +32,8 @@ only names the shipped file.
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -225,6 +227,27 @@ class FormationLibrary:
                 if is_split != (key == "split_order"):
                     raise SettingsError(source, key, f"formation '{n}' has kind {lib.get(n).kind!r}, not allowed here")
         return lib
+
+    def rerooted(self, leader: int) -> FormationLibrary:
+        """This library led by vehicle ``leader`` (a successor after leader loss),
+        in role space: role 0 is ``leader``, role ``leader`` the lost old
+        leader, every other vehicle keeps its role.  Each formation keeps its
+        shape, held around the new leader (slots shifted by the new leader's
+        own), so nobody moves at the takeover.  Split formations are dropped:
+        a split names its sub-fleet leaders, the lost one among them."""
+        if not 0 < leader < self.spec.vehicles:
+            raise ValueError(f"leader {leader}: not a follower of this {self.spec.vehicles}-vehicle library")
+        formations = []
+        for f in self.formations:
+            if f.kind == "split":
+                continue
+            full = np.vstack([np.zeros((1, 2)), np.stack([np.asarray(f.spec.lx), np.asarray(f.spec.ly)], axis=1)])
+            held = full - full[leader]
+            held[[0, leader]] = held[[leader, 0]]  # role 0 <-> role `leader`: the stages keep their numbers
+            spec = dataclasses.replace(f.spec, lx=tuple(held[1:, 0].tolist()), ly=tuple(held[1:, 1].tolist()))
+            formations.append(Formation(spec, f.vehicle_width))
+        lib_spec = dataclasses.replace(self.spec, split_order=(), reshape_order=tuple(n for n in self.spec.reshape_order if self.get(n).kind != "split"))
+        return FormationLibrary(lib_spec, tuple(formations))
 
     @property
     def names(self) -> tuple[str, ...]:

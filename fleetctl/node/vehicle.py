@@ -156,6 +156,7 @@ class VehicleNode:
         self._formation_keys = [keys.formation(i) for i in range(fleet_size)]
         self._leader_sub: Subscription | None = None
         self._mission_clock: tuple[float, float] | None = None  # (mission t, stamp) of the newest formation
+        self._formation_name = ""
         self._stopped_why: str | None = None  # why the watchdog holds this vehicle, None while it drives
         self._commanded = False
         self._watching: int | None = None
@@ -226,6 +227,7 @@ class VehicleNode:
             self._last_formation_stamp = msg.stamp_s
             self._wanted_leader = msg.leader
             self._mission_clock = (msg.mission_t_s, msg.stamp_s)
+            self._formation_name = msg.formation
             self.controller.on_slot(msg)
             self.counters["formation_accepted"] += 1
         self.authority.name_successor(msg.successor, msg.stamp_s)
@@ -349,14 +351,21 @@ class VehicleNode:
         if self.brain_factory is None:
             self.counters["takeover_impossible"] += 1  # named successor, but this program has no brain to decide with
             return
+        with self._lock:
+            clock, formation = self._mission_clock, self._formation_name
+        mission_t = clock[0] + (now - clock[1]) if clock is not None else 0.0
+        brain = self.brain_factory(Takeover(self.vehicle_id, self.decision_maker, mission_t, formation))
+        if brain is None:
+            if not self.counters["takeover_impossible"]:
+                self._event(now, "leader-lost", f"vehicle {self.decision_maker} silent; no takeover in formation {formation!r}",
+                            vehicle=self.decision_maker)
+            self.counters["takeover_impossible"] += 1  # the fleet stays stopped on its watchdogs: safe
+            return
         silent = self.authority.silent_for(now)
         previous, epoch = self.authority.take_over()
         self._lost.add(previous)
         self._event(now, "leader-lost", f"vehicle {previous} silent for {silent:.2f} s", vehicle=previous)
-        with self._lock:
-            clock = self._mission_clock
-        mission_t = clock[0] + (now - clock[1]) if clock is not None else 0.0
-        self.brain = self.brain_factory(Takeover(self.vehicle_id, previous, mission_t))
+        self.brain = brain
         self.route_start_s = now - mission_t  # the mission goes on where it was
         self._published, self._next_formation_s = None, -math.inf
         self._listen_as_decision_maker()

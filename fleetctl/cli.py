@@ -17,6 +17,8 @@ COMMAND_MODULES = (
     "fleetctl.commands.sitl",
     "fleetctl.commands.vehicle",
     "fleetctl.commands.router",
+    "fleetctl.commands.replay",
+    "fleetctl.commands.status",
 )
 
 

@@ -19,7 +19,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -118,6 +118,14 @@ def build_nodes(scenario: Scenario, world: LockstepWorld, bus: InProcBus, brain,
 UntilFn = Callable[[float, np.ndarray, FleetPlan], bool]  # (t, true poses, plan) -> stop now (a MissionMonitor)
 
 
+class SimRecorderHooks(Protocol):
+    """What :func:`simulate` calls on a recorder (fleetctl.recording.sim_recorder.SimRecorder)."""
+
+    def start(self, scenario: Scenario, seed: int, world: LockstepWorld, bus: InProcBus, clock: VirtualClock) -> None: ...
+    def tick(self, k: int, t: float, world: LockstepWorld, plan: FleetPlan) -> None: ...
+    def finish(self, result: SimResult) -> None: ...
+
+
 def simulate(
     scenario: Scenario,
     seed: int,
@@ -126,11 +134,13 @@ def simulate(
     *,
     brain: FleetBrain | None = None,
     until: UntilFn | None = None,
+    recorder: SimRecorderHooks | None = None,
 ) -> SimResult:
     """One lockstep run of ``scenario`` with ``seed``: to ``sim.duration_s``, or
     until ``until(t, true poses, plan)`` says stop after a recorded tick (the
     mission is complete).  ``brain`` replaces the scenario's (``baseline`` as
-    :func:`~fleetctl.brains.build_brain`)."""
+    :func:`~fleetctl.brains.build_brain`).  ``recorder`` (a
+    :class:`fleetctl.recording.sim_recorder.SimRecorder`) sees the run as it goes."""
     sc = scenario
     tc = sc.sim.control_period_s
     ticks = int(math.floor(sc.sim.duration_s / tc + 1e-9)) + 1
@@ -141,6 +151,8 @@ def simulate(
     lead = nodes[DECISION_MAKER]
     n = world.n
     rec = _Recorder(ticks, n)
+    if recorder is not None:  # recording hook (fleetctl/recording): taps the bus before the first tick
+        recorder.start(sc, seed, world, bus, clock)
     wall0 = time.perf_counter()
     last_progress = -1.0
     for k in range(ticks):
@@ -153,6 +165,8 @@ def simulate(
         for node in nodes:
             node.act(t)
         rec.record(k, world, lead.last_plan)
+        if recorder is not None:  # recording hook
+            recorder.tick(k, t, world, lead.last_plan)
         if until is not None and until(t, world.physics.pose, lead.last_plan):
             rec.truncate(k + 1)
             ticks = k + 1
@@ -169,7 +183,10 @@ def simulate(
     for node in nodes:
         node.close()
     stale = sum(node.counters["stops_stale"] for node in nodes)
-    return rec.result(sc, seed, tc, world.contacts, wall, stale)
+    result = rec.result(sc, seed, tc, world.contacts, wall, stale)
+    if recorder is not None:  # recording hook: contacts, events; closes the recording
+        recorder.finish(result)
+    return result
 
 
 class _Recorder:
@@ -232,10 +249,12 @@ def _relative_to_leaders(pose: np.ndarray, leader_of: np.ndarray, d: float):
     return lx, ly, eth
 
 
-def run_once(scenario: Scenario, seed: int, out: Path | None, plots: bool, progress_label: str | None = None, baseline: str | None = None) -> dict:
+def run_once(scenario: Scenario, seed: int, out: Path | None, plots: bool, progress_label: str | None = None, baseline: str | None = None,
+             recorder: SimRecorderHooks | None = None) -> dict:
     """:func:`simulate` until the mission is complete (or the time limit), its
     metrics, and (with ``out``) metrics.json, trajectory.csv and plots."""
-    result = simulate(scenario, seed, baseline, progress=Progress(progress_label or scenario.name), until=mission_monitor(scenario))
+    result = simulate(scenario, seed, baseline, progress=Progress(progress_label or scenario.name), until=mission_monitor(scenario),
+                      recorder=recorder)
     metrics = compute_metrics(result)
     if out is not None:
         write_json(out / "metrics.json", metrics)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from pathlib import Path
 
 from fleetctl import registry
 from fleetctl.brains import build_brain
@@ -31,6 +32,9 @@ def register(sub) -> None:
     p = sub.add_parser("vehicle", help="run this vehicle's program (leader or follower) over Zenoh")
     p.add_argument("--config", required=True, help="VEHICLE.toml (see deploy/vehicles/)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
+    # recording (fleetctl/recording, docs/recording.md)
+    p.add_argument("--record", type=Path, default=None, help="MCAP recording of this vehicle's bus, plan and health (default: recordings/vehicle-ID-UTC.mcap)")
+    p.add_argument("--no-record", action="store_true", help="write no recording")
     p.set_defaults(func=run)
 
 
@@ -69,6 +73,19 @@ def build_node(cfg: VehicleConfig, scenario, bus, driver, clock) -> VehicleNode:
     )
 
 
+def _recorder(args, cfg: VehicleConfig, scenario, node, driver, bus, clock):
+    """The vehicle's recorder (fleetctl/recording), None with --no-record."""
+    if args.no_record:
+        return None
+    from fleetctl.recording.vehicle_recorder import VehicleRecorder  # mcap and foxglove-sdk load only when recording
+
+    path = args.record or Path("recordings") / f"vehicle-{cfg.vehicle_id}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}.mcap"
+    try:
+        return VehicleRecorder.open(path, node, driver, bus, scenario.world, clock)
+    except OSError as exc:
+        raise SettingsError("fleetctl vehicle", "--record", f"cannot write {path}: {exc}") from None
+
+
 def run(args) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0.0):
         raise SettingsError("fleetctl vehicle", "--duration", "must be a positive number of seconds")
@@ -77,19 +94,23 @@ def run(args) -> int:
     scenario = _mission(cfg, source)
     clock = CLOCKS[cfg.clock]
     z = cfg.zenoh
-    bus = driver = node = loop = None
+    bus = driver = node = loop = recorder = None
     report: dict = {"vehicle": cfg.vehicle_id, "role": cfg.role}
     try:
         driver = _driver(cfg, source, clock)  # first: it validates the [driver] table
         bus = zenoh_bus(cfg.path(z.config_file) if z.config_file else None, z.mode, z.connect, z.listen, where=source)
         node = build_node(cfg, scenario, bus, driver, clock).start()
-        loop = RateLoop(node.tick, cfg.rate_hz, on_error=node.stop_motion, on_exit=node.stop_motion,
+        recorder = _recorder(args, cfg, scenario, node, driver, bus, clock)  # recording hook
+        loop = RateLoop(node.tick if recorder is None else recorder.wrap(node.tick), cfg.rate_hz, on_error=node.stop_motion, on_exit=node.stop_motion,
                         name=f"vehicle-{cfg.vehicle_id}").start()
         run_until_signalled(args.duration)
     finally:
         if loop is not None:
             loop.stop()
             report |= {"node": dict(node.counters), "loop": dict(loop.counters), "driver": driver.health().state.value}
+        if recorder is not None:  # recording hook: last health and counters, then the file's summary
+            recorder.close()
+            report["recording"] = str(recorder.path)
         if node is not None:
             node.close()
         if driver is not None:

@@ -109,7 +109,7 @@ def read_messages(path: str | Path) -> tuple[Iterator[RecordedMessage], dict]:
     def messages() -> Iterator[RecordedMessage]:
         with open(path, "rb") as fh:
             try:
-                for schema, channel, msg in NonSeekingReader(fh, record_size_limit=MAX_RECORD_BYTES).iter_messages():
+                for schema, channel, msg in NonSeekingReader(fh, record_size_limit=MAX_RECORD_BYTES).iter_messages(log_time_order=False):
                     yield RecordedMessage(channel.topic, schema.name if schema else "", schema.encoding if schema else "",
                                           channel.message_encoding, msg.log_time, msg.data)
             except (McapError, EOFError, ValueError) as exc:  # a file cut mid-record: keep what was read

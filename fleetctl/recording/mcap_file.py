@@ -14,7 +14,6 @@ import json
 from pathlib import Path
 from typing import Iterator, NamedTuple
 
-from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader
 from mcap.writer import CompressionType, Writer
 
@@ -112,7 +111,7 @@ def read_messages(path: str | Path) -> tuple[Iterator[RecordedMessage], dict]:
                 for schema, channel, msg in NonSeekingReader(fh, record_size_limit=MAX_RECORD_BYTES).iter_messages(log_time_order=False):
                     yield RecordedMessage(channel.topic, schema.name if schema else "", schema.encoding if schema else "",
                                           channel.message_encoding, msg.log_time, msg.data)
-            except (McapError, EOFError, ValueError) as exc:  # a file cut mid-record: keep what was read
+            except Exception as exc:  # McapError, struct.error, zstd's: a file cut mid-record; keep what was read
                 info["truncated"] = True
                 info["error"] = f"{type(exc).__name__}: {exc}"
 

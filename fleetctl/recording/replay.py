@@ -27,6 +27,8 @@ from fleetctl.settings import SettingsError
 
 
 def _scenario(start: dict, where: str):
+    if not start["scenario_toml"]:
+        raise SettingsError(where, f"{SIM_START} scenario_toml", "empty: the run's scenario was built in code, not read from a file")
     try:
         table = tomllib.loads(start["scenario_toml"])
     except tomllib.TOMLDecodeError as exc:

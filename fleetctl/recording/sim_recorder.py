@@ -15,12 +15,14 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 from fleetctl.recording import scene
 from fleetctl.recording.channels import EVENTS, FOOTPRINTS, SIM_END, SIM_START, SIM_TRUTH, WORLD
 from fleetctl.recording.decision import write_decision
 from fleetctl.recording.mcap_file import McapFile
 from fleetctl.recording.recorder import Recorder
-from fleetctl.recording.tap import BusTap
+from fleetctl.recording.tap import BusTap, OwnScans
 from fleetctl.transport.keys import FleetKeys
 
 WORLD_REPEAT_S = 2.0  # the world again every so often, for a Foxglove client that joins late
@@ -28,13 +30,14 @@ CONTACT_FIELDS = ("collisions", "vehicle_events", "world_events", "min_vehicle_d
 
 
 def scenario_text(scenario) -> str:
-    """The TOML the scenario was parsed from (a built-in's resource or the file)."""
+    """The TOML the scenario was parsed from (a built-in's resource or the file); "" for one
+    built in code (such a recording replays no metrics: replay says so)."""
     source = scenario.source
     if source.startswith("built-in:"):
         from fleetctl.scenario import BUILTIN_PACKAGE
 
         return (resources.files(BUILTIN_PACKAGE) / f"{source.removeprefix('built-in:')}.toml").read_text()
-    return Path(source).read_text()
+    return Path(source).read_text() if source and Path(source).is_file() else ""
 
 
 class SimRecorder:
@@ -44,6 +47,7 @@ class SimRecorder:
         self._clock = None
         self._next_world_s = 0.0
         self._scenario = None
+        self._scans = OwnScans(recorder)
 
     @classmethod
     def to_file(cls, path: Path, *, baseline: str | None = None, live=None, pacer=None) -> "SimRecorder":
@@ -74,6 +78,9 @@ class SimRecorder:
         veh = sc.vehicle
         length = veh.length_m if veh.length_m is not None else veh.width_m
         rec.foxglove(FOOTPRINTS, scene.footprints(ph.pose, plan.leader_of < 0, length, veh.width_m, t), t)
+        if sc.sensor is not None:
+            for i in np.flatnonzero(plan.leader_of < 0):  # the scans the brain steers by: the (sub-)leaders'
+                self._scans.record(int(i), world.drivers[i], t)
         if self.pacer is not None:
             rec.flush()
             self.pacer.wait_for(t)

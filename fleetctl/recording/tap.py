@@ -34,6 +34,26 @@ def message_key(keys: FleetKeys, msg) -> tuple[str, str]:
     return f"{keys.prefix}/unknown", type(msg).__name__
 
 
+def record_scan(recorder: Recorder, vehicle: int, scan, now: float) -> None:
+    """A scan (a :class:`ScanMessage` or a driver's RangeScan) as a Foxglove LaserScan."""
+    recorder.foxglove(scan_topic(vehicle), scene.laser_scan(vehicle, scan.stamp_s, scan.first_bearing_rad, scan.increment_rad, scan.ranges_m),
+                      now, scan.stamp_s)
+
+
+class OwnScans:
+    """The scans a vehicle's own scanner made (the decision-maker's never go on the bus), each once."""
+
+    def __init__(self, recorder: Recorder):
+        self.recorder = recorder
+        self._last: dict[int, float] = {}
+
+    def record(self, vehicle: int, source, now: float) -> None:
+        scan = source.scan() if source is not None else None
+        if scan is not None and scan.stamp_s > self._last.get(vehicle, -1.0):
+            self._last[vehicle] = scan.stamp_s
+            record_scan(self.recorder, vehicle, scan, now)
+
+
 class BusTap:
     def __init__(self, recorder: Recorder, bus: Bus, keys: FleetKeys, clock: Callable[[], float]):
         self.recorder, self.keys, self.clock = recorder, keys, clock
@@ -58,8 +78,7 @@ class BusTap:
         if kind == "state":
             self._state(msg, now)
         elif kind == "scan":
-            self.recorder.foxglove(scan_topic(msg.sender), scene.laser_scan(msg.sender, msg.stamp_s, msg.first_bearing_rad,
-                                                                             msg.increment_rad, msg.ranges_m), now, msg.stamp_s)
+            record_scan(self.recorder, msg.sender, msg, now)
 
     def _state(self, msg: VehicleState, now: float) -> None:
         rec, i = self.recorder, msg.sender

@@ -23,7 +23,7 @@ from fleetctl.recording.channels import EVENTS, WORLD, counters_topic, health_to
 from fleetctl.recording.decision import write_decision
 from fleetctl.recording.mcap_file import McapFile
 from fleetctl.recording.recorder import Recorder
-from fleetctl.recording.tap import BusTap
+from fleetctl.recording.tap import BusTap, OwnScans
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +38,7 @@ class VehicleRecorder:
         self.path: Path | None = None
         self._tap = BusTap(recorder, bus, node.keys, clock)
         self._last_plan = None
+        self._scans = OwnScans(recorder)
         self._health_state = None
         self._next_status_s = -1.0
         self._next_world_s = -1.0
@@ -73,6 +74,7 @@ class VehicleRecorder:
         if plan is not None and plan is not self._last_plan:
             self._last_plan = plan
             write_decision(rec, plan, now, node.vehicle_id)
+        self._scans.record(node.vehicle_id, node.ranges, now)
         if now >= self._next_world_s:
             rec.foxglove(WORLD, scene.world_scene(self.world, now), now)
             self._next_world_s = now + WORLD_REPEAT_S

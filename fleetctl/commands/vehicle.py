@@ -16,6 +16,7 @@ from pathlib import Path
 
 from fleetctl import registry
 from fleetctl.brains import build_brain
+from fleetctl.commands import recording_options
 from fleetctl.commands.options import run_until_signalled, zenoh_bus
 from fleetctl.core.follower import FollowerController
 from fleetctl.node.loop import RateLoop
@@ -32,9 +33,7 @@ def register(sub) -> None:
     p = sub.add_parser("vehicle", help="run this vehicle's program (leader or follower) over Zenoh")
     p.add_argument("--config", required=True, help="VEHICLE.toml (see deploy/vehicles/)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
-    # recording (fleetctl/recording, docs/recording.md)
-    p.add_argument("--record", type=Path, default=None, help="MCAP recording of this vehicle's bus, plan and health (default: recordings/vehicle-ID-UTC.mcap)")
-    p.add_argument("--no-record", action="store_true", help="write no recording")
+    recording_options.add_record_arguments(p, "recordings/vehicle-ID-UTC.mcap")  # recording hook
     p.set_defaults(func=run)
 
 
@@ -75,11 +74,11 @@ def build_node(cfg: VehicleConfig, scenario, bus, driver, clock) -> VehicleNode:
 
 def _recorder(args, cfg: VehicleConfig, scenario, node, driver, bus, clock):
     """The vehicle's recorder (fleetctl/recording), None with --no-record."""
-    if args.no_record:
+    path = recording_options.record_path(args, Path("recordings") / f"vehicle-{cfg.vehicle_id}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}.mcap")
+    if path is None:
         return None
     from fleetctl.recording.vehicle_recorder import VehicleRecorder  # mcap and foxglove-sdk load only when recording
 
-    path = args.record or Path("recordings") / f"vehicle-{cfg.vehicle_id}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}.mcap"
     try:
         return VehicleRecorder.open(path, node, driver, bus, scenario.world, clock)
     except OSError as exc:
@@ -89,6 +88,7 @@ def _recorder(args, cfg: VehicleConfig, scenario, node, driver, bus, clock):
 def run(args) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0.0):
         raise SettingsError("fleetctl vehicle", "--duration", "must be a positive number of seconds")
+    recording_options.check(args, "fleetctl vehicle")
     source = args.config
     cfg = load_vehicle_config(source)
     scenario = _mission(cfg, source)

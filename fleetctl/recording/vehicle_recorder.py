@@ -32,11 +32,12 @@ WORLD_REPEAT_S = 5.0
 
 
 class VehicleRecorder:
-    def __init__(self, recorder: Recorder, node, driver, bus, world, clock: Callable[[], float]):
+    def __init__(self, recorder: Recorder, node, driver, bus, world, clock: Callable[[], float], *, tap: bool = True):
+        """``tap=False``: several nodes of one process (``launch``) share one recorder, and one of them taps the bus."""
         self.recorder, self.node, self.driver, self.bus, self.world, self.clock = recorder, node, driver, bus, world, clock
         self.counters: Counter[str] = Counter()
         self.path: Path | None = None
-        self._tap = BusTap(recorder, bus, node.keys, clock)
+        self._tap = BusTap(recorder, bus, node.keys, clock) if tap else None
         self._last_plan = None
         self._scans = OwnScans(recorder)
         self._health_state = None
@@ -95,10 +96,13 @@ class VehicleRecorder:
         rec.json(counters_topic(i), "fleetctl.Counters", {"vehicle": i, "node": dict(self.node.counters), "bus": dict(getattr(self.bus, "counters", {})),
                                                           "recorder": dict(rec.counters) | dict(self.counters)}, now)
 
-    def close(self) -> None:
-        self._tap.close()
+    def close(self, close_recorder: bool = True) -> None:
+        """Stop tapping, write the last status and (unless it is shared) close the recorder."""
+        if self._tap is not None:
+            self._tap.close()
         try:
             self._status(self.clock())
         except Exception:
             self.counters["errors"] += 1
-        self.recorder.close()
+        if close_recorder:
+            self.recorder.close()

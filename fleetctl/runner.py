@@ -121,6 +121,8 @@ UntilFn = Callable[[float, np.ndarray, FleetPlan], bool]  # (t, true poses, plan
 class SimRecorderHooks(Protocol):
     """What :func:`simulate` calls on a recorder (fleetctl.recording.sim_recorder.SimRecorder)."""
 
+    busy_s: float  # wall time spent recording (and pacing), taken out of the run's wall_time_s
+
     def start(self, scenario: Scenario, seed: int, world: LockstepWorld, bus: InProcBus, clock: VirtualClock) -> None: ...
     def tick(self, k: int, t: float, world: LockstepWorld, plan: FleetPlan) -> None: ...
     def finish(self, result: SimResult) -> None: ...
@@ -178,6 +180,8 @@ def simulate(
             last_progress = k / ticks
             progress(last_progress)
     wall = time.perf_counter() - wall0
+    if recorder is not None:  # recording hook: writing the recording (and live pacing) is not simulation time
+        wall -= recorder.busy_s
     if progress is not None:
         progress(1.0)
     for node in nodes:

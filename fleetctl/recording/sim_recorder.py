@@ -12,6 +12,7 @@ per tick (/decision) and the contacts and events (/sim/end).
 
 from __future__ import annotations
 
+import time
 from importlib import resources
 from pathlib import Path
 
@@ -48,6 +49,7 @@ class SimRecorder:
         self._next_world_s = 0.0
         self._scenario = None
         self._scans = OwnScans(recorder)
+        self._tick_s = 0.0
 
     @classmethod
     def to_file(cls, path: Path, *, baseline: str | None = None, live=None, pacer=None) -> "SimRecorder":
@@ -64,7 +66,19 @@ class SimRecorder:
         }, 0.0)
         self._tap = BusTap(self.recorder, bus, self.keys, clock)
 
+    @property
+    def busy_s(self) -> float:
+        """Wall time spent recording and pacing so far."""
+        return self._tick_s + (self._tap.busy_s if self._tap is not None else 0.0)
+
     def tick(self, k: int, t: float, world, plan) -> None:
+        t0 = time.perf_counter()
+        try:
+            self._tick(k, t, world, plan)
+        finally:
+            self._tick_s += time.perf_counter() - t0
+
+    def _tick(self, k: int, t: float, world, plan) -> None:
         rec, sc = self.recorder, self._scenario
         ph = world.physics
         rec.json(SIM_TRUTH, "fleetctl.SimTruth", {"tick": k, "t": t, "pose": ph.pose, "v": ph.v, "w": ph.w}, t)

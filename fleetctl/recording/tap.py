@@ -11,6 +11,7 @@ scans, and a change of a vehicle's driver health an event.
 from __future__ import annotations
 
 import base64
+import time
 from typing import Callable
 
 from fleetctl.core.messages import HEALTH_CODES, FormationCommand, ScanMessage, Setpoint, VehicleState, decode
@@ -58,12 +59,20 @@ class BusTap:
     def __init__(self, recorder: Recorder, bus: Bus, keys: FleetKeys, clock: Callable[[], float]):
         self.recorder, self.keys, self.clock = recorder, keys, clock
         self.health: dict[int, int] = {}  # vehicle -> last health code seen in its state
+        self.busy_s = 0.0  # wall time spent in on_payload (a lockstep run reports its wall time without it)
         self._sub = bus.subscribe(keys.all, self.on_payload)
 
     def close(self) -> None:
         self._sub.close()
 
     def on_payload(self, payload: bytes) -> None:
+        t0 = time.perf_counter()
+        try:
+            self._record(payload)
+        finally:
+            self.busy_s += time.perf_counter() - t0
+
+    def _record(self, payload: bytes) -> None:
         now = self.clock()
         raw = base64.b64encode(payload).decode()
         try:

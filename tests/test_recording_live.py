@@ -10,6 +10,7 @@ import dataclasses
 import json
 import struct
 import threading
+import time
 
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from websockets.sync.client import connect
@@ -24,7 +25,7 @@ WANTED = ("/tf", "/footprints", "/decision")
 
 
 def _client(port: int, ready: threading.Event, got: dict) -> None:
-    with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=10) as ws:
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=10, close_timeout=1) as ws:
         got["server"] = json.loads(ws.recv(timeout=10))
         ready.set()
         channels: dict[str, dict] = {}
@@ -38,6 +39,13 @@ def _client(port: int, ready: threading.Event, got: dict) -> None:
         frames: dict[int, list[bytes]] = {}
         while len(frames) < len(WANTED) or min(len(v) for v in frames.values()) < 3:
             msg = ws.recv(timeout=20)
+            if isinstance(msg, str) and "Unknown channel ID" in msg:
+                # foxglove-sdk 0.30 can advertise a new channel to a connected client a moment before it
+                # accepts subscriptions to it (a race inside the SDK): subscribe again
+                bad = int(msg.rsplit(":", 1)[1].strip(' "}'))
+                k = next(k for k, c in subs.items() if c == bad)
+                ws.send(json.dumps({"op": "unsubscribe", "subscriptionIds": [k]}))
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": k, "channelId": bad}]}))
             if isinstance(msg, bytes) and msg[0] == 1:  # messageData: op, subscription id, log time, payload
                 sub_id, _log_time = struct.unpack_from("<IQ", msg, 1)
                 frames.setdefault(sub_id, []).append(msg[13:])
@@ -70,10 +78,14 @@ def test_a_paced_sim_run_is_served_over_the_foxglove_websocket_protocol():
     client = threading.Thread(target=_client, args=(live.port, ready, got), daemon=True)
     client.start()
     assert ready.wait(10), "no serverInfo"
-    result = simulate(short, 1, recorder=SimRecorder(Recorder([live]), pacer=Pacer(4.0)))
+    recorder = SimRecorder(Recorder([live]), pacer=Pacer(4.0))
+    wall0 = time.monotonic()
+    result = simulate(short, 1, recorder=recorder)
+    wall = time.monotonic() - wall0
     client.join(20)
     assert not client.is_alive() and "frames" in got, got.keys()
-    assert result.wall_time_s > 6.0 / 4.0 * 0.9  # paced: not faster than 4x real time
+    assert wall > 6.0 / 4.0 * 0.95  # paced: not faster than 4x real time
+    assert result.wall_time_s < wall - recorder.busy_s + 1e-6  # the waiting is not the run's wall time
     ch = got["channels"]
     assert ch["/tf"]["schemaName"] == "foxglove.FrameTransform" and ch["/tf"]["encoding"] == "protobuf"
     assert ch["/decision"]["schemaEncoding"] == "jsonschema" and json.loads(ch["/decision"]["schema"])["title"] == "fleetctl.Decision"

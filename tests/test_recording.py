@@ -189,3 +189,13 @@ def test_a_file_cut_anywhere_reads_up_to_the_cut(tmp_path):
         assert info["truncated"] and ts == [float(k) for k in range(len(ts))]
         counts.append(len(ts))
     assert counts == sorted(counts) and counts[-1] >= 150  # flushed chunks survive the cut
+
+
+@given(st.dictionaries(st.text(max_size=5), st.one_of(st.floats(), st.integers(-5, 5), st.text(max_size=6), st.booleans()), max_size=6))
+def test_encoded_json_is_strict_json_and_equal_to_the_exact_path(obj):
+    from fleetctl.recording.recorder import encode_json
+
+    for arr in ([1.5, 2.0], [1.5, math.nan, -math.inf]):  # the fast path, and the exact one
+        data = encode_json({"a": obj, "arr": np.array(arr), "i": np.int64(3)})
+        back = json.loads(data, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
+        assert back == json.loads(json.dumps(jsonable({"a": obj, "arr": arr, "i": 3}), allow_nan=False))

@@ -61,6 +61,25 @@ def number(x: Any) -> float:
     return float(x)
 
 
+def _plain(x: Any) -> Any:
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.bool_):
+        return bool(x)
+    raise TypeError(f"{type(x).__name__} is not JSON")
+
+
+def encode_json(obj: dict) -> bytes:
+    """``obj`` as compact JSON; the slow, exact :func:`jsonable` only when a non-finite number is in it
+    (the fast encoder spells those NaN/Infinity, which JSON does not have; a false alarm costs time only)."""
+    text = json.dumps(obj, separators=(",", ":"), default=_plain)
+    if "NaN" in text or "Infinity" in text:
+        text = json.dumps(jsonable(obj), separators=(",", ":"), allow_nan=False)
+    return text.encode()
+
+
 def seconds_to_ns(t_s: float) -> int:
     return int(round(t_s * 1e9)) if math.isfinite(t_s) and t_s >= 0.0 else 0
 
@@ -76,8 +95,7 @@ class Recorder:
         self._closed = False
 
     def json(self, topic: str, schema_name: str, obj: dict, t_s: float, stamp_s: float | None = None) -> None:
-        data = json.dumps(jsonable(obj), separators=(",", ":"), allow_nan=False).encode()
-        self._write(topic, JSON_SCHEMAS[schema_name], data, t_s, stamp_s)
+        self._write(topic, JSON_SCHEMAS[schema_name], encode_json(obj), t_s, stamp_s)
 
     def foxglove(self, topic: str, msg: Any, t_s: float, stamp_s: float | None = None) -> None:
         cls = type(msg)

@@ -19,7 +19,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
 
@@ -127,6 +127,16 @@ def build_nodes(scenario: Scenario, world: LockstepWorld, bus: InProcBus, brain,
 UntilFn = Callable[[float, np.ndarray, FleetPlan, np.ndarray], bool]  # (t, true poses, plan, lost) -> stop now (a MissionMonitor)
 
 
+class SimRecorderHooks(Protocol):
+    """What :func:`simulate` calls on a recorder (fleetctl.recording.sim_recorder.SimRecorder)."""
+
+    busy_s: float  # wall time spent recording (and pacing), taken out of the run's wall_time_s
+
+    def start(self, scenario: Scenario, seed: int, world: LockstepWorld, bus: InProcBus, clock: VirtualClock) -> None: ...
+    def tick(self, k: int, t: float, world: LockstepWorld, plan: FleetPlan, lost: np.ndarray) -> None: ...
+    def finish(self, result: SimResult) -> None: ...
+
+
 def simulate(
     scenario: Scenario,
     seed: int,
@@ -136,12 +146,14 @@ def simulate(
     brain: FleetBrain | None = None,
     until: UntilFn | None = None,
     faults: tuple[Fault, ...] = (),
+    recorder: SimRecorderHooks | None = None,
 ) -> SimResult:
     """One lockstep run of ``scenario`` with ``seed``: to ``sim.duration_s``, or
     until ``until(t, true poses, plan)`` says stop after a recorded tick (the
     mission is complete).  ``brain`` replaces the scenario's (``baseline`` as
     :func:`~fleetctl.brains.build_brain`); ``faults`` kill, freeze or cut off
-    vehicle programs at given times (:mod:`fleetctl.faults`)."""
+    vehicle programs at given times (:mod:`fleetctl.faults`).  ``recorder`` (a
+    :class:`fleetctl.recording.sim_recorder.SimRecorder`) sees the run as it goes."""
     sc = scenario
     tc = sc.sim.control_period_s
     ticks = int(math.floor(sc.sim.duration_s / tc + 1e-9)) + 1
@@ -152,6 +164,8 @@ def simulate(
     schedule = FaultSchedule(faults, nodes)
     n = world.n
     rec = _Recorder(ticks, n)
+    if recorder is not None:  # recording hook (fleetctl/recording): taps the bus before the first tick
+        recorder.start(sc, seed, world, bus, clock)
     wall0 = time.perf_counter()
     last_progress = -1.0
     plan = None
@@ -168,6 +182,8 @@ def simulate(
             node.act(t)
         plan = schedule.decision_maker_plan() or plan  # between a loss and an election: the last word
         rec.record(k, world, plan, schedule.lost)
+        if recorder is not None:  # recording hook
+            recorder.tick(k, t, world, plan, schedule.lost)
         if until is not None and until(t, world.physics.pose, plan, schedule.lost):
             rec.truncate(k + 1)
             ticks = k + 1
@@ -179,13 +195,18 @@ def simulate(
             last_progress = k / ticks
             progress(last_progress)
     wall = time.perf_counter() - wall0
+    if recorder is not None:  # recording hook: writing the recording (and live pacing) is not simulation time
+        wall -= recorder.busy_s
     if progress is not None:
         progress(1.0)
     for node in nodes:
         node.close()
     stale = sum(node.counters["stops_stale"] for node in nodes)
     events = schedule.events + [e for node in nodes for e in node.events]
-    return rec.result(sc, seed, tc, world.contacts, wall, stale, events)
+    result = rec.result(sc, seed, tc, world.contacts, wall, stale, events)
+    if recorder is not None:  # recording hook: contacts, events; closes the recording
+        recorder.finish(result)
+    return result
 
 
 class _Recorder:
@@ -251,10 +272,11 @@ def _relative_to_leaders(pose: np.ndarray, leader_of: np.ndarray, d: float):
 
 
 def run_once(scenario: Scenario, seed: int, out: Path | None, plots: bool, progress_label: str | None = None, baseline: str | None = None,
-             faults: tuple[Fault, ...] = ()) -> dict:
+             faults: tuple[Fault, ...] = (), recorder: SimRecorderHooks | None = None) -> dict:
     """:func:`simulate` until the mission is complete (or the time limit), its
     metrics, and (with ``out``) metrics.json, trajectory.csv and plots."""
-    result = simulate(scenario, seed, baseline, progress=Progress(progress_label or scenario.name), until=mission_monitor(scenario), faults=faults)
+    result = simulate(scenario, seed, baseline, progress=Progress(progress_label or scenario.name), until=mission_monitor(scenario),
+                      faults=faults, recorder=recorder)
     metrics = compute_metrics(result)
     if out is not None:
         write_json(out / "metrics.json", metrics)

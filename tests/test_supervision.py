@@ -117,7 +117,7 @@ def test_a_hung_control_loop_stops_the_watchdog_pings(notify_socket):
     node = _HangingNode()
     notifier = SdNotifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "200000"})  # a ping every 50 ms
     watch = ClockWatch(InProcBus(), "fleet/t/vehicle/*/state", 0, time.monotonic)
-    loop = RateLoop(_supervised_tick(node, watch, notifier), 100.0).start()
+    loop = RateLoop(_supervised_tick(node.tick, watch, notifier), 100.0).start()
     try:
         alive = _drain(sock, 0.6)
         node.hang.set()

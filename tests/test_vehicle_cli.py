@@ -99,11 +99,11 @@ def test_leader_and_follower_processes_on_sim_drivers_over_a_zenoh_router(tmp_pa
         cfgs[-1].write_text(text)
     cli = [sys.executable, "-m", "fleetctl.cli"]
     router = subprocess.Popen([*cli, "router", "--listen", f"tcp/127.0.0.1:{port}", "--duration", "20"],
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, cwd=tmp_path)
     try:
         _wait_for_listener(port)
         procs = [subprocess.Popen([*cli, "vehicle", "--config", str(c), "--duration", "6"], stdout=subprocess.PIPE,
-                                  stderr=subprocess.PIPE, text=True, env=env) for c in cfgs]
+                                  stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path) for c in cfgs]  # recordings/ there
         outs = [p.communicate(timeout=40) for p in procs]
     finally:
         router.terminate()

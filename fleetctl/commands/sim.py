@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from fleetctl.faults import parse_fault
+from fleetctl.commands import recording_options
 from fleetctl.inputs import check_run
 from fleetctl.montecarlo import run_many
 from fleetctl.runner import run_once
@@ -28,6 +29,8 @@ def register(sub) -> None:
     p.add_argument("--baseline", choices=("traditional",), default=None, help="run the paper's comparison fleet: no influence factor, no formation change")
     p.add_argument("--fault", action="append", default=[], metavar="SPEC",
                    help="inject a fault (repeatable): kill-leader@T, kill:V@T, freeze:V@T+D, drop-link:V@T+D")
+    recording_options.add_record_arguments(p, "DIR/run.mcap; runs of --runs are not recorded")  # recording hook
+    recording_options.add_live_arguments(p, paced=True)
     p.set_defaults(func=run)
 
 
@@ -53,6 +56,9 @@ def run(args) -> int:
         raise SettingsError("fleetctl sim", "--fault", "faults apply to single runs, not to --runs")
     if args.scheduler is not None and args.runs is None:
         raise SettingsError("fleetctl sim", "--scheduler", "only with --runs (one run runs here)")
+    recording_options.check(args, "fleetctl sim")  # recording hook
+    if args.runs is not None and (args.live or args.record is not None):
+        raise SettingsError("fleetctl sim", "--runs", "Monte Carlo runs are not recorded; drop --record/--live")
     check_run(scenario)  # library and route too: nothing is written to --out before every input is good
     seed = scenario.seed if args.seed is None else args.seed
     out = args.out or Path("out") / scenario.name
@@ -64,7 +70,8 @@ def run(args) -> int:
             f"worst_min_clearance={_fmt(summary['worst_min_clearance_m'])} m, worst_min_vehicle_distance={_fmt(summary['worst_min_vehicle_distance_m'])} m -> {out}/summary.json"
         )
         return 0 if summary["pass_rate"] == 1.0 else 1
-    metrics = run_once(scenario, seed, out, plots=not args.no_plots, baseline=args.baseline, faults=faults)
+    metrics = run_once(scenario, seed, out, plots=not args.no_plots, baseline=args.baseline, faults=faults,
+                       recorder=recording_options.sim_recorder(args, out))
     verdict = "PASSED" if metrics["passed"] else "FAILED"
     print(
         f"{scenario.name} seed {seed}: {verdict}  collisions={metrics['collisions']}  "

@@ -12,10 +12,12 @@ from __future__ import annotations
 import json
 import math
 import time
+from pathlib import Path
 
 from fleetctl import registry
 from fleetctl.brains import build_brain, build_pilot_factory, build_takeover_factory
 from fleetctl.clock_offset import ClockWatch
+from fleetctl.commands import recording_options
 from fleetctl.commands.options import run_until_signalled, zenoh_bus
 from fleetctl.core.follower import FollowerController
 from fleetctl.node.loop import RateLoop
@@ -33,6 +35,7 @@ def register(sub) -> None:
     p = sub.add_parser("vehicle", help="run this vehicle's program (leader or follower) over Zenoh")
     p.add_argument("--config", required=True, help="VEHICLE.toml (see deploy/vehicles/)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
+    recording_options.add_record_arguments(p, "recordings/vehicle-ID-UTC.mcap")  # recording hook
     p.set_defaults(func=run)
 
 
@@ -81,24 +84,38 @@ def _clock_watch(cfg: VehicleConfig, bus, clock, notifier: SdNotifier) -> ClockW
     return ClockWatch(bus, key, cfg.vehicle_id, clock, report=notifier.status)
 
 
-def _supervised_tick(node: VehicleNode, watch: ClockWatch, notifier: SdNotifier):
+def _supervised_tick(node_tick, watch: ClockWatch, notifier: SdNotifier):
     def tick() -> None:
-        node.tick()  # raises: no ping this tick, and a loop that only raises is restarted by systemd
+        node_tick()  # raises: no ping this tick, and a loop that only raises is restarted by systemd
         watch.poll()
         notifier.watchdog()
     return tick
 # --- end of systemd supervision and clock check --------------------------------------------------------
 
 
+def _recorder(args, cfg: VehicleConfig, scenario, node, driver, bus, clock):
+    """The vehicle's recorder (fleetctl/recording), None with --no-record."""
+    path = recording_options.record_path(args, Path("recordings") / f"vehicle-{cfg.vehicle_id}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}.mcap")
+    if path is None:
+        return None
+    from fleetctl.recording.vehicle_recorder import VehicleRecorder  # mcap and foxglove-sdk load only when recording
+
+    try:
+        return VehicleRecorder.open(path, node, driver, bus, scenario.world, clock)
+    except OSError as exc:
+        raise SettingsError("fleetctl vehicle", "--record", f"cannot write {path}: {exc}") from None
+
+
 def run(args) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0.0):
         raise SettingsError("fleetctl vehicle", "--duration", "must be a positive number of seconds")
+    recording_options.check(args, "fleetctl vehicle")
     source = args.config
     cfg = load_vehicle_config(source)
     scenario = _mission(cfg, source)
     clock = CLOCKS[cfg.clock]
     z = cfg.zenoh
-    bus = driver = node = loop = watch = None
+    bus = driver = node = loop = watch = recorder = None
     notifier = SdNotifier()
     report: dict = {"vehicle": cfg.vehicle_id, "role": cfg.role}
     try:
@@ -106,8 +123,10 @@ def run(args) -> int:
         bus = zenoh_bus(cfg.path(z.config_file) if z.config_file else None, z.mode, z.connect, z.listen, where=source)
         node = build_node(cfg, scenario, bus, driver, clock).start()
         watch = _clock_watch(cfg, bus, clock, notifier)
+        recorder = _recorder(args, cfg, scenario, node, driver, bus, clock)  # recording hook
+        tick = node.tick if recorder is None else recorder.wrap(node.tick)
         notifier.ready(f"vehicle {cfg.vehicle_id} ({cfg.role}) of fleet {cfg.fleet} running at {cfg.rate_hz:g} Hz")  # before the first ping
-        loop = RateLoop(_supervised_tick(node, watch, notifier), cfg.rate_hz, on_error=node.stop_motion, on_exit=node.stop_motion,
+        loop = RateLoop(_supervised_tick(tick, watch, notifier), cfg.rate_hz, on_error=node.stop_motion, on_exit=node.stop_motion,
                         name=f"vehicle-{cfg.vehicle_id}").start()
         run_until_signalled(args.duration)
     finally:
@@ -118,6 +137,9 @@ def run(args) -> int:
         if loop is not None:
             loop.stop()
             report |= {"node": dict(node.counters), "loop": dict(loop.counters), "driver": driver.health().state.value}
+        if recorder is not None:  # recording hook: last health and counters, then the file's summary
+            recorder.close()
+            report["recording"] = str(recorder.path)
         if node is not None:
             node.close()
         if driver is not None:

@@ -199,3 +199,13 @@ def test_encoded_json_is_strict_json_and_equal_to_the_exact_path(obj):
         data = encode_json({"a": obj, "arr": np.array(arr), "i": np.int64(3)})
         back = json.loads(data, parse_constant=lambda c: pytest.fail(f"non-JSON constant {c}"))
         assert back == json.loads(json.dumps(jsonable({"a": obj, "arr": arr, "i": 3}), allow_nan=False))
+
+
+def test_replay_of_a_run_with_leader_loss_reproduces_its_metrics_and_events(tmp_path):
+    out = tmp_path / "run"
+    assert main(["sim", "formation-keeping", "--no-plots", "--out", str(out), "--fault", "kill-leader@20"]) == 0
+    assert main(["replay", str(out / "run.mcap"), "--out", str(tmp_path / "replayed")]) == 0
+    original = json.loads((out / "metrics.json").read_text())
+    replayed = json.loads((tmp_path / "replayed" / "metrics.json").read_text())
+    assert replayed == original
+    assert {"leader-lost", "leader-elected", "watchdog-stop"} <= {e["kind"] for e in replayed["events"]}

@@ -64,7 +64,7 @@ class SimRecorder:
             "vehicles": sc.vehicle_count if "@" in sc.name else None, "seed": seed, "baseline": self.baseline,
             "control_period_s": sc.sim.control_period_s, "fleet_size": world.n,
         }, 0.0)
-        self._tap = BusTap(self.recorder, bus, self.keys, clock)
+        self._tap = BusTap(self.recorder, bus, self.keys, clock, self._scans)
 
     @property
     def busy_s(self) -> float:

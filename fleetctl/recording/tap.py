@@ -14,7 +14,7 @@ import base64
 import time
 from typing import Callable
 
-from fleetctl.core.messages import HEALTH_CODES, FormationCommand, ScanMessage, Setpoint, VehicleState, decode
+from fleetctl.core.messages import HEALTH_CODES, FormationCommand, PilotOrder, PilotReport, ScanMessage, VehicleState, decode
 from fleetctl.recording import scene
 from fleetctl.recording.channels import EVENTS, TF, pose_topic, scan_topic
 from fleetctl.recording.recorder import Recorder
@@ -30,8 +30,10 @@ def message_key(keys: FleetKeys, msg) -> tuple[str, str]:
         return keys.formation(msg.vehicle), "formation"
     if isinstance(msg, ScanMessage):
         return keys.scan(msg.sender), "scan"
-    if isinstance(msg, Setpoint):
-        return keys.setpoint(msg.vehicle), "setpoint"
+    if isinstance(msg, PilotOrder):
+        return keys.order(msg.vehicle), "order"
+    if isinstance(msg, PilotReport):
+        return keys.report(msg.sender), "report"
     return f"{keys.prefix}/unknown", type(msg).__name__
 
 
@@ -42,7 +44,8 @@ def record_scan(recorder: Recorder, vehicle: int, scan, now: float) -> None:
 
 
 class OwnScans:
-    """The scans a vehicle's own scanner made (the decision-maker's never go on the bus), each once."""
+    """Scans as LaserScans, each once: a vehicle's own scanner's (a follower's never go
+    on the bus) and the ones leaders publish, which a tap hears too."""
 
     def __init__(self, recorder: Recorder):
         self.recorder = recorder
@@ -50,14 +53,19 @@ class OwnScans:
 
     def record(self, vehicle: int, source, now: float) -> None:
         scan = source.scan() if source is not None else None
-        if scan is not None and scan.stamp_s > self._last.get(vehicle, -1.0):
+        if scan is not None:
+            self.offer(vehicle, scan, now)
+
+    def offer(self, vehicle: int, scan, now: float) -> None:
+        if scan.stamp_s > self._last.get(vehicle, -1.0):
             self._last[vehicle] = scan.stamp_s
             record_scan(self.recorder, vehicle, scan, now)
 
 
 class BusTap:
-    def __init__(self, recorder: Recorder, bus: Bus, keys: FleetKeys, clock: Callable[[], float]):
+    def __init__(self, recorder: Recorder, bus: Bus, keys: FleetKeys, clock: Callable[[], float], scans: OwnScans | None = None):
         self.recorder, self.keys, self.clock = recorder, keys, clock
+        self.scans = scans or OwnScans(recorder)
         self.health: dict[int, int] = {}  # vehicle -> last health code seen in its state
         self.busy_s = 0.0  # wall time spent in on_payload (a lockstep run reports its wall time without it)
         self._sub = bus.subscribe(keys.all, self.on_payload)
@@ -87,7 +95,7 @@ class BusTap:
         if kind == "state":
             self._state(msg, now)
         elif kind == "scan":
-            record_scan(self.recorder, msg.sender, msg, now)
+            self.scans.offer(msg.sender, msg, now)
 
     def _state(self, msg: VehicleState, now: float) -> None:
         rec, i = self.recorder, msg.sender

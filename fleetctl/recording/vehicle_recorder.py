@@ -37,9 +37,9 @@ class VehicleRecorder:
         self.recorder, self.node, self.driver, self.bus, self.world, self.clock = recorder, node, driver, bus, world, clock
         self.counters: Counter[str] = Counter()
         self.path: Path | None = None
-        self._tap = BusTap(recorder, bus, node.keys, clock) if tap else None
         self._last_plan = None
         self._scans = OwnScans(recorder)
+        self._tap = BusTap(recorder, bus, node.keys, clock, self._scans) if tap else None
         self._health_state = None
         self._next_status_s = -1.0
         self._next_world_s = -1.0

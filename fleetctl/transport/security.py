@@ -43,7 +43,7 @@ from fleetctl.transport.keys import FleetKeys, check_vehicle_id
 from fleetctl.transport.zenoh_bus import MAX_PAYLOAD_BYTES, check_endpoints, config_from_file
 
 # Per session and publishing right (the leader keys; one vehicle's own keys).
-# The fastest node publishes LeaderState at 200 Hz; the router's gate is a
+# The fastest node publishes its VehicleState at 200 Hz; the router's gate is a
 # minimum interval, not a bucket, so it sits well below 1 / jitter.
 ROUTER_RATE_HZ = 100.0
 PASSWORD_BYTES = 24  # token_urlsafe: 32 characters of [A-Za-z0-9_-], never ':'

@@ -1,0 +1,349 @@
+"""Random worlds for ``fleetctl sweep``: roads, narrowings, obstacles and fleets.
+
+:func:`generate_world` turns ``(seed, index)`` into one world: a scenario table
+(the same keys as a hand-written scenario, docs/scenarios.md), a formation
+library table when the fleet's library is generated rather than shipped, and
+the world's class and feasibility.  Nothing is written here
+(:mod:`fleetctl.sweep` writes the files) and only the shipped libraries are
+read; the same ``(seed, index)`` always
+gives the same world, whatever the number of worlds asked for.
+
+Geometry.  A road is a centre line (straight, or straight-arc-straight) with
+a left and a right half-width along its arc length ``s``.  Its features, in
+this order along the road: an optional narrowing (symmetric: both edges close
+in; one-sided: only the left edge does) and an optional obstacle (a block of
+random width, length and lateral offset, in the full-width road) leaving a
+left and a right channel.
+
+Feasibility is decided here, from the geometry, never from a run: a
+cross-section *admits* a formation of the library if its free width is at
+least the formation's width at its smallest spacing, plus the library's
+``width_margin_m`` on each side, plus on a curve the offtracking of a rigid
+formation (slots are fixed in the leader's frame, so a follower ``D`` metres
+behind sits ``D^2 / 2R`` off the arc) and the sag of the sampled edges'
+chords.  A world is feasible if its
+narrowing admits some formation of ``reshape_order`` and, at its obstacle,
+at least one channel admits the narrowest one (every vehicle through one
+side).  Whether the split's sub-fleets fit both channels is reported as
+``split_fits``, not required.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fleetctl.core.formations import MIN_SLOT_GAP_M, Formation, FormationLibrary, paper_library_path
+from fleetctl.settings import load_toml
+
+SHIPPED = {"paper": (5, 2.0), "line7": (7, 2.0)}  # library name -> (vehicles, vehicle width) it is for
+VEHICLES = (3, 9)
+WIDTH_M = (0.5, 3.0)
+CRUISE_MPS = 2.0
+WIDTH_MARGIN_M = 0.5  # the shipped libraries' margin, used by the generated ones too
+ARC_STEP_M = 10.0  # sampling of curved edges and routes: chord error < 9 cm at R >= 150 m; each segment costs every ray of every scan
+START_S = 5.0  # the leader starts this far along the road
+TIER_GAP_M = 0.2  # a chosen width stays this far from the edge of its fit class
+
+
+@dataclass(frozen=True)
+class WorldClass:
+    """What a world is made of, and what its geometry admits."""
+
+    road: str  # straight | curved
+    narrowing: str  # none | symmetric | one-sided
+    narrow_fits: str  # for a narrowing: the widest formation kind that fits, or "nothing"; else ""
+    obstacle: bool
+    channels: str  # with an obstacle: both | one | none (channels admitting the narrowest formation); else ""
+    split_fits: bool  # the library's split fits the two channels (margins included)
+    vehicles: int
+    width_m: float
+    library: str  # paper | line7 | generated
+    feasible: bool
+    why_infeasible: str
+    road_width_m: float = 0.0
+    narrow_width_m: float | None = None
+    channels_m: tuple[float, float] | None = None  # (left, right) free widths beside the obstacle
+
+    def as_dict(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass(frozen=True)
+class GeneratedWorld:
+    index: int
+    name: str
+    world_class: WorldClass
+    scenario: dict  # the scenario table, library given by file name when generated
+    library: dict | None  # the generated library table, None for a shipped one
+    library_file: str | None
+
+
+# ------------------------------------------------------------------ fleets
+def generated_library(vehicles: int, width_m: float) -> dict:
+    """A library table in the style of paper.toml / line7.toml for any fleet.
+
+    Followers 1..r are on the right (inside out), r+1..n-1 on the left, r =
+    ceil((n-1)/2).  Spacings scale with the vehicle (5 m nominal, 3 m minimum
+    for the paper's 2 m vehicles) but never below the vehicle width plus
+    MIN_SLOT_GAP_M: line abreast; narrowed (inner pair beside the leader, the
+    rest in two columns behind, as line7's); column (single file, outer
+    followers to the back first); a split: the leader keeps the left side,
+    follower 1 leads the right side."""
+    e = float(width_m)
+    d_min = round(max(1.5 * e, e + MIN_SLOT_GAP_M), 3)
+    sp = round(max(2.5 * e, d_min + 1.0), 3)
+    right = list(range(1, (vehicles - 1 + 1) // 2 + 1))
+    left = list(range(len(right) + 1, vehicles))
+    depth = {v: j for side in (right, left) for j, v in enumerate(side, start=1)}
+    sign = {v: (-1.0 if v in right else 1.0) for v in depth}
+    followers = list(range(1, vehicles))
+
+    def row(name, kind, lx, ly, spacing, **extra):
+        return {"name": name, "kind": kind, "spacing": spacing, "min_spacing": d_min, "max_spacing": spacing,
+                "lx": [round(x, 4) for x in lx], "ly": [round(y, 4) for y in ly], **extra}
+
+    # stages outermost first, both sides together
+    stages = [[v for v in followers if depth[v] == j] for j in range(max(depth.values()), 0, -1)]
+    base = row("line_abreast", "base", [0.0] * len(followers), [sign[v] * depth[v] * sp for v in followers], sp, path="straight")
+    # the narrowed shape is given at d_min, like Table 2 (at spacing 3)
+    narrowed = row(
+        "narrowed", "narrowed",
+        [-(depth[v] - 1) * d_min * 5.0 / 3.0 for v in followers],
+        [sign[v] * d_min * (1.0 if depth[v] == 1 else 0.5) for v in followers],
+        d_min, order=stages, path="x_then_y",
+    )
+    narrowed["max_spacing"] = sp
+    column = row("column", "column", [-(2 * depth[v] - (1 if v in right else 0)) * sp for v in followers], [0.0] * len(followers), sp, order=stages, path="x_then_y")
+    split = row("split", "split", base["lx"], base["ly"], sp)
+    split["subfleet"] = [
+        {"name": "A", "side": "left", "leader": 0, "members": left, "lx": [0.0] * len(left), "ly": [depth[v] * sp for v in left]},
+        {"name": "B", "side": "right", "leader": 1, "members": right[1:], "lx": [0.0] * (len(right) - 1), "ly": [-(depth[v] - 1) * sp for v in right[1:]]},
+    ]
+    shapes = [base, narrowed, column] if vehicles >= 5 else [base, column]  # with one follower a side "narrowed" is the line abreast
+    return {
+        "vehicles": vehicles, "vehicle_width_m": e, "min_spacing_m": d_min, "width_margin_m": WIDTH_MARGIN_M,
+        "base": "line_abreast", "reshape_order": [f["name"] for f in shapes], "split_order": ["split"],
+        "formation": [*shapes, split],
+    }
+
+
+def _formation_need(f: Formation, margin: float, radius: float) -> float:
+    """Free width ``f`` needs at its smallest spacing: width, margins, offtracking."""
+    s = f.min_spacing
+    depth = max(0.0, -float(np.min(f.slots(s)[:, 0]))) if len(f.spec.lx) else 0.0
+    if not math.isfinite(radius):
+        return f.width(s) + 2.0 * margin
+    # offtracking, and the sag of the sampled edges' chords (each side of a channel may cut in)
+    return f.width(s) + 2.0 * margin + depth**2 / (2.0 * radius) + 2.0 * ARC_STEP_M**2 / (8.0 * radius)
+
+
+def formation_needs(lib: FormationLibrary, radius: float = math.inf) -> list[tuple[str, float]]:
+    """(kind, free width needed) of every formation of ``reshape_order``, widest first."""
+    return [(lib.get(n).kind, _formation_need(lib.get(n), lib.spec.width_margin_m, radius)) for n in lib.spec.reshape_order]
+
+
+def admits(lib: FormationLibrary, free_width: float, radius: float = math.inf) -> str:
+    """The kind of the widest formation that fits ``free_width``, or "nothing"."""
+    for kind, need in formation_needs(lib, radius):
+        if free_width >= need - 1e-9:
+            return kind
+    return "nothing"
+
+
+# ------------------------------------------------------------------ roads
+@dataclass(frozen=True)
+class CentreLine:
+    """Straight to ``arc_start``, an arc of signed ``radius`` over ``arc_length``, straight on."""
+
+    arc_start: float = math.inf
+    arc_length: float = 0.0
+    radius: float = math.inf  # > 0 turns left
+
+    def heading(self, s: np.ndarray) -> np.ndarray:
+        along = np.clip(np.asarray(s, dtype=float) - self.arc_start, 0.0, self.arc_length)
+        return along / self.radius if math.isfinite(self.radius) else np.zeros_like(along)
+
+    def point(self, s: np.ndarray) -> np.ndarray:
+        s = np.asarray(s, dtype=float)
+        if not math.isfinite(self.radius):
+            return np.stack([s, np.zeros_like(s)], axis=-1)
+        a, R = self.arc_start, self.radius
+        on = np.clip(s - a, 0.0, self.arc_length)
+        th = on / R
+        x = np.minimum(s, a) + R * np.sin(th)
+        y = R * (1.0 - np.cos(th))
+        past = np.maximum(s - a - self.arc_length, 0.0)
+        return np.stack([x + past * np.cos(th), y + past * np.sin(th)], axis=-1)
+
+    def offset(self, s: np.ndarray, n: np.ndarray) -> np.ndarray:
+        th = self.heading(s)
+        return self.point(s) + np.asarray(n, dtype=float)[..., None] * np.stack([-np.sin(th), np.cos(th)], axis=-1)
+
+    def radius_over(self, s0: float, s1: float) -> float:
+        """|radius| if [s0, s1] touches the arc, else inf."""
+        if s1 < self.arc_start or s0 > self.arc_start + self.arc_length:
+            return math.inf
+        return abs(self.radius)
+
+    def arc_samples(self, s0: float, s1: float) -> list[float]:
+        if not math.isfinite(self.radius):
+            return []
+        a, b = max(s0, self.arc_start), min(s1, self.arc_start + self.arc_length)
+        return list(np.arange(a, b, ARC_STEP_M)) + [b] if b > a else []
+
+
+def _uniform(rng, lo, hi, ndigits=2) -> float:
+    return round(float(rng.uniform(lo, hi)), ndigits)
+
+
+def _pick_width(rng, lo: float, hi: float) -> float:
+    """A width inside [lo, hi] kept TIER_GAP_M off both ends where there is room."""
+    if hi - lo > 2 * TIER_GAP_M:
+        lo, hi = lo + TIER_GAP_M, hi - TIER_GAP_M
+    return _uniform(rng, lo, hi)
+
+
+def generate_world(seed: int, index: int) -> GeneratedWorld:
+    """World ``index`` of the sweep seeded ``seed`` (independent of how many are generated)."""
+    rng = np.random.default_rng([seed, index])
+    # --- the fleet
+    if rng.random() < 0.3:
+        lib_name = "paper" if rng.random() < 0.5 else "line7"
+        vehicles, e = SHIPPED[lib_name]
+        lib_table = None
+        lib = FormationLibrary.from_table(load_toml(paper_library_path().with_name(f"{lib_name}.toml")), source=lib_name)
+    else:
+        vehicles = int(rng.integers(VEHICLES[0], VEHICLES[1] + 1))
+        e = round(float(rng.uniform(*WIDTH_M)), 1)
+        lib_table = generated_library(vehicles, e)
+        lib = FormationLibrary.from_table(lib_table, source=f"world {index} library")
+        lib_name = "generated"
+    margin = lib.spec.width_margin_m
+    base = lib.base
+    half_l, half_r = base.half_widths()
+
+    # --- the road: half-width on each side of the centre line
+    H = round(max(half_l, half_r) + margin + float(rng.uniform(2.0, 8.0)), 2)
+    curved = rng.random() < 0.5
+    s = 60.0  # where the next feature may start
+    centre = CentreLine()
+    if curved:
+        R = float(rng.uniform(150.0, 400.0)) * (1 if rng.random() < 0.5 else -1)
+        angle = math.radians(float(rng.uniform(20.0, 60.0)))
+        centre = CentreLine(arc_start=_uniform(rng, 30.0, 100.0), arc_length=round(abs(R) * angle, 2), radius=round(R, 2))
+    depth = max(0.0, *(-float(np.min(lib.get(n).slots(lib.get(n).min_spacing)[:, 0])) for n in lib.spec.reshape_order))
+    knots_l: list[tuple[float, float]] = [(-20.0, H)]
+    knots_r: list[tuple[float, float]] = [(-20.0, -H)]
+    narrowing = str(rng.choice(["none", "symmetric", "one-sided"]))
+    narrow_fits = ""
+    narrow_width = None
+    why = []
+    if narrowing != "none":
+        taper, length, reopen = _uniform(rng, 40.0, 80.0), _uniform(rng, 40.0, 80.0), _uniform(rng, 20.0, 40.0)
+        a, b = s, s + taper
+        c, d = b + length, b + length + reopen
+        radius = centre.radius_over(b - depth, c)
+        needs = formation_needs(lib, radius)
+        # widths of the fit classes: [column, narrowed), [narrowed, line) ..., [line, 2H); below the column nothing
+        bounds = sorted([max(0.5 * e, min(n for _, n in needs) - 3.0), *(n for _, n in needs), 2 * H])
+        # below the narrowest formation ("nothing fits") in 15 % of narrowings, else any fit class
+        tier = 0 if rng.random() < 0.15 else int(rng.integers(1, len(bounds) - 1))
+        Wn = _pick_width(rng, bounds[tier], bounds[tier + 1])
+        if narrowing == "symmetric":
+            edge_l, edge_r = Wn / 2.0, -Wn / 2.0
+        else:
+            edge_l, edge_r = -H + Wn, -H
+        knots_l += [(a, H), (b, edge_l), (c, edge_l), (d, H)]
+        knots_r += [(a, -H), (b, edge_r), (c, edge_r), (d, -H)]
+        narrow_fits, narrow_width = admits(lib, Wn, radius), Wn
+        if narrow_fits == "nothing":
+            why.append(f"narrowing {Wn:.2f} m < {min(n for _, n in needs):.2f} m the narrowest formation needs")
+        s = d + 30.0
+    obstacle = rng.random() < 0.6
+    channels, split_fits, channel_widths = "", False, None
+    obstacle_poly = None
+    if obstacle:
+        length = _uniform(rng, 8.0, 40.0)
+        a, b = s, s + length
+        need = min(n for _, n in formation_needs(lib, centre.radius_over(a - depth, b)))
+        W = 2 * H
+        channels = str(rng.choice(["both", "one", "none"], p=[0.45, 0.4, 0.15]))
+        small = (max(0.3, need - 3.0), need)  # a channel that does not admit a column
+        big = (need, W - 1.0 - need)  # one that does, leaving room for an obstacle >= 1 m and the other channel
+        if channels == "both":
+            c1 = _pick_width(rng, need, W - 1.0 - need)
+            c2 = _pick_width(rng, need, W - 1.0 - c1)
+        elif channels == "one":
+            c1, c2 = _pick_width(rng, *big), _pick_width(rng, *small)
+        else:
+            c1, c2 = _pick_width(rng, *small), _pick_width(rng, *small)
+        left_w, right_w = (c1, c2) if rng.random() < 0.5 else (c2, c1)
+        n_lo, n_hi = -H + right_w, H - left_w
+        ss = sorted({a, b, *centre.arc_samples(a, b)})
+        ring = np.vstack([centre.offset(np.array(ss), np.full(len(ss), n_lo)), centre.offset(np.array(ss[::-1]), np.full(len(ss), n_hi))])
+        obstacle_poly = ring
+        fits = [w >= need - 1e-9 for w in (left_w, right_w)]
+        channels = {2: "both", 1: "one", 0: "none"}[sum(fits)]
+        split_fits = lib.split_fitting(left_w, right_w) is not None
+        channel_widths = (left_w, right_w)
+        if channels == "none":
+            why.append(f"channels {left_w:.2f} / {right_w:.2f} m both < {need:.2f} m the narrowest formation needs")
+        s = b + 30.0
+    end = s + 40.0  # room to restore and settle before the route ends
+    knots_l.append((end + 40.0, H))
+    knots_r.append((end + 40.0, -H))
+
+    # --- sampled edges and mission route
+    kl, kr = np.array(knots_l), np.array(knots_r)
+    samples = np.array(sorted({*kl[:, 0], *kr[:, 0], *centre.arc_samples(-20.0, end + 40.0), START_S, end}))
+    nl = np.interp(samples, kl[:, 0], kl[:, 1])
+    nr = np.interp(samples, kr[:, 0], kr[:, 1])
+    left_edge, right_edge = centre.offset(samples, nl), centre.offset(samples, nr)
+    on_route = (samples >= 0.0) & (samples <= end)
+    route = centre.offset(samples[on_route], (nl + nr)[on_route] / 2.0)
+    start_xy = centre.offset(np.array([START_S]), np.interp([START_S], samples, (nl + nr) / 2.0))[0]
+    start_th = float(centre.heading(np.array([START_S]))[0])
+    feasible = not why and admits(lib, 2 * H) != "nothing"
+
+    name = f"{index:04d}"
+    lib_file = f"{name}-library.toml" if lib_table is not None else None
+    slots = base.slots()
+    scenario = {
+        "name": f"world-{name}",
+        "description": _describe(curved, narrowing, narrow_fits, channels, vehicles, e, lib_name),
+        "seed": int(rng.integers(0, 2**31 - 1)),
+        "vehicle": {"width_m": e, "guide_offset_m": 0.5, "v_max_mps": 5.0, "w_max_radps": 2.0, "actuator": {"tau_s": 0.2, "accel_max_mps2": 3.0}},
+        "sim": {"duration_s": round(2.0 * (end - START_S) / CRUISE_MPS + 40.0, 1), "physics_dt_s": 0.01, "control_period_s": 0.05,
+                "command_latency_s": 0.1, "pose_noise_m": 0.02, "heading_noise_rad": 0.002},
+        "controller": {"k1": 1.0, "k2": 1.0},
+        "fleet": {"leader_start": [round(float(start_xy[0]), 3), round(float(start_xy[1]), 3), round(start_th, 5)],
+                  "leader_speed_mps": CRUISE_MPS, "slots_x": [float(x) for x in slots[:, 0]], "slots_y": [float(y) for y in slots[:, 1]]},
+        "mission": {"waypoints": _pts(route)},
+        "sensor": {"sectors": 72, "max_range_m": 60.0, "noise_sigma_m": 0.05, "rate_hz": 10.0},
+        "decision": {"cruise_speed_mps": CRUISE_MPS, "library": lib_file or lib_name},
+        "world": {"boundaries": [{"points": _pts(right_edge)}, {"points": _pts(left_edge)}],
+                  "obstacles": [{"points": _pts(obstacle_poly)}] if obstacle_poly is not None else []},
+    }
+    cls = WorldClass(
+        road="curved" if curved else "straight", narrowing=narrowing, narrow_fits=narrow_fits, obstacle=obstacle,
+        channels=channels, split_fits=split_fits, vehicles=vehicles, width_m=e, library=lib_name,
+        feasible=feasible, why_infeasible="; ".join(why),
+        road_width_m=2 * H, narrow_width_m=narrow_width, channels_m=channel_widths,
+    )
+    return GeneratedWorld(index, name, cls, scenario, lib_table, lib_file)
+
+
+def _pts(a: np.ndarray) -> list[list[float]]:
+    return [[round(float(x), 3), round(float(y), 3)] for x, y in a]
+
+
+def _describe(curved, narrowing, narrow_fits, channels, vehicles, e, lib) -> str:
+    parts = ["curved" if curved else "straight"]
+    if narrowing != "none":
+        parts.append(f"{narrowing} narrowing ({narrow_fits} fits)")
+    if channels:
+        parts.append("obstacle (" + {"both": "both channels fit", "one": "one channel fits", "none": "no channel fits"}[channels] + ")")
+    return ", ".join(parts) + f"; {vehicles} vehicles {e} m wide, {lib} library"

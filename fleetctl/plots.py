@@ -1,16 +1,23 @@
 """PNG plots of a run, matching the paper's figures (see docs/metrics.md).
 
-Figures 12-19 (formation keeping): trajectories; l_x, l_y, e_theta per
-follower; v and w of the leader and the followers.  Runs with formation changes
-add the road, the (sub-)leaders' theta and the decision layer's telemetry
-(influence factors, spacing) when the brain reports them.
+Figures 12-19 (formation keeping): trajectories (a map zoomed to the fleet's
+corridor with footprints at each change, :mod:`fleetctl.plot_maps`); l_x,
+l_y, e_theta per follower; v and w of the leader and the followers; the
+(sub-)leaders' theta.  Runs with a decision layer add decision.png
+(:mod:`fleetctl.plot_decision`).  :func:`write_comparison` adds
+comparison.png: the run beside the paper's traditional fleet on the same world.
 """
 
 from __future__ import annotations
 
+import csv
+import json
 from pathlib import Path
 
 import numpy as np
+
+from fleetctl.plot_decision import decision_figure
+from fleetctl.plot_maps import Track, map_figure, track_of
 
 
 def _pyplot():
@@ -39,19 +46,8 @@ def write_plots(out: Path, result) -> list[Path]:
     followers_ever = [i for i in range(n) if (result.leader_of[:, i] >= 0).any()]
     many = n > 12  # for big fleets draw thin lines without a legend
 
-    fig, ax = plt.subplots(figsize=(9, 6))
-    _draw_world(ax, result.scenario.world)
-    for i in range(n):
-        lw = 2.0 if i in leaders_ever else (0.6 if many else 1.2)
-        ax.plot(result.pose[:, i, 0], result.pose[:, i, 1], lw=lw, label=None if many else _label(i, leaders_ever))
-        ax.plot(result.pose[0, i, 0], result.pose[0, i, 1], "o", ms=3, color="k")
-    for k in np.linspace(0, len(t) - 1, 6).astype(int):
-        ax.plot(result.pose[k, :, 0], result.pose[k, :, 1], ".", color="0.3", ms=4)
-    ax.set_aspect("equal", adjustable="datalim")
-    ax.set(xlabel="x (m)", ylabel="y (m)", title=f"{result.scenario.name}: trajectories")
-    if not many:
-        ax.legend(fontsize=8)
-    save(fig, "trajectories.png")
+    save(map_figure(plt, [track_of(result, "vehicle paths, footprints at the start, each formation change and the end")], result.scenario,
+                    f"{result.scenario.name}: trajectories"), "trajectories.png")
 
     for key, ylabel, name in (("lx", "l_x (m)", "lx.png"), ("ly", "l_y (m)", "ly.png"), ("e_theta", "e_theta (rad)", "e_theta.png")):
         fig, ax = plt.subplots(figsize=(8, 4))
@@ -90,26 +86,49 @@ def write_plots(out: Path, result) -> list[Path]:
     ax.legend(fontsize=8)
     save(fig, "theta_leader.png")
 
-    if result.telemetry:
-        keys = sorted(result.telemetry)
-        fig, axes = plt.subplots(len(keys), 1, figsize=(8, 1.8 * len(keys) + 1), sharex=True, squeeze=False)
-        for ax, key in zip(axes[:, 0], keys):
-            ax.plot(t, result.telemetry[key], lw=0.9)
-            ax.set_ylabel(key, fontsize=8)
-        axes[-1, 0].set_xlabel("t (s)")
-        fig.suptitle("decision layer telemetry")
-        save(fig, "decision.png")
+    if result.scenario.decision is not None:
+        save(decision_figure(plt, result), "decision.png")
     return written
 
 
-def _label(i: int, leaders: list[int]) -> str:
-    return "leader 0" if i == 0 else (f"vehicle {i} (sub-leader)" if i in leaders else f"follower {i}")
+def _outcome(m: dict) -> str:
+    end = f"completed in {m['time_to_complete_s']:.0f} s" if m["mission_completed"] else ("blocked" if m["blocked"] else "not completed") + f" (progress {m['progress']:.2f})"
+    return f"{end}, {m['collisions']} collisions, final formation {m['final_formation'] or '-'}"
 
 
-def _draw_world(ax, world) -> None:
-    for line in world.boundaries:
-        p = np.asarray(line.points)
-        ax.plot(p[:, 0], p[:, 1], color="k", lw=1.5)
-    for poly in world.obstacles:
-        p = np.asarray(poly.points)
-        ax.fill(p[:, 0], p[:, 1], color="0.6", edgecolor="k")
+def write_comparison(out: Path, baseline_result) -> Path:
+    """comparison.png: the run ``fleetctl sim`` just wrote to ``out``
+    (trajectory.csv, metrics.json) above ``baseline_result``, the paper's
+    traditional fleet (no influence factor, no formation change) on the same
+    world and seed, at the same zoom."""
+    from fleetctl.metrics import compute_metrics
+
+    metrics = json.loads((out / "metrics.json").read_text())
+    sc, seed = baseline_result.scenario, baseline_result.seed
+    tracks = [
+        track_from_files(out / "trajectory.csv", metrics, "influence-factor fleet"),
+        track_of(baseline_result, "traditional fleet (--baseline traditional)", outcome_line(compute_metrics(baseline_result))),
+    ]
+    plt = _pyplot()
+    fig = map_figure(plt, tracks, sc, f"{sc.name} seed {seed}: influence factors vs traditional (red x: contact)")
+    path = out / "comparison.png"
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def track_from_files(csv_path: Path, metrics: dict, title: str) -> Track:
+    """A map Track from a run's trajectory.csv and metrics.json."""
+    with csv_path.open(newline="") as fh:
+        rows = [(float(r["time"]), int(r["vehicle"]), float(r["x"]), float(r["y"]), float(r["theta"]), int(r["leader"])) for r in csv.DictReader(fh)]
+    data = np.array(rows)
+    n = int(data[:, 1].max()) + 1
+    frames = data.reshape(-1, n, 6)  # rows are tick-major, vehicles in order
+    leaders = sorted({int(i) for i in np.flatnonzero((frames[..., 5] < 0).any(axis=0))})
+    return Track(title, frames[:, 0, 0], frames[..., 2:5], leaders, metrics["formation_changes"], metrics["events"], outcome_line(metrics))
+
+
+def outcome_line(m: dict) -> str:
+    end = f"completed in {m['time_to_complete_s']:.0f} s" if m["mission_completed"] else ("blocked" if m["blocked"] else "not completed") + f", progress {m['progress']:.2f}"
+    return f"{end}, {m['collisions']} collisions, final formation {m['final_formation'] or '-'}"

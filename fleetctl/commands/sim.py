@@ -3,11 +3,13 @@ the trajectory CSV and plots.  Exit 0 if the run passed, 1 if not, 2 on bad inpu
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from fleetctl.inputs import check_run
 from fleetctl.montecarlo import run_many
-from fleetctl.runner import run_once
+from fleetctl.missions import mission_monitor
+from fleetctl.runner import run_once, simulate
 from fleetctl.scenario import builtin_names, load_scenario, with_vehicles
 from fleetctl.settings import SettingsError
 
@@ -23,6 +25,7 @@ def register(sub) -> None:
     p.add_argument("--runs", type=int, default=None, help="Monte Carlo: N seeded runs (seeds S, S+1, ...); writes DIR/summary.json")
     p.add_argument("--jobs", type=int, default=None, help="worker processes for --runs (default: all cores)")
     p.add_argument("--baseline", choices=("traditional",), default=None, help="run the paper's comparison fleet: no influence factor, no formation change")
+    p.add_argument("--compare", action="store_true", help="also run the traditional fleet on the same world and seed and write DIR/comparison.png (a second run)")
     p.set_defaults(func=run)
 
 
@@ -40,6 +43,8 @@ def run(args) -> int:
         raise SettingsError("fleetctl sim", "--seed", "must be >= 0")
     if args.runs is not None and not 1 <= args.runs <= 100000:
         raise SettingsError("fleetctl sim", "--runs", "must be between 1 and 100000")
+    if args.compare and (scenario.decision is None or args.baseline or args.runs is not None):
+        raise SettingsError("fleetctl sim", "--compare", "compares a decision-layer scenario's run with the traditional fleet: needs a [decision] table, not --baseline or --runs")
     check_run(scenario)  # library and route too: nothing is written to --out before every input is good
     seed = scenario.seed if args.seed is None else args.seed
     out = args.out or Path("out") / scenario.name
@@ -52,6 +57,11 @@ def run(args) -> int:
         )
         return 0 if summary["pass_rate"] == 1.0 else 1
     metrics = run_once(scenario, seed, out, plots=not args.no_plots, baseline=args.baseline)
+    if args.compare:  # the traditional fleet on the same world and seed, drawn beside this run
+        from fleetctl.plots import write_comparison  # matplotlib only when asked
+
+        baseline = simulate(scenario, seed, "traditional", until=mission_monitor(scenario))
+        print(f"wrote {write_comparison(out, baseline)}", file=sys.stderr)
     verdict = "PASSED" if metrics["passed"] else "FAILED"
     print(
         f"{scenario.name} seed {seed}: {verdict}  collisions={metrics['collisions']}  "

@@ -13,8 +13,6 @@ changes thin and grey.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 SHAPE_COLOURS = {"reshape": "tab:purple", "split": "tab:red", "merge": "tab:green", "restore": "tab:blue"}
@@ -115,7 +113,7 @@ def decision_figure(plt, result):
     ax_s.set_title("formation (sub-fleets joined by +)", fontsize=9, loc="left")
     ax_s.set_xlabel("t (s)")
 
-    _mark_changes(axes, result.changes)
+    _mark_changes(axes, result.changes, float(t[-1]))
     for ax in (ax_f, ax_v, ax_w):
         handles, _ = ax.get_legend_handles_labels()
         if handles:
@@ -125,8 +123,12 @@ def decision_figure(plt, result):
     return fig
 
 
-def _mark_changes(axes, changes) -> None:
+LABEL_GAP = 0.04  # shape changes closer than this fraction of the run share one label
+
+
+def _mark_changes(axes, changes, t_end: float) -> None:
     top = axes[0]
+    clusters: list[list] = []
     for ch in changes:
         colour = SHAPE_COLOURS.get(ch.kind)
         for ax in axes:
@@ -135,7 +137,16 @@ def _mark_changes(axes, changes) -> None:
             else:
                 ax.axvline(ch.t, color=colour, lw=1.2, ls="--", alpha=0.9)
         if colour is not None:
-            top.annotate(f"{ch.kind}\n{ch.formation}", (ch.t, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2),
-                         textcoords="offset points", ha="left", va="top", fontsize=7, color=colour)
-    if any(math.isfinite(ch.t) for ch in changes):
-        top.set_xlim(left=0.0)
+            if clusters and ch.t - clusters[-1][-1].t < LABEL_GAP * max(t_end, 1e-9):
+                clusters[-1].append(ch)
+            else:
+                clusters.append([ch])
+    for group in clusters:
+        first = group[0]
+        if len(group) == 1:
+            text = f"{first.kind}\n{first.formation}"
+        else:  # a burst (e.g. split/merge chatter): one label saying how many
+            text = f"{len(group)} changes\n" + "/".join(dict.fromkeys(c.kind for c in group))
+        top.annotate(text, (first.t, 1.0), xycoords=("data", "axes fraction"), xytext=(2, -2),
+                     textcoords="offset points", ha="left", va="top", fontsize=7, color=SHAPE_COLOURS[first.kind])
+    top.set_xlim(left=0.0)

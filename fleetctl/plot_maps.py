@@ -91,12 +91,12 @@ def draw_track(ax, track: Track, scenario, xlim, ylim, *, footprints: bool = Tru
                 label=None if many else vehicle_label(i, track.leaders))
     veh = scenario.vehicle
     if footprints:
-        for k, label in marks(track):
+        for j, (k, label) in enumerate(marks(track)):
             for i in range(n):
                 ax.add_patch(_footprint(mpatches, track.pose[k, i], veh.width_m, veh.length_m, colours[i]))
             x, y = track.pose[k, :, 0], track.pose[k, :, 1]
             if xlim[0] <= x.mean() <= xlim[1] and ylim[0] <= y.mean() <= ylim[1]:
-                ax.annotate(f"{label}\nt = {track.t[k]:.0f} s", (x.mean(), y.max()), xytext=(0, 6), textcoords="offset points",
+                ax.annotate(f"{label}\nt = {track.t[k]:.0f} s", (x.mean(), y.max()), xytext=(0, 6 + 20 * (j % 2)), textcoords="offset points",  # alternate heights: neighbours do not overlap
                             ha="center", va="bottom", fontsize=7, color="0.15",
                             bbox={"boxstyle": "round,pad=0.2", "fc": "white", "ec": "0.7", "alpha": 0.85})
     for ev in track.events:

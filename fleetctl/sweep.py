@@ -26,7 +26,8 @@ from fleetctl.outputs import write_json
 from fleetctl.progress import Progress
 from fleetctl.worlds import GeneratedWorld, generate_world
 
-CLASS_KEYS = ("road", "narrowing", "narrow_fits", "obstacle", "channels", "split_fits", "library")
+CLASS_KEYS = ("road", "narrowing", "narrow_fits", "obstacle", "channels", "split_fits", "library", "vehicles", "width_class")
+WIDTH_CLASSES = ((1.0, "0.5-1.0 m"), (2.0, "1.0-2.0 m"), (math.inf, "2.0-3.0 m"))  # the decision layer's thresholds were tuned at 2 m
 
 
 # ------------------------------------------------------------------ files
@@ -124,6 +125,7 @@ def world_row(w: GeneratedWorld, metrics: dict) -> dict:
     ok = metrics["collisions"] == 0 and completed == cls.feasible
     return {
         "world": w.name, "file": f"worlds/{w.name}.toml", **cls.as_dict(),
+        "width_class": next(name for top, name in WIDTH_CLASSES if cls.width_m < top),
         "outcome": outcome, "as_expected": ok,
         "completed": completed, "blocked": blocked is not None, "blocked_at": blocked,
         "collisions": metrics["collisions"], "progress": metrics["progress"],
@@ -166,6 +168,25 @@ def summarise(rows: list[dict], seed: int) -> dict:
     }
 
 
+def summary_table(summary: dict) -> str:
+    """summary.md: per class, how the worlds ended (markdown)."""
+    lines = [
+        f"{summary['worlds']} worlds (seed {summary['seed']}): {summary['feasible']} feasible, {summary['feasible_completed']} of them completed; "
+        f"{summary['worlds'] - summary['feasible']} infeasible, {summary['infeasible_completed']} of them 'completed' anyway; "
+        f"{summary['blocked']} blocked, {summary['time_limit']} ran out of time; {summary['collisions_total']} collisions in "
+        f"{summary['worlds_with_collisions']} worlds; {summary['as_expected']} ended as their geometry says they should.",
+        "",
+        "| class | value | worlds | feasible | feasible completed | blocked | with collisions |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for key, groups in summary["by_class"].items():
+        for value, g in groups.items():
+            if value == "":
+                continue
+            lines.append(f"| {key} | {value} | {g['worlds']} | {g['feasible']} | {g['feasible_completed']} | {g['blocked']} | {g['collided']} |")
+    return "\n".join(lines) + "\n"
+
+
 def run_sweep(n: int, seed: int, out: Path, jobs: int | None = None) -> dict:
     """Generate, write and run ``n`` worlds; write and return summary.json."""
     worlds = generate_worlds(n, seed)
@@ -181,5 +202,6 @@ def run_sweep(n: int, seed: int, out: Path, jobs: int | None = None) -> dict:
         progress((k + 1) / n)
     summary = summarise(rows, seed)
     write_json(out / "summary.json", summary)
+    (out / "summary.md").write_text(summary_table(summary))
     print(f"wrote {out / 'summary.json'}", file=sys.stderr)
     return summary

@@ -281,6 +281,15 @@ def generate_world(seed: int, index: int) -> GeneratedWorld:
         else:
             c1, c2 = _pick_width(rng, *small), _pick_width(rng, *small)
         left_w, right_w = (c1, c2) if rng.random() < 0.5 else (c2, c1)
+        if channels == "both" and lib.spec.split_order and rng.random() < 0.5:
+            # half of the two-channel worlds are wide enough on both sides for the split's sub-fleets
+            split = lib.get(lib.spec.split_order[0])
+            sub = split.subfleet_widths(split.min_spacing)
+            extra = need - _formation_need(lib.get(lib.spec.reshape_order[-1]), 0.0, math.inf) - 2 * margin  # the curve's share of need
+            need_l, need_r = (sub.get(side, 0.0) + 2 * margin + max(extra, 0.0) for side in ("left", "right"))
+            if need_l + need_r + 1.0 <= W:
+                left_w = _pick_width(rng, need_l, W - 1.0 - need_r)
+                right_w = _pick_width(rng, need_r, W - 1.0 - left_w)
         n_lo, n_hi = -H + right_w, H - left_w
         ss = sorted({a, b, *centre.arc_samples(a, b)})
         ring = np.vstack([centre.offset(np.array(ss), np.full(len(ss), n_lo)), centre.offset(np.array(ss[::-1]), np.full(len(ss), n_hi))])

@@ -123,7 +123,7 @@ def test_toml_writer_round_trips(table):
 def _fake_metrics(completed: bool, blocked: bool, collisions: int) -> dict:
     return {
         "mission_completed": completed, "blocked": {"t": 1.0, "where": {}, "why": "x"} if blocked else None,
-        "collisions": collisions, "progress": 1.0 if completed else 0.4, "time_to_complete_s": 9.0 if completed else None,
+        "collisions": collisions, "collisions_vehicle_vehicle": collisions, "collisions_vehicle_world": 0, "progress": 1.0 if completed else 0.4, "time_to_complete_s": 9.0 if completed else None,
         "sim_time_s": 10.0, "final_formation": "column", "final_max_slot_error_m": 0.1, "min_clearance_m": 1.0,
         "min_vehicle_distance_m": 3.0, "formation_changes": [{"kind": "reshape"}], "wall_time_s": 1.0,
     }

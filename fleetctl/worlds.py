@@ -31,7 +31,7 @@ side).  Whether the split's sub-fleets fit both channels is reported as
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field as dc_field
 
 import numpy as np
 
@@ -206,101 +206,125 @@ def _pick_width(rng, lo: float, hi: float) -> float:
     return _uniform(rng, lo, hi)
 
 
+@dataclass(frozen=True)
+class _Fleet:
+    name: str  # paper | line7 | generated
+    vehicles: int
+    width_m: float
+    table: dict | None  # the generated library's table
+    lib: FormationLibrary
+
+
+@dataclass
+class _Road:
+    """The road as it is laid out, feature by feature, along the centre line."""
+
+    centre: CentreLine
+    half_width: float
+    depth: float  # deepest slot behind the leader of any formation (offtracking on a curve)
+    s: float = 60.0  # where the next feature may start
+    knots_l: list[tuple[float, float]] = dc_field(default_factory=list)  # (s, lateral offset) of the left edge
+    knots_r: list[tuple[float, float]] = dc_field(default_factory=list)
+    why: list[str] = dc_field(default_factory=list)  # what makes the world infeasible
+
+    def __post_init__(self):
+        self.knots_l.append((-20.0, self.half_width))  # full width from behind the start
+        self.knots_r.append((-20.0, -self.half_width))
+
+
+def _pick_fleet(rng, index: int) -> _Fleet:
+    if rng.random() < 0.3:
+        name = "paper" if rng.random() < 0.5 else "line7"
+        vehicles, e = SHIPPED[name]
+        return _Fleet(name, vehicles, e, None, FormationLibrary.from_table(load_toml(paper_library_path().with_name(f"{name}.toml")), source=name))
+    vehicles = int(rng.integers(VEHICLES[0], VEHICLES[1] + 1))
+    e = round(float(rng.uniform(*WIDTH_M)), 1)
+    table = generated_library(vehicles, e)
+    return _Fleet("generated", vehicles, e, table, FormationLibrary.from_table(table, source=f"world {index} library"))
+
+
+def _add_narrowing(rng, road: _Road, lib: FormationLibrary, kind: str, e: float) -> tuple[str, float]:
+    """Lay a narrowing of ``kind`` out on ``road``: (widest formation kind that fits, its width)."""
+    H = road.half_width
+    taper, length, reopen = _uniform(rng, 40.0, 80.0), _uniform(rng, 40.0, 80.0), _uniform(rng, 20.0, 40.0)
+    a, b = road.s, road.s + taper
+    c, d = b + length, b + length + reopen
+    radius = road.centre.radius_over(b - road.depth, c)
+    needs = formation_needs(lib, radius)
+    # widths of the fit classes: [column, narrowed), [narrowed, line) ..., [line, 2H); below the column nothing
+    bounds = sorted([max(0.5 * e, min(n for _, n in needs) - 3.0), *(n for _, n in needs), 2 * H])
+    # below the narrowest formation ("nothing fits") in 15 % of narrowings, else any fit class
+    tier = 0 if rng.random() < 0.15 else int(rng.integers(1, len(bounds) - 1))
+    width = _pick_width(rng, bounds[tier], bounds[tier + 1])
+    edge_l, edge_r = (width / 2.0, -width / 2.0) if kind == "symmetric" else (-H + width, -H)
+    road.knots_l += [(a, H), (b, edge_l), (c, edge_l), (d, H)]
+    road.knots_r += [(a, -H), (b, edge_r), (c, edge_r), (d, -H)]
+    fits = admits(lib, width, radius)
+    if fits == "nothing":
+        road.why.append(f"narrowing {width:.2f} m < {min(n for _, n in needs):.2f} m the narrowest formation needs")
+    road.s = d + 30.0
+    return fits, width
+
+
+def _add_obstacle(rng, road: _Road, lib: FormationLibrary) -> tuple[str, bool, tuple[float, float], np.ndarray]:
+    """An obstacle on ``road``: (channels class, split fits, (left, right) channel widths, polygon)."""
+    H, margin = road.half_width, lib.spec.width_margin_m
+    length = _uniform(rng, 8.0, 40.0)
+    a, b = road.s, road.s + length
+    need = min(n for _, n in formation_needs(lib, road.centre.radius_over(a - road.depth, b)))
+    W = 2 * H
+    channels = str(rng.choice(["both", "one", "none"], p=[0.45, 0.4, 0.15]))
+    small = (max(0.3, need - 3.0), need)  # a channel that does not admit a column
+    big = (need, W - 1.0 - need)  # one that does, leaving room for an obstacle >= 1 m and the other channel
+    if channels == "both":
+        c1 = _pick_width(rng, need, W - 1.0 - need)
+        c2 = _pick_width(rng, need, W - 1.0 - c1)
+    elif channels == "one":
+        c1, c2 = _pick_width(rng, *big), _pick_width(rng, *small)
+    else:
+        c1, c2 = _pick_width(rng, *small), _pick_width(rng, *small)
+    left_w, right_w = (c1, c2) if rng.random() < 0.5 else (c2, c1)
+    if channels == "both" and lib.spec.split_order and rng.random() < 0.5:
+        # half of the two-channel worlds are wide enough on both sides for the split's sub-fleets
+        split = lib.get(lib.spec.split_order[0])
+        sub = split.subfleet_widths(split.min_spacing)
+        extra = need - _formation_need(lib.get(lib.spec.reshape_order[-1]), 0.0, math.inf) - 2 * margin  # the curve's share of need
+        need_l, need_r = (sub.get(side, 0.0) + 2 * margin + max(extra, 0.0) for side in ("left", "right"))
+        if need_l + need_r + 1.0 <= W:
+            left_w = _pick_width(rng, need_l, W - 1.0 - need_r)
+            right_w = _pick_width(rng, need_r, W - 1.0 - left_w)
+    n_lo, n_hi = -H + right_w, H - left_w
+    ss = np.array(sorted({a, b, *road.centre.arc_samples(a, b)}))
+    ring = np.vstack([road.centre.offset(ss, np.full(len(ss), n_lo)), road.centre.offset(ss[::-1], np.full(len(ss), n_hi))])
+    fits = sum(w >= need - 1e-9 for w in (left_w, right_w))
+    if fits == 0:
+        road.why.append(f"channels {left_w:.2f} / {right_w:.2f} m both < {need:.2f} m the narrowest formation needs")
+    road.s = b + 30.0
+    return {2: "both", 1: "one", 0: "none"}[fits], lib.split_fitting(left_w, right_w) is not None, (left_w, right_w), ring
+
+
 def generate_world(seed: int, index: int) -> GeneratedWorld:
     """World ``index`` of the sweep seeded ``seed`` (independent of how many are generated)."""
     rng = np.random.default_rng([seed, index])
-    # --- the fleet
-    if rng.random() < 0.3:
-        lib_name = "paper" if rng.random() < 0.5 else "line7"
-        vehicles, e = SHIPPED[lib_name]
-        lib_table = None
-        lib = FormationLibrary.from_table(load_toml(paper_library_path().with_name(f"{lib_name}.toml")), source=lib_name)
-    else:
-        vehicles = int(rng.integers(VEHICLES[0], VEHICLES[1] + 1))
-        e = round(float(rng.uniform(*WIDTH_M)), 1)
-        lib_table = generated_library(vehicles, e)
-        lib = FormationLibrary.from_table(lib_table, source=f"world {index} library")
-        lib_name = "generated"
+    fleet = _pick_fleet(rng, index)
+    lib, e, vehicles, lib_name, lib_table = fleet.lib, fleet.width_m, fleet.vehicles, fleet.name, fleet.table
     margin = lib.spec.width_margin_m
     base = lib.base
-    half_l, half_r = base.half_widths()
-
-    # --- the road: half-width on each side of the centre line
-    H = round(max(half_l, half_r) + margin + float(rng.uniform(2.0, 8.0)), 2)
+    # the road: half-width on each side of the centre line
+    H = round(max(base.half_widths()) + margin + float(rng.uniform(2.0, 8.0)), 2)
     curved = rng.random() < 0.5
-    s = 60.0  # where the next feature may start
     centre = CentreLine()
     if curved:
         R = float(rng.uniform(150.0, 400.0)) * (1 if rng.random() < 0.5 else -1)
         angle = math.radians(float(rng.uniform(20.0, 60.0)))
         centre = CentreLine(arc_start=_uniform(rng, 30.0, 100.0), arc_length=round(abs(R) * angle, 2), radius=round(R, 2))
     depth = max(0.0, *(-float(np.min(lib.get(n).slots(lib.get(n).min_spacing)[:, 0])) for n in lib.spec.reshape_order))
-    knots_l: list[tuple[float, float]] = [(-20.0, H)]
-    knots_r: list[tuple[float, float]] = [(-20.0, -H)]
+    road = _Road(centre, H, depth)
     narrowing = str(rng.choice(["none", "symmetric", "one-sided"]))
-    narrow_fits = ""
-    narrow_width = None
-    why = []
-    if narrowing != "none":
-        taper, length, reopen = _uniform(rng, 40.0, 80.0), _uniform(rng, 40.0, 80.0), _uniform(rng, 20.0, 40.0)
-        a, b = s, s + taper
-        c, d = b + length, b + length + reopen
-        radius = centre.radius_over(b - depth, c)
-        needs = formation_needs(lib, radius)
-        # widths of the fit classes: [column, narrowed), [narrowed, line) ..., [line, 2H); below the column nothing
-        bounds = sorted([max(0.5 * e, min(n for _, n in needs) - 3.0), *(n for _, n in needs), 2 * H])
-        # below the narrowest formation ("nothing fits") in 15 % of narrowings, else any fit class
-        tier = 0 if rng.random() < 0.15 else int(rng.integers(1, len(bounds) - 1))
-        Wn = _pick_width(rng, bounds[tier], bounds[tier + 1])
-        if narrowing == "symmetric":
-            edge_l, edge_r = Wn / 2.0, -Wn / 2.0
-        else:
-            edge_l, edge_r = -H + Wn, -H
-        knots_l += [(a, H), (b, edge_l), (c, edge_l), (d, H)]
-        knots_r += [(a, -H), (b, edge_r), (c, edge_r), (d, -H)]
-        narrow_fits, narrow_width = admits(lib, Wn, radius), Wn
-        if narrow_fits == "nothing":
-            why.append(f"narrowing {Wn:.2f} m < {min(n for _, n in needs):.2f} m the narrowest formation needs")
-        s = d + 30.0
+    narrow_fits, narrow_width = _add_narrowing(rng, road, lib, narrowing, e) if narrowing != "none" else ("", None)
     obstacle = rng.random() < 0.6
-    channels, split_fits, channel_widths = "", False, None
-    obstacle_poly = None
-    if obstacle:
-        length = _uniform(rng, 8.0, 40.0)
-        a, b = s, s + length
-        need = min(n for _, n in formation_needs(lib, centre.radius_over(a - depth, b)))
-        W = 2 * H
-        channels = str(rng.choice(["both", "one", "none"], p=[0.45, 0.4, 0.15]))
-        small = (max(0.3, need - 3.0), need)  # a channel that does not admit a column
-        big = (need, W - 1.0 - need)  # one that does, leaving room for an obstacle >= 1 m and the other channel
-        if channels == "both":
-            c1 = _pick_width(rng, need, W - 1.0 - need)
-            c2 = _pick_width(rng, need, W - 1.0 - c1)
-        elif channels == "one":
-            c1, c2 = _pick_width(rng, *big), _pick_width(rng, *small)
-        else:
-            c1, c2 = _pick_width(rng, *small), _pick_width(rng, *small)
-        left_w, right_w = (c1, c2) if rng.random() < 0.5 else (c2, c1)
-        if channels == "both" and lib.spec.split_order and rng.random() < 0.5:
-            # half of the two-channel worlds are wide enough on both sides for the split's sub-fleets
-            split = lib.get(lib.spec.split_order[0])
-            sub = split.subfleet_widths(split.min_spacing)
-            extra = need - _formation_need(lib.get(lib.spec.reshape_order[-1]), 0.0, math.inf) - 2 * margin  # the curve's share of need
-            need_l, need_r = (sub.get(side, 0.0) + 2 * margin + max(extra, 0.0) for side in ("left", "right"))
-            if need_l + need_r + 1.0 <= W:
-                left_w = _pick_width(rng, need_l, W - 1.0 - need_r)
-                right_w = _pick_width(rng, need_r, W - 1.0 - left_w)
-        n_lo, n_hi = -H + right_w, H - left_w
-        ss = sorted({a, b, *centre.arc_samples(a, b)})
-        ring = np.vstack([centre.offset(np.array(ss), np.full(len(ss), n_lo)), centre.offset(np.array(ss[::-1]), np.full(len(ss), n_hi))])
-        obstacle_poly = ring
-        fits = [w >= need - 1e-9 for w in (left_w, right_w)]
-        channels = {2: "both", 1: "one", 0: "none"}[sum(fits)]
-        split_fits = lib.split_fitting(left_w, right_w) is not None
-        channel_widths = (left_w, right_w)
-        if channels == "none":
-            why.append(f"channels {left_w:.2f} / {right_w:.2f} m both < {need:.2f} m the narrowest formation needs")
-        s = b + 30.0
+    channels, split_fits, channel_widths, obstacle_poly = _add_obstacle(rng, road, lib) if obstacle else ("", False, None, None)
+    knots_l, knots_r, why, s = road.knots_l, road.knots_r, road.why, road.s
     end = s + 40.0  # room to restore and settle before the route ends
     knots_l.append((end + 40.0, H))
     knots_r.append((end + 40.0, -H))

@@ -52,7 +52,7 @@ TIER_GAP_M = 0.2  # a chosen width stays this far from the edge of its fit class
 class WorldClass:
     """What a world is made of, and what its geometry admits."""
 
-    road: str  # straight | curved
+    road: str  # straight | curved (the route turns by 10 degrees or more)
     narrowing: str  # none | symmetric | one-sided
     narrow_fits: str  # for a narrowing: the widest formation kind that fits, or "nothing"; else ""
     obstacle: bool
@@ -66,6 +66,7 @@ class WorldClass:
     road_width_m: float = 0.0
     narrow_width_m: float | None = None
     channels_m: tuple[float, float] | None = None  # (left, right) free widths beside the obstacle
+    turn_deg: float = 0.0  # how far the route turns from start to end
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -340,13 +341,14 @@ def generate_world(seed: int, index: int) -> GeneratedWorld:
     start_xy = centre.offset(np.array([START_S]), np.interp([START_S], samples, (nl + nr) / 2.0))[0]
     start_th = float(centre.heading(np.array([START_S]))[0])
     feasible = not why and admits(lib, 2 * H) != "nothing"
+    turn = round(math.degrees(abs(float(centre.heading(np.array([end]))[0]))), 1)  # the arc may start or end past the route
 
     name = f"{index:04d}"
     lib_file = f"{name}-library.toml" if lib_table is not None else None
     slots = base.slots()
     scenario = {
         "name": f"world-{name}",
-        "description": _describe(curved, narrowing, narrow_fits, channels, vehicles, e, lib_name),
+        "description": _describe(turn, narrowing, narrow_fits, channels, vehicles, e, lib_name),
         "seed": int(rng.integers(0, 2**31 - 1)),
         "vehicle": {"width_m": e, "guide_offset_m": 0.5, "v_max_mps": 5.0, "w_max_radps": 2.0, "actuator": {"tau_s": 0.2, "accel_max_mps2": 3.0}},
         "sim": {"duration_s": round(2.0 * (end - START_S) / CRUISE_MPS + 40.0, 1), "physics_dt_s": 0.01, "control_period_s": 0.05,
@@ -361,10 +363,10 @@ def generate_world(seed: int, index: int) -> GeneratedWorld:
                   "obstacles": [{"points": _pts(obstacle_poly)}] if obstacle_poly is not None else []},
     }
     cls = WorldClass(
-        road="curved" if curved else "straight", narrowing=narrowing, narrow_fits=narrow_fits, obstacle=obstacle,
+        road="curved" if turn >= 10.0 else "straight", narrowing=narrowing, narrow_fits=narrow_fits, obstacle=obstacle,
         channels=channels, split_fits=split_fits, vehicles=vehicles, width_m=e, library=lib_name,
         feasible=feasible, why_infeasible="; ".join(why),
-        road_width_m=2 * H, narrow_width_m=narrow_width, channels_m=channel_widths,
+        road_width_m=2 * H, narrow_width_m=narrow_width, channels_m=channel_widths, turn_deg=turn,
     )
     return GeneratedWorld(index, name, cls, scenario, lib_table, lib_file)
 
@@ -373,8 +375,8 @@ def _pts(a: np.ndarray) -> list[list[float]]:
     return [[round(float(x), 3), round(float(y), 3)] for x, y in a]
 
 
-def _describe(curved, narrowing, narrow_fits, channels, vehicles, e, lib) -> str:
-    parts = ["curved" if curved else "straight"]
+def _describe(turn, narrowing, narrow_fits, channels, vehicles, e, lib) -> str:
+    parts = [f"curved ({turn:.0f} deg)" if turn >= 10.0 else "straight"]
     if narrowing != "none":
         parts.append(f"{narrowing} narrowing ({narrow_fits} fits)")
     if channels:

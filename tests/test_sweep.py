@@ -68,8 +68,8 @@ def test_feasibility_agrees_with_the_written_geometry():
     checked = 0
     for w in SAMPLE:
         c = w.world_class
-        if c.road != "straight":
-            continue
+        if c.turn_deg != 0.0:
+            continue  # the edges are y(x) only on a road without an arc
         lib = FormationLibrary.from_table(w.library) if w.library else load_scenario_library(c.library)
         need = min(n for _, n in formation_needs(lib))
         right, left = (b["points"] for b in w.scenario["world"]["boundaries"])

@@ -19,6 +19,7 @@ COMMAND_MODULES = (
     "fleetctl.commands.router",
     "fleetctl.commands.replay",
     "fleetctl.commands.status",
+    "fleetctl.commands.sweep",
 )
 
 

@@ -3,13 +3,15 @@ the trajectory CSV and plots.  Exit 0 if the run passed, 1 if not, 2 on bad inpu
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 from fleetctl.faults import parse_fault
 from fleetctl.commands import recording_options
 from fleetctl.inputs import check_run
 from fleetctl.montecarlo import run_many
-from fleetctl.runner import run_once
+from fleetctl.missions import mission_monitor
+from fleetctl.runner import run_once, simulate
 from fleetctl.scenario import builtin_names, load_scenario, with_vehicles
 from fleetctl.settings import SettingsError
 
@@ -31,6 +33,7 @@ def register(sub) -> None:
                    help="inject a fault (repeatable): kill-leader@T, kill:V@T, freeze:V@T+D, drop-link:V@T+D")
     recording_options.add_record_arguments(p, "DIR/run.mcap; runs of --runs are not recorded")  # recording hook
     recording_options.add_live_arguments(p, paced=True)
+    p.add_argument("--compare", action="store_true", help="also run the traditional fleet on the same world and seed and write DIR/comparison.png (a second run)")
     p.set_defaults(func=run)
 
 
@@ -59,6 +62,8 @@ def run(args) -> int:
     recording_options.check(args, "fleetctl sim")  # recording hook
     if args.runs is not None and (args.live or args.record is not None):
         raise SettingsError("fleetctl sim", "--runs", "Monte Carlo runs are not recorded; drop --record/--live")
+    if args.compare and (scenario.decision is None or args.baseline or args.runs is not None):
+        raise SettingsError("fleetctl sim", "--compare", "compares a decision-layer scenario's run with the traditional fleet: needs a [decision] table, not --baseline or --runs")
     check_run(scenario)  # library and route too: nothing is written to --out before every input is good
     seed = scenario.seed if args.seed is None else args.seed
     out = args.out or Path("out") / scenario.name
@@ -72,6 +77,11 @@ def run(args) -> int:
         return 0 if summary["pass_rate"] == 1.0 else 1
     metrics = run_once(scenario, seed, out, plots=not args.no_plots, baseline=args.baseline, faults=faults,
                        recorder=recording_options.sim_recorder(args, out))
+    if args.compare:  # the traditional fleet on the same world and seed, drawn beside this run
+        from fleetctl.plots import write_comparison  # matplotlib only when asked
+
+        baseline = simulate(scenario, seed, "traditional", until=mission_monitor(scenario))
+        print(f"wrote {write_comparison(out, baseline)}", file=sys.stderr)
     verdict = "PASSED" if metrics["passed"] else "FAILED"
     print(
         f"{scenario.name} seed {seed}: {verdict}  collisions={metrics['collisions']}  "

@@ -12,6 +12,8 @@ sector not used.  Fleet scans are counter-clockwise, so the order is reversed.
 from __future__ import annotations
 
 import math
+import socket
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
@@ -80,3 +82,42 @@ def forward_distance_cm(scan: RangeScan) -> tuple[int, int, int] | None:
         return None
     min_cm, max_cm = _cm_limits(scan)
     return _to_cm(float(ranges[i]), min_cm, max_cm), min_cm, max_cm
+
+
+class ScanStreamer:
+    """A scanner that reports over UDP on its own, not through an autopilot:
+    OBSTACLE_DISTANCE (MAVLink 2, unsigned, this module's fields) sent to
+    ``(host, port)`` at ``rate_hz``.  Stands in for the range sensor of a
+    vehicle whose motors are on CAN; attached to the runner like hardware."""
+
+    def __init__(self, provider, port: int, rate_hz: float, *, host: str = "127.0.0.1", system_id: int = 1,
+                 component_id: int = 158):  # MAV_COMP_ID_PERIPHERAL
+        from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+        self.provider, self.target, self.period_s = provider, (host, port), 1.0 / rate_hz
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        self._tx = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self._next_s = -math.inf
+        self.counters: Counter[str] = Counter()
+
+    def step(self, now: float) -> None:
+        if now < self._next_s:
+            return
+        self._next_s = now + self.period_s
+        scan = self.provider()
+        fields = obstacle_fields(scan) if scan is not None else None
+        if fields is None:
+            return
+        msg = self._tx.obstacle_distance_encode(int(now * 1e6), MAV_DISTANCE_SENSOR_LASER, fields.distances, 0,
+                                                fields.min_distance, fields.max_distance, fields.increment_f,
+                                                fields.angle_offset, MAV_FRAME_BODY_FRD)
+        try:
+            self.sock.sendto(bytes(msg.pack(self._tx)), self.target)
+            self.counters["tx"] += 1
+        except OSError:  # nobody listening yet (ECONNREFUSED on loopback): the next scan tries again
+            self.counters["tx_errors"] += 1
+        self._tx.seq = (self._tx.seq + 1) % 256
+
+    def close(self) -> None:
+        self.sock.close()

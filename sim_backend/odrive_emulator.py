@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from fleetctl.conventions import can_node_ids
 from fleetctl.settings import field
 from sim_backend import odrive_frames as f
 from sim_backend.odrive_axis import AxisConfig, EmulatedAxis
@@ -52,11 +53,7 @@ from sim_backend.vehicle import ActuatorModel, FleetPhysics
 MAX_RX_PER_STEP = 10_000  # bound the work of one step whatever floods the bus
 
 
-def fleet_node_ids(vehicle: int) -> tuple[int, int]:
-    """(left, right) node ids of vehicle ``vehicle`` on a shared bus."""
-    if not 0 <= vehicle <= 31:
-        raise ValueError(f"vehicle {vehicle}: one CAN bus has node ids for vehicles 0..31")
-    return 2 * vehicle, 2 * vehicle + 1
+fleet_node_ids = can_node_ids  # (left, right) node ids of a vehicle on a shared bus: the fleet's convention
 
 
 @dataclass(frozen=True)
@@ -231,20 +228,25 @@ def step_shared(bus: can.BusABC, vehicles: list[CanVehicleEmulator], now_s: floa
 
 def attach_can_vehicles(runner, interface: str, channel: str, *, wheels: WheelParams = WheelParams(),
                         axis_config: AxisConfig = AxisConfig(), now_s: float | None = None,
+                        vehicles: list[int] | None = None, bus_kwargs_of=None,
                         **bus_kwargs) -> list[CanVehicleEmulator]:
-    """Give every vehicle of a :class:`sim_backend.realtime.RealtimeRunner` its two
-    ODrive axes on (interface, channel), node ids by :func:`fleet_node_ids`.
+    """Give every vehicle (or those in ``vehicles``) of a
+    :class:`sim_backend.realtime.RealtimeRunner` its two ODrive axes on
+    (interface, channel), node ids by :func:`fleet_node_ids`.
 
     Each vehicle gets its own bus object on the same channel (python-can
-    delivers every frame to each), so the runner can step them independently.
-    Attach after any other hardware that writes the vehicle's speeds: the last
-    writer of a tick wins, and with CAN attached the wheels are what move it.
+    delivers every frame to each), so the runner can step them independently;
+    ``bus_kwargs_of(i)`` adds per-vehicle bus arguments (a udp_multicast port
+    per vehicle: its own bus, as on a real vehicle).  Attach after any other
+    hardware that writes the vehicle's speeds: the last writer of a tick wins,
+    and with CAN attached the wheels are what move it.
     """
     now = time.monotonic() if now_s is None else now_s
     out = []
     try:
-        for i in range(runner.spec.vehicle_count):
-            bus = can.Bus(interface=interface, channel=channel, **bus_kwargs)
+        for i in range(runner.spec.vehicle_count) if vehicles is None else vehicles:
+            extra = bus_kwargs_of(i) if bus_kwargs_of is not None else {}
+            bus = can.Bus(interface=interface, channel=channel, **bus_kwargs, **extra)
             emu = CanVehicleEmulator(bus, *fleet_node_ids(i), wheels, runner.physics, i, axis_config=axis_config,
                                      now_s=now, seed=i, close_bus=True)
             runner.attach(i, emu)

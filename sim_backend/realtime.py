@@ -13,6 +13,7 @@ actuator model, physics step), so building one from a scenario is a few lines
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from dataclasses import dataclass
@@ -112,3 +113,65 @@ class RealtimeRunner:
                     hw.close()
                 except Exception:
                     self.hardware_errors += 1
+
+
+class FleetScanner:
+    """Every vehicle's range scanner, for the emulated hardware that reports it.
+
+    Attached to the runner like hardware (before the autopilots, so a tick's
+    scans are fresh when they report): every ``spec.period_s`` it scans all
+    vehicles at once from the true poses; :meth:`scan_of` hands out the
+    newest scan of one vehicle, so an autopilot serving both OBSTACLE_DISTANCE
+    and DISTANCE_SENSOR reports one scan, and a promoted sub-fleet leader
+    (any vehicle) has its own.
+    """
+
+    def __init__(self, physics: FleetPhysics, sensor, world, rng: np.random.Generator):
+        self.physics, self.sensor, self.world, self.rng = physics, sensor, world, rng
+        self.scans: list = [None] * physics.n
+        self._next_s = -np.inf
+
+    def step(self, now: float) -> None:
+        if now < self._next_s:
+            return
+        self._next_s = now + self.sensor.spec.period_s
+        self.scans = self.sensor.scan_many(self.physics.pose, self.world, now, self.rng)
+
+    def scan_of(self, index: int):
+        return self.scans[index]
+
+    def provider(self, index: int) -> Callable[[], object]:
+        return lambda: self.scans[index]
+
+    def close(self) -> None:
+        pass
+
+
+class TruthLog:
+    """Ground truth for whoever judges the run: one JSON line per physics tick,
+    ``{"t": now, "pose": [[x, y, theta], ...], "v": [...], "w": [...]}`` with
+    ``now`` on the runner's clock (``time.monotonic``: the clock every process
+    on this machine shares).  Attached like hardware, it reads the physics
+    before the tick advances it, so a line is the state at ``t``.  Flushed
+    every ``flush_period_s`` so a reader can follow the run while it goes."""
+
+    def __init__(self, physics: FleetPhysics, path, flush_period_s: float = 0.2):
+        self.physics = physics
+        self.file = open(path, "w", encoding="utf-8")
+        self.flush_period_s = flush_period_s
+        self._next_flush = -np.inf
+        self.lines = 0
+
+    def step(self, now: float) -> None:
+        ph = self.physics
+        pose = np.round(ph.pose, 5).tolist()
+        line = {"t": round(now, 6), "pose": pose, "v": np.round(ph.v, 4).tolist(), "w": np.round(ph.w, 4).tolist()}
+        self.file.write(json.dumps(line) + "\n")
+        self.lines += 1
+        if now >= self._next_flush:
+            self.file.flush()
+            self._next_flush = now + self.flush_period_s
+
+    def close(self) -> None:
+        if not self.file.closed:
+            self.file.close()

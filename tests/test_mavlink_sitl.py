@@ -52,7 +52,7 @@ def test_sitl_serves_every_vehicle_and_a_driver_takes_control(capsys):
     settings = MavlinkSettings(heartbeat_period_s=0.1, ack_timeout_s=0.3)
     drivers = [MavlinkDriver(f"udpout:127.0.0.1:{base + 10 * i}", settings=settings) for i in (0, 4)]
     try:
-        assert sitl.run(_args("formation-keeping", "--base-port", str(base), "--duration", "2.5")) == 0
+        assert sitl.run(_args("narrowing", "--base-port", str(base), "--duration", "2.5")) == 0  # 5 vehicles with a [sensor]
     finally:
         for d in drivers:
             d.close()
@@ -66,7 +66,10 @@ def test_sitl_serves_every_vehicle_and_a_driver_takes_control(capsys):
     for i, d in zip((0, 4), drivers):
         assert LinkState.ACTIVE in [s for _, s, _ in d.transitions]
         assert d.autopilot.system_id == i + 1
-    assert drivers[0].scan() is not None  # the leader carries the range sensor
+    # every vehicle's autopilot reports the scenario's [sensor] (a promoted sub-fleet leader needs its scans)
+    for d in drivers:
+        scan = d.scan()
+        assert scan is not None and len(scan.ranges_m) == 72 and scan.max_range_m == pytest.approx(60.0)
 
 
 @pytest.mark.parametrize("argv", [("--base-port", "0"), ("--duration", "-1"), ("--duration", "nan"),

@@ -14,6 +14,8 @@ Example node-config table::
     track_width_m = 0.55
     gear_ratio = 20.0
     right_sign = -1
+    [driver.scanner]          # optional: the vehicle's range scanner (drivers/odrive_can/scanner.py)
+    udp_port = 5765
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from drivers.odrive_can.kinematics import DiffDriveGeometry
+from drivers.odrive_can.scanner import ScannerConfig
 from fleetctl.settings import field
 
 INTERFACES = ("socketcan", "virtual", "udp_multicast")
@@ -69,6 +72,7 @@ class OdriveCanConfig:
     max_odometry_step_turns: float = field(25.0, gt=0.0, doc="larger position jumps re-baseline odometry")
     start_pose: tuple[float, float, float] = field((0.0, 0.0, 0.0), doc="world pose (x, y, theta) at start")
     degraded_window_s: float = field(1.0, gt=0.0, le=60.0, doc="DEGRADED while rejects happened this recently")
+    scanner: ScannerConfig | None = field(None, doc="[driver.scanner]: a range scanner sending OBSTACLE_DISTANCE over UDP; absent: no scans")
 
     def __post_init__(self) -> None:
         if self.left_node_id == self.right_node_id:

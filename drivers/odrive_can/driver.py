@@ -39,7 +39,8 @@ from drivers.odrive_can import protocol as p
 from drivers.odrive_can.bus import open_bus
 from drivers.odrive_can.config import OdriveCanConfig
 from drivers.odrive_can.kinematics import WheelOdometry, body_to_motor, limit_motor_speeds, motor_to_body
-from fleetctl.core.interfaces import Health, HealthState, PoseEstimate
+from drivers.odrive_can.scanner import UdpScanSource
+from fleetctl.core.interfaces import Health, HealthState, PoseEstimate, RangeScan
 from fleetctl.settings import from_table
 
 log = logging.getLogger(__name__)
@@ -85,6 +86,12 @@ class OdriveCanDriver:
         self._clock = clock
         self._own_bus = bus is None
         self._bus = open_bus(config.bus) if bus is None else bus
+        try:
+            self._scanner = UdpScanSource(config.scanner, clock) if config.scanner is not None else None
+        except OSError:
+            if self._own_bus:
+                self._bus.shutdown()
+            raise
         self._lock = threading.Lock()
         self._send_lock = threading.Lock()
         self._counts: Counter[str] = Counter()
@@ -164,6 +171,8 @@ class OdriveCanDriver:
             self._thread.join(timeout=2.0)
         if self._own_bus:
             self._bus.shutdown()
+        if self._scanner is not None:
+            self._scanner.close()
 
     # --- receive side
 
@@ -294,10 +303,17 @@ class OdriveCanDriver:
         with self._lock:
             return self._pose
 
+    def scan(self) -> RangeScan | None:
+        """The configured scanner's newest fresh scan (RangeSource); None without a scanner."""
+        return self._scanner.scan() if self._scanner is not None else None
+
     @property
     def counters(self) -> dict[str, int]:
         with self._lock:
-            return dict(self._counts)
+            out = dict(self._counts)
+        if self._scanner is not None:
+            out |= {f"scanner_{k}": v for k, v in self._scanner.counters.items()}
+        return out
 
     def health(self) -> Health:
         now = self._clock()

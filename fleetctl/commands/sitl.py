@@ -3,7 +3,17 @@ each behind an emulated autopilot on MAVLink 2 at UDP 127.0.0.1:P+10*i
 (vehicle 0 is the leader), like a fleet of ArduPilot Rover SITL instances.
 ``--tcp`` also serves vehicle i on TCP 127.0.0.1:P+10*i, as ArduPilot SITL
 does on 5760+10*i; ``--gcs udp:HOST:PORT`` streams every vehicle's telemetry
-to a ground station as well.
+to a ground station as well.  Ports follow :mod:`fleetctl.conventions`.
+
+Every vehicle's autopilot serves OBSTACLE_DISTANCE and DISTANCE_SENSOR from
+the scenario's ``[sensor]`` (at its rate; none without one), so whichever
+vehicle leads (a promoted sub-fleet leader too) has its scans.  With
+``--can-interface`` the vehicles named by ``--can-vehicles`` (default all)
+get two ODrive axes each (nodes 2i, 2i+1; on ``udp_multicast`` vehicle i has
+its own bus on port ``--can-port``+i) and their scanner reports on its own:
+OBSTACLE_DISTANCE to UDP 127.0.0.1:BASE+10*i+5.  ``--truth-log FILE`` writes
+the true poses of every physics step as JSON lines (``fleetctl launch``
+judges the run on them).
 
 At start one JSON line per vehicle names its endpoints; then every
 ``--status-period`` seconds (and once at the end) one JSON status line per
@@ -25,9 +35,8 @@ import time
 
 import numpy as np
 
+from fleetctl.conventions import last_port, mavlink_port, scan_port
 from fleetctl.settings import SettingsError
-
-PORT_STRIDE = 10
 
 
 def register(sub) -> None:
@@ -45,6 +54,9 @@ def register(sub) -> None:
     p.add_argument("--can-interface", choices=("socketcan", "virtual", "udp_multicast"), default=None,
                    help="also emulate two ODrive axes per vehicle on this python-can interface (nodes 2i, 2i+1)")
     p.add_argument("--can-channel", default="can0", help="CAN channel (can0/vcan0, a virtual name, a multicast group)")
+    p.add_argument("--can-port", type=int, default=None, help="udp_multicast: vehicle i's bus is on UDP port CAN_PORT+i")
+    p.add_argument("--can-vehicles", default=None, metavar="ID,ID", help="only these vehicles have CAN axes (default all)")
+    p.add_argument("--truth-log", default=None, metavar="FILE", help="write every physics step's true poses as JSON lines")
     p.set_defaults(func=run)
 
 
@@ -57,6 +69,9 @@ def _check(args) -> None:
         raise SettingsError("fleetctl sitl", "--status-period", "must be 0.1..3600 seconds")
     parse_gcs(args.gcs)
     parse_sysids(args.command_sysids)
+    can_port = getattr(args, "can_port", None)
+    if can_port is not None and not 1 <= can_port <= 65535 - 32:
+        raise SettingsError("fleetctl sitl", "--can-port", "must be a UDP port 1..65503")
 
 
 def parse_gcs(text: str | None) -> tuple[tuple[str, int], ...]:
@@ -81,55 +96,84 @@ def parse_sysids(text: str) -> tuple[int, ...]:
         raise SettingsError("fleetctl sitl", "--command-sysids", f"{text!r}: expected system ids 1..255, comma-separated")
     return tuple(int(p) for p in parts)
 
+def parse_vehicles(text: str | None, n: int) -> list[int]:
+    """``--can-vehicles``: comma-separated vehicle ids of the scenario; None -> all."""
+    if text is None:
+        return list(range(n))
+    parts = [p.strip() for p in str(text).split(",") if p.strip()]
+    if not parts or not all(p.isdigit() and int(p) < n for p in parts):
+        raise SettingsError("fleetctl sitl", "--can-vehicles", f"{text!r}: expected vehicle ids 0..{n - 1}, comma-separated")
+    return sorted({int(p) for p in parts})
+
+
 def build(scenario, args):
-    """The runner with one autopilot per vehicle (and the leader's range sensor)."""
+    """The runner with one autopilot per vehicle, every vehicle's range sensor,
+    CAN axes and scanner streams if asked, and the truth log if asked."""
     from sim_backend.mavlink_autopilot import AutopilotSettings, MavlinkAutopilot
-    from sim_backend.range_sensor import RangeSensor, RangeSensorSpec
-    from sim_backend.realtime import RealtimeRunner, spec_from_scenario
+    from sim_backend.range_sensor import RangeSensor
+    from sim_backend.realtime import FleetScanner, RealtimeRunner, TruthLog, spec_from_scenario
     from sim_backend.world import World
 
     spec = spec_from_scenario(scenario)
-    last_port = args.base_port + PORT_STRIDE * (spec.vehicle_count - 1)
-    if last_port > 65535:
-        raise SettingsError("fleetctl sitl", "--base-port", f"{spec.vehicle_count} vehicles need ports up to {last_port}")
+    top = last_port(args.base_port, spec.vehicle_count)
+    if top > 65535:
+        raise SettingsError("fleetctl sitl", "--base-port", f"{spec.vehicle_count} vehicles need ports up to {top}")
+    can_interface = getattr(args, "can_interface", None)
+    can_vehicles = parse_vehicles(getattr(args, "can_vehicles", None), spec.vehicle_count) if can_interface else []
     key = None
     if args.signing_key:
         from drivers.mavlink.config import read_signing_key  # the key file format only
 
         key = read_signing_key(args.signing_key)  # errors are SettingsError naming the file
     runner = RealtimeRunner(spec)
-    world = World(scenario.world)
-    sensor = RangeSensor(RangeSensorSpec())
-    rng = np.random.default_rng(scenario.seed)
-
-    def leader_scan():
-        return sensor.scan(runner.physics.pose[0], world, time.monotonic(), rng)
-
+    truth_log = getattr(args, "truth_log", None)
+    if truth_log:
+        try:
+            runner.attach(0, TruthLog(runner.physics, truth_log))
+        except OSError as exc:
+            raise SettingsError("fleetctl sitl", "--truth-log", f"cannot write {truth_log}: {exc}") from None
+    scanner = None
+    if scenario.sensor is not None:  # first: a tick's scans are taken before anything reports them
+        scanner = FleetScanner(runner.physics, RangeSensor(scenario.sensor), World(scenario.world),
+                               np.random.default_rng([scenario.seed, 3]))
+        runner.attach(0, scanner)
+    scan_hz = min(scenario.sensor.rate_hz, 100.0) if scenario.sensor is not None else 10.0
     tcp = getattr(args, "tcp", False)
     gcs = parse_gcs(getattr(args, "gcs", None))
     sysids = parse_sysids(getattr(args, "command_sysids", "245,255"))
     try:
         for i in range(spec.vehicle_count):
-            port = args.base_port + PORT_STRIDE * i
+            port = mavlink_port(args.base_port, i)
             ap = MavlinkAutopilot(
                 runner.physics, i, port=port, tcp_port=port if tcp else None, fixed_peers=gcs,
-                settings=AutopilotSettings(flavour=args.flavour, system_id=min(i + 1, 255), command_system_ids=sysids),
-                scan_provider=leader_scan if i == 0 else None, signing_key=key,
+                settings=AutopilotSettings(flavour=args.flavour, system_id=min(i + 1, 255), command_system_ids=sysids,
+                                           obstacle_distance_hz=scan_hz, distance_sensor_hz=scan_hz),
+                scan_provider=scanner.provider(i) if scanner is not None else None, signing_key=key,
             )
             runner.attach(i, ap)
     except OSError:
         runner.close()  # the sockets already open
         raise
-    if getattr(args, "can_interface", None):  # after the autopilots: with CAN, the wheels move the vehicle
-        from sim_backend.odrive_emulator import attach_can_vehicles
-
-        try:
-            attach_can_vehicles(runner, args.can_interface, args.can_channel)
-        except Exception as exc:  # python-can raises OSError or CanError subclasses
-            runner.close()
-            raise SettingsError("fleetctl sitl", "--can-interface",
-                                f"cannot open {args.can_interface} channel {args.can_channel!r}: {exc}") from None
+    if can_interface:  # after the autopilots: with CAN, the wheels move the vehicle
+        _attach_can(runner, args, can_vehicles, scanner, scan_hz)
     return runner
+
+
+def _attach_can(runner, args, vehicles: list[int], scanner, scan_hz: float) -> None:
+    from sim_backend.mavlink_sensors import ScanStreamer
+    from sim_backend.odrive_emulator import attach_can_vehicles
+
+    can_port = getattr(args, "can_port", None)
+    per_vehicle = (lambda i: {"port": can_port + i}) if can_port is not None and args.can_interface == "udp_multicast" else None
+    try:
+        attach_can_vehicles(runner, args.can_interface, args.can_channel, vehicles=vehicles, bus_kwargs_of=per_vehicle)
+    except Exception as exc:  # python-can raises OSError or CanError subclasses
+        runner.close()
+        raise SettingsError("fleetctl sitl", "--can-interface",
+                            f"cannot open {args.can_interface} channel {args.can_channel!r}: {exc}") from None
+    if scanner is not None:  # a CAN vehicle has no autopilot link: its scanner reports on its own port
+        for i in vehicles:
+            runner.attach(i, ScanStreamer(scanner.provider(i), scan_port(args.base_port, i), scan_hz, system_id=min(i + 1, 255)))
 
 
 def run(args) -> int:
@@ -145,8 +189,9 @@ def run(args) -> int:
     except OSError as exc:  # port in use
         print(f"fleetctl sitl: cannot open ports from {args.base_port}: {exc}", file=sys.stderr)
         return 2
+    can_vehicles = set(parse_vehicles(args.can_vehicles, runner.spec.vehicle_count)) if args.can_interface else set()
     for i in range(runner.spec.vehicle_count):
-        port = args.base_port + PORT_STRIDE * i
+        port = mavlink_port(args.base_port, i)
         line = {
             "vehicle": i,
             "role": "leader" if i == 0 else "follower",
@@ -160,6 +205,11 @@ def run(args) -> int:
             line["tcp"] = f"tcp:127.0.0.1:{port}"
         if args.gcs:
             line["gcs"] = args.gcs
+        if i in can_vehicles:
+            line["can"] = {"interface": args.can_interface, "channel": args.can_channel,
+                           **({"port": args.can_port + i} if args.can_port is not None else {})}
+            if scenario.sensor is not None:
+                line["scan_stream"] = f"udp:127.0.0.1:{scan_port(args.base_port, i)}"
         print(json.dumps(line), flush=True)
     from sim_backend.mavlink_autopilot import MavlinkAutopilot
 

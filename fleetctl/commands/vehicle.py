@@ -19,6 +19,7 @@ from fleetctl.commands.options import run_until_signalled, zenoh_bus
 from fleetctl.core.follower import FollowerController
 from fleetctl.node.loop import RateLoop
 from fleetctl.node.vehicle import NodeTimings, VehicleNode
+from fleetctl.runlog import PlanLog
 from fleetctl.scenario import load_scenario
 from fleetctl.settings import SettingsError
 from fleetctl.transport.keys import FleetKeys
@@ -31,6 +32,8 @@ def register(sub) -> None:
     p = sub.add_parser("vehicle", help="run this vehicle's program (leader or follower) over Zenoh")
     p.add_argument("--config", required=True, help="VEHICLE.toml (see deploy/vehicles/)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
+    p.add_argument("--plan-log", default=None, metavar="FILE",
+                   help="decision-maker only: write the fleet plan of every tick as JSON lines (fleetctl launch judges the run on it)")
     p.set_defaults(func=run)
 
 
@@ -77,13 +80,27 @@ def run(args) -> int:
     scenario = _mission(cfg, source)
     clock = CLOCKS[cfg.clock]
     z = cfg.zenoh
-    bus = driver = node = loop = None
+    if args.plan_log and cfg.role != "leader":
+        raise SettingsError("fleetctl vehicle", "--plan-log", "only the decision-maker (role = \"leader\") has a plan")
+    bus = driver = node = loop = plan_log = None
     report: dict = {"vehicle": cfg.vehicle_id, "role": cfg.role}
     try:
         driver = _driver(cfg, source, clock)  # first: it validates the [driver] table
         bus = zenoh_bus(cfg.path(z.config_file) if z.config_file else None, z.mode, z.connect, z.listen, where=source)
         node = build_node(cfg, scenario, bus, driver, clock).start()
-        loop = RateLoop(node.tick, cfg.rate_hz, on_error=node.stop_motion, on_exit=node.stop_motion,
+        tick = node.tick
+        if args.plan_log:
+            try:
+                plan_log = PlanLog(args.plan_log)
+            except OSError as exc:
+                raise SettingsError("fleetctl vehicle", "--plan-log", f"cannot write {args.plan_log}: {exc}") from None
+
+            def tick():  # node.tick, then the plan it made (same now, on the loop's thread)
+                now = clock()
+                node.publish_state(now)
+                node.act(now)
+                plan_log.record(now, node.route_start_s, node.last_plan)
+        loop = RateLoop(tick, cfg.rate_hz, on_error=node.stop_motion, on_exit=node.stop_motion,
                         name=f"vehicle-{cfg.vehicle_id}").start()
         run_until_signalled(args.duration)
     finally:
@@ -97,6 +114,8 @@ def run(args) -> int:
             driver.close()
         if bus is not None:
             bus.close()
+        if plan_log is not None:
+            plan_log.close()
     report["bus"] = dict(bus.counters)
     print(json.dumps(report), flush=True)
     return 0

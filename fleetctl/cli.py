@@ -17,6 +17,7 @@ COMMAND_MODULES = (
     "fleetctl.commands.sitl",
     "fleetctl.commands.vehicle",
     "fleetctl.commands.router",
+    "fleetctl.commands.launch",
 )
 
 

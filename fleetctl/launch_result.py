@@ -60,7 +60,11 @@ class RunJudge:
         self.route_start_now: float | None = None  # the decision-maker's clock (time.monotonic) at t = 0
         self.ticks: list[_Tick] = []
         self.completed = False
-        self.bad_lines = 0
+        self.rejected_lines = 0  # parsed, but not a valid log line
+
+    @property
+    def bad_lines(self) -> int:
+        return self._truth_log.bad_lines + self._plan_log.bad_lines + self.rejected_lines
 
     @property
     def route_t(self) -> float | None:
@@ -73,7 +77,6 @@ class RunJudge:
             self._add_truth(line)
         for line in self._plan_log.read():
             self._add_plan(line)
-        self.bad_lines = self._truth_log.bad_lines + self._plan_log.bad_lines
         if self.route_start_now is None or not self.truth.t:
             return self.completed
         while not self.completed:
@@ -97,10 +100,10 @@ class RunJudge:
             v = np.asarray(line["v"], dtype=float).reshape(self.n)
             w = np.asarray(line["w"], dtype=float).reshape(self.n)
         except (KeyError, TypeError, ValueError):
-            self.bad_lines += 1
+            self.rejected_lines += 1
             return
         if not (math.isfinite(t) and np.isfinite(pose).all()) or (self.truth.t and t <= self.truth.t[-1]):
-            self.bad_lines += 1
+            self.rejected_lines += 1
             return
         tr = self.truth
         tr.t.append(t), tr.pose.append(pose), tr.v.append(v), tr.w.append(w)
@@ -119,7 +122,7 @@ class RunJudge:
         except (KeyError, TypeError, ValueError):
             ok = False
         if not ok or not (math.isfinite(now) and math.isfinite(t)) or (self._plan_now and now <= self._plan_now[-1]):
-            self.bad_lines += 1
+            self.rejected_lines += 1
             return
         if self.route_start_now is None:
             self.route_start_now = now - t

@@ -31,6 +31,7 @@ def plan_line(now: float, t: float | None, plan: FleetPlan) -> dict:
         "target_slots": [[round(float(a), 5), round(float(b), 5)] for a, b in plan.target_slots],
         "in_transition": bool(plan.in_transition),
         "formation": plan.formation,
+        "leader_cmd": {str(i): [round(float(v), 4), round(float(w), 4)] for i, (v, w) in plan.leader_cmd.items()},
         "changes": [ch.as_dict() for ch in plan.changes],
         "telemetry": {k: (float(v) if math.isfinite(float(v)) else None) for k, v in plan.telemetry.items()},
     }

@@ -55,8 +55,10 @@ class CommandSmoother:
         self.last: tuple[float, float] | None = None
 
     def __call__(self, v: float, w: float, dt: float, v_now: float, w_now: float) -> tuple[float, float]:
-        if self.last is None:
-            self.last = (v_now, w_now)
+        if self.last is None or not (math.isfinite(self.last[0]) and math.isfinite(self.last[1])):
+            # start from the measured speeds; a vehicle whose speed is not known yet (no pose on the
+            # first real-time ticks: NaN) starts from rest, or one NaN would hold the command forever
+            self.last = (v_now if math.isfinite(v_now) else 0.0, w_now if math.isfinite(w_now) else 0.0)
         lv, lw = self.last
         dv = self.st.accel_mps2 * dt
         v = min(max(v, lv - dv), lv + dv)

@@ -1,0 +1,213 @@
+"""``fleetctl launch``: the scenario as separate processes, judged on ground truth.
+
+The slow tests start real processes (router, sitl, five vehicle programs) on
+loopback: one run of a shortened formation-keeping compared with the
+lockstep run of the same file, one with a vehicle killed mid-run, one
+stopped by SIGINT.  Each checks that no process of the launch outlives it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from importlib import resources
+
+import numpy as np
+import pytest
+
+from fleetctl.launch import LaunchPlan, sitl_argv, to_toml, vehicle_table
+from fleetctl.launch_result import RunJudge
+from fleetctl.runner import run_once
+from fleetctl.scenario import load_scenario
+from fleetctl.settings import load_toml
+from fleetctl.vehicle_config import load_vehicle_config
+
+ROUTE_S = 12.0
+
+
+def _short_formation_keeping(path, route_s: float = ROUTE_S):
+    """formation-keeping with followers 1.5 m behind / 0.5 m beside their
+    slots and a route of ``route_s`` seconds (straight, then a gentle turn)."""
+    with resources.as_file(resources.files("fleetctl.scenarios") / "formation-keeping.toml") as p:
+        table = load_toml(p)
+    table["sim"]["duration_s"] = route_s
+    table["sim"]["control_period_s"] = 0.04  # 25 Hz: five processes at 50 Hz crowd two shared cores
+    del table["fleet"]["follower_starts"]
+    table["fleet"]["start_offset_m"] = [-1.5, 0.5]
+    table["route"]["segments"] = [{"duration_s": 0.4 * route_s, "v_mps": 1.0},
+                                  {"duration_s": 0.6 * route_s, "v_mps": 0.8, "w_radps": 0.04}]
+    path.write_text(to_toml(table))
+    return load_scenario(str(path))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def _pids(out) -> list[int]:
+    manifest = json.loads((out / "launch.json").read_text())
+    return [p["pid"] for p in manifest["processes"]]
+
+
+def _launch(*argv: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "fleetctl.cli", "launch", *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for(pred, timeout_s: float, what: str) -> None:
+    end = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > end:
+            pytest.fail(f"timed out waiting for {what}")
+        time.sleep(0.1)
+
+
+# --- fast: the generated configs and the judge
+
+
+@pytest.mark.parametrize("mode", ["mavlink", "odrive-can", "mixed"])
+def test_generated_vehicle_configs_load_through_the_real_loader(tmp_path, mode):
+    sc = load_scenario("narrowing")
+    plan = LaunchPlan("narrowing", mode, tmp_path, 7447, 20000, 43200, sc.vehicle_count, mode != "mavlink")
+    kinds = []
+    for i in range(sc.vehicle_count):
+        path = tmp_path / f"vehicle-{i}.toml"
+        path.write_text(to_toml(vehicle_table(plan, sc, i)))
+        cfg = load_vehicle_config(path)
+        assert cfg.vehicle_id == i and cfg.role == ("leader" if i == 0 else "follower")
+        assert cfg.zenoh.connect == ("tcp/127.0.0.1:7447",) and cfg.rate_hz == pytest.approx(1 / sc.sim.control_period_s)
+        kinds.append(cfg.driver_type)
+        if cfg.driver_type == "mavlink":
+            assert cfg.driver["url"] == f"udpout:127.0.0.1:{20000 + 10 * i}"
+        else:
+            assert (cfg.driver["left_node_id"], cfg.driver["right_node_id"]) == (2 * i, 2 * i + 1)
+            assert cfg.driver["scanner"] == {"udp_port": 20000 + 10 * i + 5}  # narrowing has a [sensor]
+            assert cfg.driver["start_pose"] == pytest.approx(list(sc.initial_poses()[i]))
+    expected = {"mavlink": ["mavlink"] * 5, "odrive-can": ["odrive-can"] * 5,
+                "mixed": ["mavlink", "odrive-can", "mavlink", "odrive-can", "mavlink"]}[mode]
+    assert kinds == expected
+    argv = sitl_argv(plan)
+    if mode == "mavlink":
+        assert "--can-interface" not in argv
+    else:
+        assert argv[argv.index("--can-vehicles") + 1] == ",".join(str(i) for i, k in enumerate(kinds) if k == "odrive-can")
+
+
+def test_the_judge_samples_the_newest_plan_and_the_nearest_true_pose_and_counts_bad_lines(tmp_path):
+    sc = _short_formation_keeping(tmp_path / "fk.toml")
+    n = sc.vehicle_count
+    truth, plans = tmp_path / "truth.jsonl", tmp_path / "plan.jsonl"
+    lines = []
+    for k in range(100):  # physics at 50 Hz from now = 100.0; vehicle 0 drives along x at 1 m/s
+        t = 100.0 + 0.02 * k
+        pose = np.array(sc.initial_poses())
+        pose[:, 0] += t - 100.0
+        lines.append(json.dumps({"t": t, "pose": pose.tolist(), "v": [1.0] * n, "w": [0.0] * n}))
+    lines.insert(10, "{not json")
+    lines.insert(20, json.dumps({"t": 1.0, "pose": [[0, 0, 0]]}))  # wrong shape
+    truth.write_text("\n".join(lines) + "\n")
+    slots = [[0.0, 0.0], *[[float(x), float(y)] for x, y in sc.fleet.slots()]]
+    plan_lines = [{"now": 100.5, "t": None}]  # before the route: ignored
+    for k in range(30):  # plans at 25 Hz, route started at now = 100.6
+        plan_lines.append({"now": 100.6 + 0.04 * k + 0.003, "t": 0.04 * k + 0.003, "leader_of": [-1] + [0] * (n - 1),
+                           "slots": slots, "target_slots": slots, "in_transition": False, "formation": f"f{k}",
+                           "changes": [{"t": 0.2, "kind": "scale", "formation": "f", "reason": "r", "factors": {}}] if k == 4 else [],
+                           "telemetry": {"x": float(k)}})
+    plans.write_text("\n".join(json.dumps(p) for p in plan_lines) + "\n" + '{"now": 200, "t"')  # half a line: waits
+    judge = RunJudge(sc, truth, plans)
+    judge.update()
+    assert judge.bad_lines == 2
+    assert judge.route_start_now == pytest.approx(100.6)
+    ticks = judge.ticks
+    # grid ticks at route t = 0, 0.04, ... while both logs have passed them (truth to 101.98, plans to 101.763)
+    assert [round(tk.t, 3) for tk in ticks[:3]] == [0.0, 0.04, 0.08] and len(ticks) == 30
+    # route t = 0.04 is now = 100.64: the newest plan then is the one made at 100.603 (k=0), not 100.643
+    assert ticks[1].plan["formation"] == "f0" and ticks[2].plan["formation"] == "f1"
+    assert judge.truth.t[ticks[1].truth] == pytest.approx(100.64)
+    assert judge.truth.t[ticks[3].truth] == pytest.approx(100.72)  # 100.72 is a step; 100.71 would round either way
+    res = judge.result(stale_commands=3)
+    assert res.pose.shape == (30, n, 3) and res.stale_commands == 3
+    assert [c.kind for c in res.changes] == ["scale"]
+    assert res.telemetry["x"][1] == 0.0
+
+
+# --- slow: real processes
+
+
+@pytest.mark.slow
+def test_launch_runs_the_lockstep_mission_and_leaves_no_process(tmp_path):
+    path = tmp_path / "fk-short.toml"
+    sc = _short_formation_keeping(path)
+    lockstep = run_once(sc, sc.seed, None, plots=False)
+    out = tmp_path / "launch"
+    proc = _launch(str(path), "--out", str(out), "--driver", "mavlink")
+    stdout, stderr = proc.communicate(timeout=90)
+    assert proc.returncode == 0, stderr[-3000:]
+    assert not any(_alive(pid) for pid in _pids(out))
+    manifest = json.loads((out / "launch.json").read_text())
+    assert [p["name"] for p in manifest["processes"]] == ["router", "sitl", "vehicle-1", "vehicle-2", "vehicle-3", "vehicle-4", "vehicle-0"]
+    assert manifest["end"]["reason"] == "mission_complete" and manifest["end"]["sigkilled"] == []
+    assert all(code == 0 for code in manifest["end"]["exit_codes"].values()), manifest["end"]
+    real = json.loads((out / "metrics.json").read_text())
+    print(f"\nlockstep: rms {lockstep['formation_rms_error_m']} max {lockstep['formation_max_error_m']} settle {lockstep['settling_time_s']}"
+          f"\nlaunch:   rms {real['formation_rms_error_m']} max {real['formation_max_error_m']} settle {real['settling_time_s']}")
+    assert real["passed"] and real["mission_completed"] and real["collisions"] == 0
+    assert [c["kind"] for c in real["formation_changes"]] == [c["kind"] for c in lockstep["formation_changes"]]
+    # real time (10 Hz MAVLink telemetry, unsynchronised loops) against lockstep: within a few centimetres
+    assert abs(real["formation_rms_error_m"] - lockstep["formation_rms_error_m"]) <= 0.05
+    assert real["formation_max_error_m"] <= lockstep["formation_max_error_m"] + 0.2
+    assert real["settling_time_s"] is not None and real["settling_time_s"] <= lockstep["settling_time_s"] + 3.0
+    assert abs(real["time_to_complete_s"] - lockstep["time_to_complete_s"]) <= 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("how", ["crash", "sigint"])
+def test_a_crashed_vehicle_or_ctrl_c_stops_every_process(tmp_path, how):
+    path = tmp_path / "fk-long.toml"
+    _short_formation_keeping(path, route_s=60.0)
+    out = tmp_path / "launch"
+    proc = _launch(str(path), "--out", str(out))
+    try:
+        _wait_for(lambda: (out / "plan.jsonl").exists() and (out / "plan.jsonl").stat().st_size > 2000, 30.0, "the route to start")
+        pids = _pids(out)
+        if how == "crash":
+            victim = json.loads((out / "launch.json").read_text())["processes"][3]
+            assert victim["name"] == "vehicle-2"
+            os.kill(victim["pid"], signal.SIGKILL)
+        else:
+            proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    if how == "crash":
+        assert proc.returncode == 1
+        assert "vehicle-2" in stderr and "exited with code -9" in stderr, stderr[-2000:]
+        assert json.loads((out / "launch.json").read_text())["end"]["reason"] == "error"
+    else:
+        assert proc.returncode == 130, stderr[-2000:]
+        m = json.loads((out / "metrics.json").read_text())
+        assert not m["mission_completed"] and not m["passed"]  # the part that ran, reported as unfinished
+    _wait_for(lambda: not any(_alive(pid) for pid in pids), 5.0, "every launched process to be gone")
+
+
+def test_a_leader_whose_speed_is_unknown_at_first_ramps_from_rest():
+    """Real time: the decision-maker's first ticks can come before its own pose
+    (speeds NaN). The command smoother must not keep that NaN (the leader sat
+    at its start with w = NaN commands in the first narrowing launch)."""
+    from fleetctl.core.steering import CommandSmoother, SteeringSettings
+
+    sm = CommandSmoother(SteeringSettings())
+    v, w = sm(2.0, 0.1, 0.0, float("nan"), float("nan"))
+    assert (v, w) == (0.0, 0.0)
+    for _ in range(20):
+        v, w = sm(2.0, 0.1, 0.05, v, w)
+    assert 0.0 < v <= 2.0 and 0.0 < w <= 0.1 and np.isfinite([v, w]).all()

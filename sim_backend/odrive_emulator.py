@@ -84,6 +84,7 @@ class CanVehicleEmulator:
         now_s: float = 0.0,
         seed: int = 0,
         close_bus: bool = False,
+        no_slip: bool = False,
     ):
         if left_node == right_node or not (0 <= left_node <= 63 and 0 <= right_node <= 63):
             raise ValueError(f"node ids must be distinct and in 0..63, got {left_node}, {right_node}")
@@ -105,6 +106,7 @@ class CanVehicleEmulator:
         self._next_error_frame_s = now_s
         self._closed = False
         self._close_bus = close_bus
+        self.no_slip = no_slip
 
     @property
     def body_speeds(self) -> tuple[float, float]:
@@ -126,6 +128,12 @@ class CanVehicleEmulator:
         if self.physics is not None:
             v, w = self.body_speeds
             self.physics.command(self.index, v, w)
+            if self.no_slip:
+                # the body moves as its wheels turn: the axes' velocity loop is the actuator, and the
+                # physics' own lag must not come on top (the encoders would then disagree with the ground
+                # by what the lag swallowed: 0.7 m of odometry drift over the 380 m of narrowing)
+                self.physics.v[self.index] = v
+                self.physics.w[self.index] = w
         if self.bus_off:
             self._send_bus_off_report(now_s)
         else:
@@ -228,7 +236,7 @@ def step_shared(bus: can.BusABC, vehicles: list[CanVehicleEmulator], now_s: floa
 
 def attach_can_vehicles(runner, interface: str, channel: str, *, wheels: WheelParams = WheelParams(),
                         axis_config: AxisConfig = AxisConfig(), now_s: float | None = None,
-                        vehicles: list[int] | None = None, bus_kwargs_of=None,
+                        vehicles: list[int] | None = None, bus_kwargs_of=None, no_slip: bool = False,
                         **bus_kwargs) -> list[CanVehicleEmulator]:
     """Give every vehicle (or those in ``vehicles``) of a
     :class:`sim_backend.realtime.RealtimeRunner` its two ODrive axes on
@@ -239,7 +247,8 @@ def attach_can_vehicles(runner, interface: str, channel: str, *, wheels: WheelPa
     ``bus_kwargs_of(i)`` adds per-vehicle bus arguments (a udp_multicast port
     per vehicle: its own bus, as on a real vehicle).  Attach after any other
     hardware that writes the vehicle's speeds: the last writer of a tick wins,
-    and with CAN attached the wheels are what move it.
+    and with CAN attached the wheels are what move it; with ``no_slip`` the
+    body's speeds are its wheels' (give ``axis_config`` the vehicle's lag).
     """
     now = time.monotonic() if now_s is None else now_s
     out = []
@@ -248,7 +257,7 @@ def attach_can_vehicles(runner, interface: str, channel: str, *, wheels: WheelPa
             extra = bus_kwargs_of(i) if bus_kwargs_of is not None else {}
             bus = can.Bus(interface=interface, channel=channel, **bus_kwargs, **extra)
             emu = CanVehicleEmulator(bus, *fleet_node_ids(i), wheels, runner.physics, i, axis_config=axis_config,
-                                     now_s=now, seed=i, close_bus=True)
+                                     now_s=now, seed=i, close_bus=True, no_slip=no_slip)
             runner.attach(i, emu)
             out.append(emu)
     except BaseException:

@@ -20,6 +20,8 @@ BENCHMARKS = (
     "fleetctl.benchmarks_leader:bench_leader_cycle",
     "drivers.mavlink.bench:bench_mavlink_follower_cycle",
     "drivers.odrive_can.bench:bench_can_follower_cycle",
+    "fleetctl.benchmarks_zenoh:bench_zenoh_latency",
+    "fleetctl.benchmarks_scale:bench_scale",  # only with --scale: 51 processes, about a minute
 )
 
 
@@ -27,6 +29,7 @@ def register(sub) -> None:
     p = sub.add_parser("bench", help="measure speed figures; prints one JSON object")
     p.add_argument("--quick", action="store_true", help="fewer repetitions (for smoke tests)")
     p.add_argument("--only", action="append", default=[], help="run only benchmarks whose name contains this")
+    p.add_argument("--scale", action="store_true", help="also run scale_50: 1 leader + 49 follower processes through one router")
     p.set_defaults(func=run)
 
 

@@ -161,12 +161,16 @@ def build(scenario, args):
 
 def _attach_can(runner, args, vehicles: list[int], scanner, scan_hz: float) -> None:
     from sim_backend.mavlink_sensors import ScanStreamer
+    from sim_backend.odrive_axis import AxisConfig
     from sim_backend.odrive_emulator import attach_can_vehicles
 
     can_port = getattr(args, "can_port", None)
     per_vehicle = (lambda i: {"port": can_port + i}) if can_port is not None and args.can_interface == "udp_multicast" else None
     try:
-        attach_can_vehicles(runner, args.can_interface, args.can_channel, vehicles=vehicles, bus_kwargs_of=per_vehicle)
+        # no slip: the encoders agree with the ground; the vehicle's speed lag becomes the axes' velocity loop
+        axes = AxisConfig(tau_s=min(runner.spec.actuator.tau_s, 5.0))
+        attach_can_vehicles(runner, args.can_interface, args.can_channel, vehicles=vehicles, bus_kwargs_of=per_vehicle,
+                            axis_config=axes, no_slip=True)
     except Exception as exc:  # python-can raises OSError or CanError subclasses
         runner.close()
         raise SettingsError("fleetctl sitl", "--can-interface",

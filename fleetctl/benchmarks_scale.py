@@ -48,6 +48,7 @@ def _mission(path: Path) -> None:
         fleet.pop(key, None)
     fleet["vehicles"] = VEHICLES
     table["sim"]["control_period_s"] = 1.0 / RATE_HZ
+    table["sim"]["physics_dt_s"] = 0.01
     table["sim"]["duration_s"] = 600.0
     path.write_text(to_toml(table))
 
@@ -87,6 +88,7 @@ def bench_scale(args) -> dict:
                 p.send_signal(signal.SIGUSR1)
             time.sleep(window)
             cpu1, t1 = sum(_cpu_s(p.pid) for p in procs), time.monotonic()
+            alive = sum(p.poll() is None for p in procs)  # a process that died took its CPU time out of the sum
         finally:
             for p in reversed(procs):
                 if p.poll() is None:
@@ -103,7 +105,7 @@ def bench_scale(args) -> dict:
                         reports.append(json.loads(line))
     ages = [r["worst_cmd_age_ms"] for r in reports if r.get("worst_cmd_age_ms") is not None]
     return {"scale_50": {
-        "processes": len(procs), "worst_cmd_age_ms": round(max(ages), 1) if ages else None,
+        "processes": len(procs), "processes_alive_at_end": alive, "worst_cmd_age_ms": round(max(ages), 1) if ages else None,
         "cpu_cores": round((cpu1 - cpu0) / (t1 - t0), 2), "window_s": round(t1 - t0, 1),
         "followers_ready": ready, "followers_reported": len(ages),
         "stale_stops_in_window": sum(r.get("stale_stops", 0) for r in reports),

@@ -29,14 +29,17 @@ from fleetctl.vehicle_config import load_vehicle_config
 ROUTE_S = 12.0
 
 
-def _short_formation_keeping(path, route_s: float = ROUTE_S):
+def _short_formation_keeping(path, route_s: float = ROUTE_S, followers: int = 4):
     """formation-keeping with followers 1.5 m behind / 0.5 m beside their
-    slots and a route of ``route_s`` seconds (straight, then a gentle turn)."""
+    slots and a route of ``route_s`` seconds (straight, then a gentle turn);
+    the first ``followers`` of its four followers."""
     with resources.as_file(resources.files("fleetctl.scenarios") / "formation-keeping.toml") as p:
         table = load_toml(p)
     table["sim"]["duration_s"] = route_s
     table["sim"]["control_period_s"] = 0.04  # 25 Hz: five processes at 50 Hz crowd two shared cores
     del table["fleet"]["follower_starts"]
+    for key in ("slots_x", "slots_y"):
+        table["fleet"][key] = table["fleet"][key][:followers]
     table["fleet"]["start_offset_m"] = [-1.5, 0.5]
     table["route"]["segments"] = [{"duration_s": 0.4 * route_s, "v_mps": 1.0},
                                   {"duration_s": 0.6 * route_s, "v_mps": 0.8, "w_radps": 0.04}]
@@ -55,6 +58,21 @@ def _alive(pid: int) -> bool:
 def _pids(out) -> list[int]:
     manifest = json.loads((out / "launch.json").read_text())
     return [p["pid"] for p in manifest["processes"]]
+
+
+def _route_time(out) -> float:
+    """Route time of the decision-maker's newest logged plan (-1 before the route starts)."""
+    try:
+        lines = (out / "plan.jsonl").read_text().splitlines()
+    except FileNotFoundError:
+        return -1.0
+    for line in reversed(lines):
+        try:
+            t = json.loads(line)["t"]
+        except (ValueError, KeyError):
+            continue
+        return -1.0 if t is None else float(t)
+    return -1.0
 
 
 def _launch(*argv: str) -> subprocess.Popen:
@@ -172,15 +190,15 @@ def test_launch_runs_the_lockstep_mission_and_leaves_no_process(tmp_path):
 @pytest.mark.parametrize("how", ["crash", "sigint"])
 def test_a_crashed_vehicle_or_ctrl_c_stops_every_process(tmp_path, how):
     path = tmp_path / "fk-long.toml"
-    _short_formation_keeping(path, route_s=60.0)
+    _short_formation_keeping(path, route_s=60.0, followers=1)  # 4 processes: a quicker start
     out = tmp_path / "launch"
     proc = _launch(str(path), "--out", str(out))
     try:
-        _wait_for(lambda: (out / "plan.jsonl").exists() and (out / "plan.jsonl").stat().st_size > 2000, 30.0, "the route to start")
+        _wait_for(lambda: _route_time(out) >= 1.0, 40.0, "the route to run a second")
         pids = _pids(out)
         if how == "crash":
-            victim = json.loads((out / "launch.json").read_text())["processes"][3]
-            assert victim["name"] == "vehicle-2"
+            victim = json.loads((out / "launch.json").read_text())["processes"][2]
+            assert victim["name"] == "vehicle-1"
             os.kill(victim["pid"], signal.SIGKILL)
         else:
             proc.send_signal(signal.SIGINT)
@@ -190,7 +208,7 @@ def test_a_crashed_vehicle_or_ctrl_c_stops_every_process(tmp_path, how):
             proc.kill()
     if how == "crash":
         assert proc.returncode == 1
-        assert "vehicle-2" in stderr and "exited with code -9" in stderr, stderr[-2000:]
+        assert "vehicle-1" in stderr and "exited with code -9" in stderr, stderr[-2000:]
         assert json.loads((out / "launch.json").read_text())["end"]["reason"] == "error"
     else:
         assert proc.returncode == 130, stderr[-2000:]

@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "fleetctl.commands.replay",
     "fleetctl.commands.status",
     "fleetctl.commands.sweep",
+    "fleetctl.commands.launch",
 )
 
 

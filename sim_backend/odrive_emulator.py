@@ -44,6 +44,7 @@ from dataclasses import dataclass
 import can
 import numpy as np
 
+from fleetctl.conventions import can_node_ids
 from fleetctl.settings import field
 from sim_backend import odrive_frames as f
 from sim_backend.odrive_axis import AxisConfig, EmulatedAxis
@@ -52,11 +53,7 @@ from sim_backend.vehicle import ActuatorModel, FleetPhysics
 MAX_RX_PER_STEP = 10_000  # bound the work of one step whatever floods the bus
 
 
-def fleet_node_ids(vehicle: int) -> tuple[int, int]:
-    """(left, right) node ids of vehicle ``vehicle`` on a shared bus."""
-    if not 0 <= vehicle <= 31:
-        raise ValueError(f"vehicle {vehicle}: one CAN bus has node ids for vehicles 0..31")
-    return 2 * vehicle, 2 * vehicle + 1
+fleet_node_ids = can_node_ids  # (left, right) node ids of a vehicle on a shared bus: the fleet's convention
 
 
 @dataclass(frozen=True)
@@ -87,6 +84,7 @@ class CanVehicleEmulator:
         now_s: float = 0.0,
         seed: int = 0,
         close_bus: bool = False,
+        no_slip: bool = False,
     ):
         if left_node == right_node or not (0 <= left_node <= 63 and 0 <= right_node <= 63):
             raise ValueError(f"node ids must be distinct and in 0..63, got {left_node}, {right_node}")
@@ -108,6 +106,7 @@ class CanVehicleEmulator:
         self._next_error_frame_s = now_s
         self._closed = False
         self._close_bus = close_bus
+        self.no_slip = no_slip
 
     @property
     def body_speeds(self) -> tuple[float, float]:
@@ -129,6 +128,12 @@ class CanVehicleEmulator:
         if self.physics is not None:
             v, w = self.body_speeds
             self.physics.command(self.index, v, w)
+            if self.no_slip:
+                # the body moves as its wheels turn: the axes' velocity loop is the actuator, and the
+                # physics' own lag must not come on top (the encoders would then disagree with the ground
+                # by what the lag swallowed: 0.7 m of odometry drift over the 380 m of narrowing)
+                self.physics.v[self.index] = v
+                self.physics.w[self.index] = w
         if self.bus_off:
             self._send_bus_off_report(now_s)
         else:
@@ -231,22 +236,28 @@ def step_shared(bus: can.BusABC, vehicles: list[CanVehicleEmulator], now_s: floa
 
 def attach_can_vehicles(runner, interface: str, channel: str, *, wheels: WheelParams = WheelParams(),
                         axis_config: AxisConfig = AxisConfig(), now_s: float | None = None,
+                        vehicles: list[int] | None = None, bus_kwargs_of=None, no_slip: bool = False,
                         **bus_kwargs) -> list[CanVehicleEmulator]:
-    """Give every vehicle of a :class:`sim_backend.realtime.RealtimeRunner` its two
-    ODrive axes on (interface, channel), node ids by :func:`fleet_node_ids`.
+    """Give every vehicle (or those in ``vehicles``) of a
+    :class:`sim_backend.realtime.RealtimeRunner` its two ODrive axes on
+    (interface, channel), node ids by :func:`fleet_node_ids`.
 
     Each vehicle gets its own bus object on the same channel (python-can
-    delivers every frame to each), so the runner can step them independently.
-    Attach after any other hardware that writes the vehicle's speeds: the last
-    writer of a tick wins, and with CAN attached the wheels are what move it.
+    delivers every frame to each), so the runner can step them independently;
+    ``bus_kwargs_of(i)`` adds per-vehicle bus arguments (a udp_multicast port
+    per vehicle: its own bus, as on a real vehicle).  Attach after any other
+    hardware that writes the vehicle's speeds: the last writer of a tick wins,
+    and with CAN attached the wheels are what move it; with ``no_slip`` the
+    body's speeds are its wheels' (give ``axis_config`` the vehicle's lag).
     """
     now = time.monotonic() if now_s is None else now_s
     out = []
     try:
-        for i in range(runner.spec.vehicle_count):
-            bus = can.Bus(interface=interface, channel=channel, **bus_kwargs)
+        for i in range(runner.spec.vehicle_count) if vehicles is None else vehicles:
+            extra = bus_kwargs_of(i) if bus_kwargs_of is not None else {}
+            bus = can.Bus(interface=interface, channel=channel, **bus_kwargs, **extra)
             emu = CanVehicleEmulator(bus, *fleet_node_ids(i), wheels, runner.physics, i, axis_config=axis_config,
-                                     now_s=now, seed=i, close_bus=True)
+                                     now_s=now, seed=i, close_bus=True, no_slip=no_slip)
             runner.attach(i, emu)
             out.append(emu)
     except BaseException:

@@ -22,6 +22,7 @@ from fleetctl.commands.options import run_until_signalled, zenoh_bus
 from fleetctl.core.follower import FollowerController
 from fleetctl.node.loop import RateLoop
 from fleetctl.node.vehicle import NodeTimings, VehicleNode
+from fleetctl.runlog import PlanLog
 from fleetctl.scenario import load_scenario
 from fleetctl.sdnotify import SdNotifier
 from fleetctl.settings import SettingsError
@@ -36,6 +37,8 @@ def register(sub) -> None:
     p.add_argument("--config", required=True, help="VEHICLE.toml (see deploy/vehicles/)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
     recording_options.add_record_arguments(p, "recordings/vehicle-ID-UTC.mcap")  # recording hook
+    p.add_argument("--plan-log", default=None, metavar="FILE",
+                   help="decision-maker only: write the fleet plan of every tick as JSON lines (fleetctl launch judges the run on it)")
     p.set_defaults(func=run)
 
 
@@ -115,7 +118,9 @@ def run(args) -> int:
     scenario = _mission(cfg, source)
     clock = CLOCKS[cfg.clock]
     z = cfg.zenoh
-    bus = driver = node = loop = watch = recorder = None
+    if args.plan_log and cfg.role != "leader":
+        raise SettingsError("fleetctl vehicle", "--plan-log", "only the decision-maker (role = \"leader\") has a plan")
+    bus = driver = node = loop = watch = recorder = plan_log = None
     notifier = SdNotifier()
     report: dict = {"vehicle": cfg.vehicle_id, "role": cfg.role}
     try:
@@ -123,8 +128,21 @@ def run(args) -> int:
         bus = zenoh_bus(cfg.path(z.config_file) if z.config_file else None, z.mode, z.connect, z.listen, where=source)
         node = build_node(cfg, scenario, bus, driver, clock).start()
         watch = _clock_watch(cfg, bus, clock, notifier)
+        tick = node.tick
+        if args.plan_log:
+            try:
+                plan_log = PlanLog(args.plan_log)
+            except OSError as exc:
+                raise SettingsError("fleetctl vehicle", "--plan-log", f"cannot write {args.plan_log}: {exc}") from None
+
+            def tick():  # node.tick, then the plan it made (same now, on the loop's thread)
+                now = clock()
+                node.publish_state(now)
+                node.act(now)
+                plan_log.record(now, node.route_start_s, node.last_plan)
         recorder = _recorder(args, cfg, scenario, node, driver, bus, clock)  # recording hook
-        tick = node.tick if recorder is None else recorder.wrap(node.tick)
+        if recorder is not None:
+            tick = recorder.wrap(tick)
         notifier.ready(f"vehicle {cfg.vehicle_id} ({cfg.role}) of fleet {cfg.fleet} running at {cfg.rate_hz:g} Hz")  # before the first ping
         loop = RateLoop(_supervised_tick(tick, watch, notifier), cfg.rate_hz, on_error=node.stop_motion, on_exit=node.stop_motion,
                         name=f"vehicle-{cfg.vehicle_id}").start()
@@ -147,6 +165,8 @@ def run(args) -> int:
             driver.close()
         if bus is not None:
             bus.close()
+        if plan_log is not None:
+            plan_log.close()
     report["bus"] = dict(bus.counters)
     if notifier.enabled:
         report["notify"] = dict(notifier.counters)

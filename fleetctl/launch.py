@@ -38,6 +38,7 @@ from pathlib import Path
 from fleetctl.conventions import can_node_ids, last_port, mavlink_port, scan_port
 from fleetctl.launch_result import RunJudge
 from fleetctl.metrics import compute_metrics
+from fleetctl.transport.security import FleetConfigs, generate
 
 DRIVER_MODES = ("mavlink", "odrive-can", "mixed")
 FLEET = "launch"
@@ -70,7 +71,15 @@ class LaunchPlan:
 
     @property
     def router_endpoint(self) -> str:
-        return f"tcp/127.0.0.1:{self.router_port}"
+        return f"tls/127.0.0.1:{self.router_port}"  # mutual TLS + usrpwd + deny-by-default ACL (docs/security.md)
+
+    @property
+    def zenoh_dir(self) -> Path:
+        return self.out / "zenoh"
+
+    @property
+    def signing_dir(self) -> Path:
+        return self.out / "mavlink"
 
     def driver_of(self, i: int) -> str:
         """mixed: even vehicles (the decision-maker among them) on MAVLink, odd ones on CAN."""
@@ -84,18 +93,22 @@ class LaunchPlan:
 
 
 def zenoh_table(plan: LaunchPlan, process: str) -> dict:
-    """The Zenoh settings of one process (``router`` or ``vehicle-I``): the one
-    place to swap for generated secure configs (a ``config_file``)."""
-    if process == "router":
-        return {"mode": "router", "listen": [plan.router_endpoint]}
-    return {"mode": "client", "connect": [plan.router_endpoint]}
+    """The Zenoh settings of one process (``router`` or ``vehicle-I``): the
+    config :func:`secure_zenoh` generated for it."""
+    return {"config_file": str(plan.zenoh_dir / f"{process}.json5")}
+
+
+def secure_zenoh(plan: LaunchPlan) -> FleetConfigs:
+    """Fresh per-launch credentials, certificates and configs (mode 0600) in
+    ``DIR/zenoh``: only this launch's vehicles may read or write the fleet's
+    keys; every vehicle may lead (a successor takes over when the leader dies)."""
+    made = generate(plan.zenoh_dir, FLEET, range(plan.vehicles), plan.router_endpoint, leaders=range(plan.vehicles))
+    assert made.router == plan.zenoh_dir / "router.json5" and all(made.vehicles[i] == plan.zenoh_dir / f"vehicle-{i}.json5" for i in made.vehicles)
+    return made
 
 
 def router_argv(plan: LaunchPlan) -> list[str]:
-    z = zenoh_table(plan, "router")
-    if "config_file" in z:
-        return ["router", "--zenoh-config", z["config_file"]]
-    return ["router", *[a for ep in z["listen"] for a in ("--listen", ep)]]
+    return ["router", "--zenoh-config", zenoh_table(plan, "router")["config_file"]]
 
 
 def vehicle_table(plan: LaunchPlan, scenario, i: int) -> dict:
@@ -103,7 +116,8 @@ def vehicle_table(plan: LaunchPlan, scenario, i: int) -> dict:
     kind = plan.driver_of(i)
     if kind == "mavlink":
         driver = {"type": "mavlink", "url": f"udpout:127.0.0.1:{mavlink_port(plan.base_port, i)}",
-                  "target_system": min(i + 1, 255), "heartbeat_period_s": 0.2, "ack_timeout_s": 0.3}
+                  "target_system": min(i + 1, 255), "heartbeat_period_s": 0.2, "ack_timeout_s": 0.3,
+                  "signing_key_file": str(plan.signing_dir / f"vehicle-{i}.key")}
     else:
         left, right = can_node_ids(i)
         driver = {"type": "odrive-can", "left_node_id": left, "right_node_id": right,
@@ -118,9 +132,22 @@ def vehicle_table(plan: LaunchPlan, scenario, i: int) -> dict:
     }
 
 
+def signing_keys(plan: LaunchPlan) -> None:
+    """A fresh MAVLink 2 signing key per vehicle (64 hex digits, mode 0600), shared by
+    its driver and its emulated autopilot: an unsigned or wrongly signed frame moves nothing."""
+    plan.signing_dir.mkdir(mode=0o700, parents=True, exist_ok=True)
+    for i in range(plan.vehicles):
+        path = plan.signing_dir / f"vehicle-{i}.key"
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
+        try:
+            os.write(fd, os.urandom(32).hex().encode())
+        finally:
+            os.close(fd)
+
+
 def sitl_argv(plan: LaunchPlan) -> list[str]:
     argv = ["sitl", plan.scenario, "--base-port", str(plan.base_port), "--truth-log", str(plan.out / "truth.jsonl"),
-            "--status-period", "10"]
+            "--status-period", "10", "--signing-keys", str(plan.signing_dir)]
     if plan.can_vehicles:
         argv += ["--can-interface", "udp_multicast", "--can-channel", CAN_GROUP, "--can-port", str(plan.can_port),
                  "--can-vehicles", ",".join(map(str, plan.can_vehicles))]
@@ -285,6 +312,8 @@ class Launch:
 
     def start(self, stop_requested) -> None:
         p, sc = self.plan, self.scenario
+        secure_zenoh(p)
+        signing_keys(p)
         self.spawn(Child("router", "router", router_argv(p), p.out))
         self._wait(lambda: _port_open(p.router_port), ROUTER_WAIT_S, "the router to listen", stop_requested)
         self.spawn(Child("sitl", "sitl", sitl_argv(p), p.out))

@@ -365,3 +365,32 @@ def test_real_process_prints_one_line_and_exits_2(tmp_path, command):
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and str(path) in proc.stderr and "Traceback" not in proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+VEHICLE = tomllib.loads((Path(__file__).resolve().parents[1] / "deploy" / "vehicles" / "follower-sim.toml").read_text())
+VEHICLE["zenoh"]["connect"] = ["tcp/127.0.0.1:1"]  # a good file still fails to connect: nothing may get that far
+
+
+def _vehicle_refused(content: bytes):
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "vehicle.toml"
+        path.write_bytes(content)
+        assert_refused(["vehicle", "--config", str(path), "--duration", "0.1", "--no-record"], str(path))
+
+
+@FUZZ
+@given(st.binary(max_size=400))
+def test_fuzz_vehicle_config_random_bytes(content):
+    _vehicle_refused(content)
+
+
+@FUZZ
+@given(_mutations(VEHICLE))
+def test_fuzz_vehicle_config_keys_with_wrong_types_and_values(doc):
+    _vehicle_refused(toml(doc).encode())
+
+
+@FUZZ
+@given(st.integers(0, len(toml(VEHICLE).encode()) - 1))
+def test_fuzz_vehicle_config_truncations(cut):
+    _vehicle_refused(toml(VEHICLE).encode()[:cut])

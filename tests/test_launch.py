@@ -18,12 +18,15 @@ from importlib import resources
 
 import numpy as np
 import pytest
+import zenoh
+from mcap.reader import make_reader
 
-from fleetctl.launch import LaunchPlan, sitl_argv, to_toml, vehicle_table
+from fleetctl.launch import LaunchPlan, secure_zenoh, sitl_argv, to_toml, vehicle_table
 from fleetctl.launch_result import RunJudge
 from fleetctl.runner import run_once
 from fleetctl.scenario import load_scenario
 from fleetctl.settings import load_toml
+from fleetctl.transport.zenoh_bus import config_from_file
 from fleetctl.vehicle_config import load_vehicle_config
 
 ROUTE_S = 12.0
@@ -101,7 +104,7 @@ def test_generated_vehicle_configs_load_through_the_real_loader(tmp_path, mode):
         path.write_text(to_toml(vehicle_table(plan, sc, i)))
         cfg = load_vehicle_config(path)
         assert cfg.vehicle_id == i and cfg.role == ("leader" if i == 0 else "follower")
-        assert cfg.zenoh.connect == ("tcp/127.0.0.1:7447",) and cfg.rate_hz == pytest.approx(1 / sc.sim.control_period_s)
+        assert cfg.zenoh.config_file == str(tmp_path / "zenoh" / f"vehicle-{i}.json5") and cfg.rate_hz == pytest.approx(1 / sc.sim.control_period_s)
         kinds.append(cfg.driver_type)
         if cfg.driver_type == "mavlink":
             assert cfg.driver["url"] == f"udpout:127.0.0.1:{20000 + 10 * i}"
@@ -109,6 +112,10 @@ def test_generated_vehicle_configs_load_through_the_real_loader(tmp_path, mode):
             assert (cfg.driver["left_node_id"], cfg.driver["right_node_id"]) == (2 * i, 2 * i + 1)
             assert cfg.driver["scanner"] == {"udp_port": 20000 + 10 * i + 5}  # narrowing has a [sensor]
             assert cfg.driver["start_pose"] == pytest.approx(list(sc.initial_poses()[i]))
+    secure_zenoh(plan)  # the vehicles' Zenoh configs: this launch's credentials, refused by no check
+    for i in range(sc.vehicle_count):
+        assert config_from_file(load_vehicle_config(tmp_path / f"vehicle-{i}.toml").zenoh.config_file)
+    assert plan.router_endpoint.startswith("tls/")
     expected = {"mavlink": ["mavlink"] * 5, "odrive-can": ["odrive-can"] * 5,
                 "mixed": ["mavlink", "odrive-can", "mavlink", "odrive-can", "mavlink"]}[mode]
     assert kinds == expected
@@ -167,7 +174,10 @@ def test_launch_runs_the_lockstep_mission_and_leaves_no_process(tmp_path):
     lockstep = run_once(sc, sc.seed, None, plots=False)
     out = tmp_path / "launch"
     proc = _launch(str(path), "--out", str(out), "--driver", "mavlink")
+    _wait_for(lambda: _route_time(out) > 1.0 or proc.poll() is not None, 60.0, "the route to start")
+    refused = _outsider_is_refused(json.loads((out / "launch.json").read_text())["router"]["endpoints"][0])
     stdout, stderr = proc.communicate(timeout=90)
+    assert refused
     assert proc.returncode == 0, stderr[-3000:]
     assert not any(_alive(pid) for pid in _pids(out))
     manifest = json.loads((out / "launch.json").read_text())
@@ -184,6 +194,29 @@ def test_launch_runs_the_lockstep_mission_and_leaves_no_process(tmp_path):
     assert real["formation_max_error_m"] <= lockstep["formation_max_error_m"] + 0.2
     assert real["settling_time_s"] is not None and real["settling_time_s"] <= lockstep["settling_time_s"] + 3.0
     assert abs(real["time_to_complete_s"] - lockstep["time_to_complete_s"]) <= 1.0
+    # every vehicle process left its recording, every channel with a schema
+    for i in range(sc.vehicle_count):
+        with open(out / f"vehicle-{i}.mcap", "rb") as f:
+            summary = make_reader(f).get_summary()
+        assert summary.channels and all(c.schema_id in summary.schemas for c in summary.channels.values())
+
+
+def _outsider_is_refused(endpoint: str) -> bool:
+    """An unauthenticated session on the router endpoint of launch.json, by TLS
+    without this launch's certificates and by plain TCP: neither opens."""
+    for ep in (endpoint, endpoint.replace("tls/", "tcp/")):
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", '"client"')
+        cfg.insert_json5("connect/endpoints", json.dumps([ep]))
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        cfg.insert_json5("connect/timeout_ms", "2000")
+        try:
+            session = zenoh.open(cfg)
+        except zenoh.ZError:
+            continue
+        session.close()
+        return False
+    return True
 
 
 @pytest.mark.slow

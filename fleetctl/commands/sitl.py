@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import ipaddress
 import json
+from pathlib import Path
 import math
 import signal
 import sys
@@ -45,7 +46,9 @@ def register(sub) -> None:
     p.add_argument("--base-port", type=int, default=5760, help="vehicle i listens on UDP 127.0.0.1:BASE+10*i (default 5760)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
     p.add_argument("--flavour", choices=("ardupilot", "px4"), default="ardupilot", help="autopilot to emulate")
-    p.add_argument("--signing-key", default=None, help="file with the 32-byte MAVLink 2 signing key (raw or hex)")
+    p.add_argument("--signing-key", default=None, help="file with the 32-byte MAVLink 2 signing key (raw or hex) of every vehicle")
+    p.add_argument("--signing-keys", default=None, metavar="DIR",
+                   help="per-vehicle signing keys: vehicle i's is DIR/vehicle-i.key (what fleetctl launch generates)")
     p.add_argument("--tcp", action="store_true", help="also serve vehicle i on TCP 127.0.0.1:BASE+10*i, like ArduPilot SITL")
     p.add_argument("--gcs", default=None, metavar="udp:HOST:PORT", help="also stream every vehicle's telemetry to this ground station")
     p.add_argument("--command-sysids", default="245,255", metavar="ID,ID",
@@ -106,6 +109,18 @@ def parse_vehicles(text: str | None, n: int) -> list[int]:
     return sorted({int(p) for p in parts})
 
 
+def signing_keys(args, vehicles: int) -> list[bytes | None]:
+    """Each vehicle's MAVLink signing key (None: unsigned); file errors name the file."""
+    from drivers.mavlink.config import read_signing_key  # the key file format only
+
+    one, folder = args.signing_key, getattr(args, "signing_keys", None)
+    if one and folder:
+        raise SettingsError("fleetctl sitl", "--signing-keys", "give --signing-key (one for all) or --signing-keys (one each), not both")
+    if folder:
+        return [read_signing_key(Path(folder) / f"vehicle-{i}.key") for i in range(vehicles)]
+    return [read_signing_key(one) if one else None] * vehicles
+
+
 def build(scenario, args):
     """The runner with one autopilot per vehicle, every vehicle's range sensor,
     CAN axes and scanner streams if asked, and the truth log if asked."""
@@ -120,11 +135,7 @@ def build(scenario, args):
         raise SettingsError("fleetctl sitl", "--base-port", f"{spec.vehicle_count} vehicles need ports up to {top}")
     can_interface = getattr(args, "can_interface", None)
     can_vehicles = parse_vehicles(getattr(args, "can_vehicles", None), spec.vehicle_count) if can_interface else []
-    key = None
-    if args.signing_key:
-        from drivers.mavlink.config import read_signing_key  # the key file format only
-
-        key = read_signing_key(args.signing_key)  # errors are SettingsError naming the file
+    keys = signing_keys(args, spec.vehicle_count)
     runner = RealtimeRunner(spec)
     truth_log = getattr(args, "truth_log", None)
     if truth_log:
@@ -148,7 +159,7 @@ def build(scenario, args):
                 runner.physics, i, port=port, tcp_port=port if tcp else None, fixed_peers=gcs,
                 settings=AutopilotSettings(flavour=args.flavour, system_id=min(i + 1, 255), command_system_ids=sysids,
                                            obstacle_distance_hz=scan_hz, distance_sensor_hz=scan_hz),
-                scan_provider=scanner.provider(i) if scanner is not None else None, signing_key=key,
+                scan_provider=scanner.provider(i) if scanner is not None else None, signing_key=keys[i],
             )
             runner.attach(i, ap)
     except OSError:
@@ -203,7 +214,7 @@ def run(args) -> int:
             "flavour": args.flavour,
             "mavlink_listen": f"udp:127.0.0.1:{port}",
             "connect": f"udpout:127.0.0.1:{port}",
-            "signed": bool(args.signing_key),
+            "signed": bool(args.signing_key or args.signing_keys),
         }
         if args.tcp:
             line["tcp"] = f"tcp:127.0.0.1:{port}"

@@ -10,6 +10,7 @@ are checked here too.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import itertools
 from pathlib import Path
@@ -18,6 +19,9 @@ import numpy as np
 import pytest
 
 from fleetctl.core.formations import FormationLibrary, segments_cross, step_slots, transition_paths
+from fleetctl.metrics import compute_metrics
+from fleetctl.runner import run_once, simulate
+from fleetctl.scenario import load_scenario
 from fleetctl.settings import load_toml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -31,19 +35,12 @@ SHAPE_CHANGES = ("reshape", "restore", "split", "merge")
 @functools.cache
 def _run(name: str, baseline: str | None = None):
     """(SimResult, metrics) of one seed-0 run, as fleetctl.runner.run_once makes them."""
-    from fleetctl.runner import simulate
-    from fleetctl.metrics import compute_metrics
-    from fleetctl.scenario import load_scenario
-
     result = simulate(load_scenario(str(LAYOUTS / f"{name}.toml")), 0, baseline)
     return result, compute_metrics(result)
 
 
 @functools.cache
 def _metrics(name: str, baseline: str | None = None) -> dict:
-    from fleetctl.runner import run_once
-    from fleetctl.scenario import load_scenario
-
     if name in OBSTACLES and baseline is None:
         return _run(name)[1]  # the side test needs the trajectories: one run serves both
     return run_once(load_scenario(str(LAYOUTS / f"{name}.toml")), 0, None, plots=False, baseline=baseline)
@@ -107,7 +104,11 @@ def test_obstacle_splits_passes_on_both_sides_and_merges(name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NARROWINGS + OBSTACLES)
 def test_traditional_fleet_does_not_get_through(name):
-    m = _metrics(name, "traditional")
+    """The paper's comparison fleet hits the narrowing or the obstacle: it is in
+    the narrow part within 130 s on every layout, so the run stops there."""
+    sc = load_scenario(str(LAYOUTS / f"{name}.toml"))
+    sc = dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, duration_s=min(sc.sim.duration_s, 130.0)))
+    m = run_once(sc, 0, None, plots=False, baseline="traditional")
     assert not m["passed"] and m["collisions"] > 0, _summary(m)
 
 

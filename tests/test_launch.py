@@ -174,10 +174,16 @@ def test_launch_runs_the_lockstep_mission_and_leaves_no_process(tmp_path):
     lockstep = run_once(sc, sc.seed, None, plots=False)
     out = tmp_path / "launch"
     proc = _launch(str(path), "--out", str(out), "--driver", "mavlink")
-    _wait_for(lambda: _route_time(out) > 1.0 or proc.poll() is not None, 60.0, "the route to start")
+    _wait_for(lambda: _route_time(out) >= 0.0 or proc.poll() is not None, 60.0, "the route to start")
+    status = subprocess.Popen([sys.executable, "-m", "fleetctl.cli", "status", "--once", "--json", "--fleet", "launch", "--wait", "4",
+                               "--zenoh-config", str(out / "zenoh" / "vehicle-1.json5")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     refused = _outsider_is_refused(json.loads((out / "launch.json").read_text())["router"]["endpoints"][0])
+    status.stdout_text, status.stderr_text = status.communicate(timeout=60)
     stdout, stderr = proc.communicate(timeout=90)
     assert refused
+    assert status.returncode == 0, status.stderr_text
+    roles = {v["id"]: v["role"] for v in json.loads(status.stdout_text)["vehicles"]}
+    assert roles == {0: "decision-maker", **{i: "follower" for i in range(1, sc.vehicle_count)}}, roles
     assert proc.returncode == 0, stderr[-3000:]
     assert not any(_alive(pid) for pid in _pids(out))
     manifest = json.loads((out / "launch.json").read_text())

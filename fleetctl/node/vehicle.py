@@ -329,12 +329,14 @@ class VehicleNode:
     def _settle_roles(self, now: float) -> None:
         """Step down for a successor's higher epoch; take over when this is the
         successor and the decision-maker fell silent; keep the successor's ear on it."""
-        me = self.vehicle_id
-        if self.brain is not None and self.decision_maker != me:
+        me, authority = self.vehicle_id, self.authority
+        successor = authority.successor == me and self.brain is None  # every tick: the cheap tests first
+        if self.brain is not None and authority.decision_maker != me:
             self._step_down(now)
-        elif self.brain is None and self.authority.lost(now):
+        elif successor and authority.lost(now):
             self._take_over(now)
-        watch = self.decision_maker if self.brain is None and self.authority.successor == me else None
+            successor = False
+        watch = authority.decision_maker if successor else None
         if watch != self._watching:
             if self._watch_sub is not None:
                 self._watch_sub.close()

@@ -6,7 +6,11 @@ each ``step(now_s)`` it answers the frames waiting on the bus, advances both
 wheels, writes the resulting body (v, w) into the physics as that vehicle's
 command and sends the frames due (Heartbeat, Get_Encoder_Estimates).  It reads
 nothing back from the physics: the encoders integrate the emulated wheel
-speeds, as real encoders know nothing of the world either.
+speeds, as real encoders know nothing of the world either.  With ``no_slip``
+the body moves exactly as its wheels turned: each step the emulator moves its
+vehicle's pose along the arc of the two wheels' position changes (the axes
+integrate the time that really passed, which on a late or stalled tick of a
+real-time runner is not the runner's nominal physics step).
 
 Node ids for a fleet on one bus: vehicle ``i`` has its left axis at node
 ``2*i`` and its right axis at node ``2*i + 1`` (:func:`fleet_node_ids`).
@@ -45,6 +49,7 @@ import can
 import numpy as np
 
 from fleetctl.conventions import can_node_ids
+from fleetctl.core.prediction import integrate_unicycle
 from fleetctl.settings import field
 from sim_backend import odrive_frames as f
 from sim_backend.odrive_axis import AxisConfig, EmulatedAxis
@@ -107,6 +112,9 @@ class CanVehicleEmulator:
         self._closed = False
         self._close_bus = close_bus
         self.no_slip = no_slip
+        # no slip: the ground pose this emulator moves by its wheels, and the wheel positions it last moved it by
+        self._ground = np.array(physics.pose[index], dtype=float) if physics is not None else None
+        self._moved_by = (self.left.pos, self.right.pos)
 
     @property
     def body_speeds(self) -> tuple[float, float]:
@@ -129,11 +137,7 @@ class CanVehicleEmulator:
             v, w = self.body_speeds
             self.physics.command(self.index, v, w)
             if self.no_slip:
-                # the body moves as its wheels turn: the axes' velocity loop is the actuator, and the
-                # physics' own lag must not come on top (the encoders would then disagree with the ground
-                # by what the lag swallowed: 0.7 m of odometry drift over the 380 m of narrowing)
-                self.physics.v[self.index] = v
-                self.physics.w[self.index] = w
+                self._move_by_wheels(v, w)
         if self.bus_off:
             self._send_bus_off_report(now_s)
         else:
@@ -142,6 +146,26 @@ class CanVehicleEmulator:
             for _ in range(self.garbage_per_step):
                 self._queue(self._garbage(), now_s)
         self._flush(now_s)
+
+    def _move_by_wheels(self, v: float, w: float) -> None:
+        """The body moves as its wheels turned since the last step, whatever time the physics thinks passed.
+
+        The axes' velocity loop is the actuator, so the physics' own lag must not come on top (the
+        encoders would disagree with the ground by what the lag swallowed: 0.7 m of odometry drift over
+        the 380 m of narrowing).  Nor may the physics' fixed step decide how far the body went: a
+        real-time runner ticks late on a loaded machine (and skips after a stall) while the wheels turn
+        for the time that really passed; integrating w over the nominal step instead left the launch's
+        outer followers 0.003 rad off in heading after the narrowing reshape, drifting sideways at
+        0.3 cm/s from then on.  The physics' step after this one only predicts the pose to the next
+        tick (what the scanner and truth log read there); this step replaces that prediction.
+        """
+        moved = (self.left.pos, self.right.pos)
+        ds, dth = self.wheels.body_speeds(moved[0] - self._moved_by[0], moved[1] - self._moved_by[1])  # metres, radians
+        self._moved_by = moved
+        self._ground = integrate_unicycle(self._ground, ds, dth, 1.0)
+        self.physics.pose[self.index] = self._ground
+        self.physics.v[self.index] = v
+        self.physics.w[self.index] = w
 
     def close(self) -> None:
         """Stop the vehicle in the physics; shut the bus down only if ``close_bus``."""

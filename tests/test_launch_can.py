@@ -35,7 +35,8 @@ def _drive(no_slip: bool, channel: str) -> float:
                 drv.command(v, w, t)
             emu.step(t)
             drv.poll()
-            physics.step(dt)
+            if k < 2999:  # after the last estimates the physics' step would only predict the next tick
+                physics.step(dt)
         p = drv.pose()
         return float(np.hypot(p.x - physics.pose[0, 0], p.y - physics.pose[0, 1]))
     finally:
@@ -49,5 +50,5 @@ def test_wheel_odometry_agrees_with_the_ground_when_the_wheels_move_the_body():
     drift_no_slip = _drive(True, "no-slip")
     drift_lagged = _drive(False, "lagged")
     print(f"\nodometry vs truth after 30 s: no slip {drift_no_slip:.3f} m, physics lag on top {drift_lagged:.3f} m")
-    assert drift_no_slip < 0.05
+    assert drift_no_slip < 0.001
     assert drift_lagged > 4 * drift_no_slip  # the old model: encoders and ground disagree

@@ -120,6 +120,20 @@ def test_watchdog_expires_when_control_loop_stops_and_telemetry_does_not_feed_it
     assert r.emu.left.vel > 0.5
 
 
+def test_a_slow_starting_control_loop_does_not_trip_the_watchdog(rig):
+    """A vehicle program opens its driver, then its Zenoh session and brain: the
+    axes enter closed loop (and start their watchdog) only when the loop first speaks."""
+    r = rig()
+    r.run(1.0, v=None)  # four watchdog periods before the first command
+    assert r.emu.left.axis_error == r.emu.right.axis_error == 0
+    assert r.driver.health().state is HealthState.CONNECTING and r.driver.counters.get("arm_requests", 0) == 0
+    r.driver.stop()  # a waiting node's stop arms
+    r.run(0.5, v=0.0)
+    assert r.driver.health().state is HealthState.OK and r.emu.left.counts["watchdog_expired"] == 0
+    r.run(0.5, v=1.0)
+    assert r.emu.left.vel > 1.0
+
+
 def test_heartbeat_loss_is_fault_after_three_periods(rig):
     r = rig()
     r.run(1.0, v=0.5)

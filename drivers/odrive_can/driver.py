@@ -1,10 +1,15 @@
 """ODrive CANSimple differential-drive driver: a MotionDriver and a PoseSource.
 
-Two ODrive axes (one per wheel) on one python-can bus.  At start (and on
-:meth:`OdriveCanDriver.arm`) each axis gets Clear_Errors, Set_Controller_Mode
-(velocity control) and Set_Axis_State(CLOSED_LOOP_CONTROL), repeated every
-0.5 s for an axis that is heard idle and error-free but has never reached
-closed loop (a board that booted after us).  ``command`` turns
+Two ODrive axes (one per wheel) on one python-can bus.  On the control
+loop's first ``command`` or ``stop`` (and on :meth:`OdriveCanDriver.arm`) each
+axis gets Clear_Errors, Set_Controller_Mode (velocity control) and
+Set_Axis_State(CLOSED_LOOP_CONTROL), repeated every 0.5 s for an axis that is
+heard idle and error-free but has never reached closed loop (a board that
+booted after us).  Not at construction: closed loop starts the axis watchdog,
+and a vehicle program still opening its Zenoh session and building its brain
+when it expired (0.25 s) found both axes latched in WATCHDOG_TIMER_EXPIRED,
+a FAULT nothing re-arms, so a launched leader never started its route.  Until
+then the axes are heard IDLE and health is CONNECTING.  ``command`` turns
 body (v, w) into two Set_Input_Vel frames; it is the only sender of those,
 so the ODrive's watchdog (fed by Set_Input_Vel) expires when the control loop
 stops, never kept alive by telemetry.  Firmware 0.5.x CANSimple has no message
@@ -108,7 +113,7 @@ class OdriveCanDriver:
         self._closed = False
         self._stop = threading.Event()
         self._started_s = clock()
-        self.arm()
+        self._armed = False  # closed loop is asked for when the control loop first speaks
         self._thread: threading.Thread | None = None
         if threaded:
             self._thread = threading.Thread(target=self._rx_loop, name=f"odrive-can-{config.bus.channel}", daemon=True)
@@ -126,6 +131,7 @@ class OdriveCanDriver:
         Not called automatically after a fault: a latched watchdog or axis
         error is for the node to see in :meth:`health` and decide on."""
         with self._lock:
+            self._armed = True
             self._started_s = self._clock()
             for a in self._axes.values():
                 a.seen_closed_loop = False
@@ -144,6 +150,7 @@ class OdriveCanDriver:
         if not (math.isfinite(v) and math.isfinite(w)):
             self._count("rejected_commands", f"non-finite command v={v} w={w}: sending zero")
             v = w = 0.0
+        self._arm_once()
         left, right = body_to_motor(v, w, self.config.wheels)
         left, right, clipped = limit_motor_speeds(left, right, self.config.max_motor_turns_s)
         if clipped:
@@ -154,15 +161,24 @@ class OdriveCanDriver:
             self._counts["commands"] += 1
 
     def stop(self) -> None:
+        """Hold still (in closed loop: a waiting node's stops are what arm the axes and feed their watchdog)."""
         try:
+            self._arm_once()
             self._send_wheels(0.0, 0.0)
         except Exception:  # never raises, by contract
             log.exception("odrive-can: stop failed")
 
+    def _arm_once(self) -> None:
+        if not self._armed and not self._closed:
+            self.arm()
+
     def close(self) -> None:
         if self._closed:
             return
-        self.stop()
+        try:
+            self._send_wheels(0.0, 0.0)  # not stop(): closing must not arm axes that never were
+        except Exception:
+            log.exception("odrive-can: stop failed")
         for node in self._axes:  # leave the motors unpowered, not holding speed
             self._send(*p.set_axis_state(node, p.AXIS_STATE_IDLE))
         self._closed = True
@@ -245,7 +261,7 @@ class OdriveCanDriver:
             # An axis that boots after us missed arm(): repeat the request while it
             # has never reached closed loop and reports no error.  Once it has been
             # in closed loop, leaving it is a fault for the node to handle.
-            rearm = (not axis.seen_closed_loop and hb.axis_error == 0 and hb.axis_state == p.AXIS_STATE_IDLE
+            rearm = (self._armed and not axis.seen_closed_loop and hb.axis_error == 0 and hb.axis_state == p.AXIS_STATE_IDLE
                      and now - axis.armed_s >= ARM_RETRY_S)
         if rearm and not self._closed:
             self._arm_axis(axis.node)

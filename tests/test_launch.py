@@ -19,7 +19,7 @@ from importlib import resources
 import numpy as np
 import pytest
 
-from fleetctl.launch import LaunchPlan, sitl_argv, to_toml, vehicle_table
+from fleetctl.launch import LaunchPlan, free_base_port, sitl_argv, to_toml, vehicle_table
 from fleetctl.launch_result import RunJudge
 from fleetctl.runner import run_once
 from fleetctl.scenario import load_scenario
@@ -117,6 +117,28 @@ def test_generated_vehicle_configs_load_through_the_real_loader(tmp_path, mode):
         assert "--can-interface" not in argv
     else:
         assert argv[argv.index("--can-vehicles") + 1] == ",".join(str(i) for i, k in enumerate(kinds) if k == "odrive-can")
+
+
+def test_the_launched_sitl_gives_its_odrive_axes_the_launch_watchdog(tmp_path):
+    """sitl's --can-watchdog (what launch passes) reaches every emulated axis; without it the board's 0.25 s."""
+    from fleetctl.cli import build_parser
+    from fleetctl.commands.sitl import build
+    from fleetctl.launch import LAUNCH_CAN_WATCHDOG_S
+    from sim_backend.odrive_emulator import CanVehicleEmulator
+
+    sc = load_scenario("narrowing")
+    plan = LaunchPlan("narrowing", "odrive-can", tmp_path, 7447, free_base_port(sc.vehicle_count), 43200, sc.vehicle_count, True)
+    argv = sitl_argv(plan)
+    argv[argv.index("--can-interface") + 1] = "virtual"  # in-process here: no namespace needed
+    for extra, want in (([], 0.25), (None, LAUNCH_CAN_WATCHDOG_S)):
+        args = build_parser().parse_args(argv if extra is None else [a for a in argv if a not in ("--can-watchdog", repr(LAUNCH_CAN_WATCHDOG_S))])
+        runner = build(sc, args)
+        try:
+            emus = [hw for hws in runner.hardware for hw in hws if isinstance(hw, CanVehicleEmulator)]
+            assert len(emus) == sc.vehicle_count
+            assert {a.cfg.watchdog_timeout_s for e in emus for a in (e.left, e.right)} == {want}
+        finally:
+            runner.close()
 
 
 def test_the_judge_samples_the_newest_plan_and_the_nearest_true_pose_and_counts_bad_lines(tmp_path):

@@ -56,6 +56,8 @@ def register(sub) -> None:
     p.add_argument("--can-channel", default="can0", help="CAN channel (can0/vcan0, a virtual name, a multicast group)")
     p.add_argument("--can-port", type=int, default=None, help="udp_multicast: vehicle i's bus is on UDP port CAN_PORT+i")
     p.add_argument("--can-vehicles", default=None, metavar="ID,ID", help="only these vehicles have CAN axes (default all)")
+    p.add_argument("--can-watchdog", type=float, default=None, metavar="S",
+                   help="the emulated axes' watchdog timeout in seconds (default: the commissioned board's 0.25)")
     p.add_argument("--truth-log", default=None, metavar="FILE", help="write every physics step's true poses as JSON lines")
     p.set_defaults(func=run)
 
@@ -72,6 +74,9 @@ def _check(args) -> None:
     can_port = getattr(args, "can_port", None)
     if can_port is not None and not 1 <= can_port <= 65535 - 32:
         raise SettingsError("fleetctl sitl", "--can-port", "must be a UDP port 1..65503")
+    watchdog = getattr(args, "can_watchdog", None)
+    if watchdog is not None and not (math.isfinite(watchdog) and 0.0 < watchdog <= 60.0):
+        raise SettingsError("fleetctl sitl", "--can-watchdog", "must be 0 < S <= 60 seconds")
 
 
 def parse_gcs(text: str | None) -> tuple[tuple[str, int], ...]:
@@ -168,7 +173,9 @@ def _attach_can(runner, args, vehicles: list[int], scanner, scan_hz: float) -> N
     per_vehicle = (lambda i: {"port": can_port + i}) if can_port is not None and args.can_interface == "udp_multicast" else None
     try:
         # no slip: the encoders agree with the ground; the vehicle's speed lag becomes the axes' velocity loop
-        axes = AxisConfig(tau_s=min(runner.spec.actuator.tau_s, 5.0))
+        watchdog = getattr(args, "can_watchdog", None)
+        axes = AxisConfig(tau_s=min(runner.spec.actuator.tau_s, 5.0),
+                          **({"watchdog_timeout_s": watchdog} if watchdog is not None else {}))
         attach_can_vehicles(runner, args.can_interface, args.can_channel, vehicles=vehicles, bus_kwargs_of=per_vehicle,
                             axis_config=axes, no_slip=True)
     except Exception as exc:  # python-can raises OSError or CanError subclasses

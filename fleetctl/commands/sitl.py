@@ -10,8 +10,9 @@ the scenario's ``[sensor]`` (at its rate; none without one), so whichever
 vehicle leads (a promoted sub-fleet leader too) has its scans.  With
 ``--can-interface`` the vehicles named by ``--can-vehicles`` (default all)
 get two ODrive axes each (nodes 2i, 2i+1; on ``udp_multicast`` vehicle i has
-its own bus on port ``--can-port``+i) and their scanner reports on its own:
-OBSTACLE_DISTANCE to UDP 127.0.0.1:BASE+10*i+5.  ``--truth-log FILE`` writes
+its own bus on port ``--can-port``+i; ``--can-watchdog`` sets the axes'
+watchdog, default the commissioned board's 0.25 s) and their scanner reports
+on its own: OBSTACLE_DISTANCE to UDP 127.0.0.1:BASE+10*i+5.  ``--truth-log FILE`` writes
 the true poses of every physics step as JSON lines (``fleetctl launch``
 judges the run on them).
 

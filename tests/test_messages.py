@@ -18,6 +18,7 @@ fin = st.floats(-1e5, 1e5, allow_nan=False)
 ids = st.integers(0, MAX_VEHICLES - 1)
 seqs = st.integers(0, 2**32 - 1)
 stamps = st.floats(0, 1e9)
+names = st.text(st.characters(blacklist_characters="\0"), max_size=5)  # names are NUL-padded on the wire
 HEADER = 22  # magic 2, version 1, type 1, sender 2, epoch 4, seq 4, stamp 8
 
 
@@ -27,7 +28,7 @@ def test_vehicle_state_round_trip(sender, seq, stamp, x, y, th, v, w, leader, he
     assert decode(encode_vehicle_state(m)) == m
 
 
-@given(ids, seqs, stamps, ids, ids, fin, fin, st.floats(-10, 10), st.floats(-10, 10), st.text(max_size=5), st.booleans(), ids, stamps, seqs)
+@given(ids, seqs, stamps, ids, ids, fin, fin, st.floats(-10, 10), st.floats(-10, 10), names, st.booleans(), ids, stamps, seqs)
 def test_formation_round_trip(sender, seq, stamp, vehicle, leader, lx, ly, rx, ry, name, moving, successor, mission_t, epoch):
     m = FormationCommand(sender, seq, stamp, vehicle, leader, lx, ly, rx, ry, name, moving, successor, mission_t, epoch)
     assert decode(encode_formation(m)) == m
@@ -45,7 +46,7 @@ def test_scan_round_trip_keeps_no_return_as_nan(sender, stamp, ranges):
 pos = st.floats(0, 1e3)
 
 
-@given(ids, stamps, ids, st.text(max_size=5), pos, st.sampled_from([None, "left", "right"]), pos, pos, fin, fin)
+@given(ids, stamps, ids, names, pos, st.sampled_from([None, "left", "right"]), pos, pos, fin, fin)
 def test_order_round_trip(sender, stamp, vehicle, name, spacing, side, w_l, w_r, n_pref, gap):
     m = PilotOrder(sender, 3, stamp, vehicle, SubFleetOrder(name, spacing, side, w_l, w_r, n_pref, gap), 7)
     assert decode(encode_order(m)) == m
@@ -153,6 +154,8 @@ def test_scan_ranges_outside_the_limits_are_named():
 def test_formation_name_limits():
     with pytest.raises(MessageError, match="formation"):
         encode_formation(FormationCommand(0, 1, 1.0, 1, 0, 0.0, 0.0, formation="x" * 17))
+    with pytest.raises(MessageError, match="NUL"):  # it would not survive the NUL padding
+        encode_order(PilotOrder(0, 1, 1.0, 3, SubFleetOrder("a\0", 5.0, None, 1.0, 1.0, 0.0, 0.0)))
     good = GOOD[1]
     tail = 1 + 2 + 8  # flags, successor, mission_t_s after the name
     with pytest.raises(MessageError, match="formation"):

@@ -177,10 +177,18 @@ def encode_vehicle_state(m: VehicleState) -> bytes:
     return _header(TYPE_VEHICLE_STATE, m) + _VEHICLE_STATE.pack(m.x, m.y, m.theta, m.v, m.w, m.leader, m.health)
 
 
-def encode_formation(m: FormationCommand) -> bytes:
-    name = m.formation.encode("utf-8")
+def _name(message: str, text: str) -> bytes:
+    """A formation name for the wire: UTF-8, NUL-padded, so no NUL of its own."""
+    name = text.encode("utf-8")
     if len(name) > MAX_NAME_BYTES:
-        raise MessageError("FormationCommand", "formation", f"name longer than {MAX_NAME_BYTES} bytes")
+        raise MessageError(message, "formation", f"name longer than {MAX_NAME_BYTES} bytes")
+    if b"\0" in name:
+        raise MessageError(message, "formation", "name contains NUL")
+    return name
+
+
+def encode_formation(m: FormationCommand) -> bytes:
+    name = _name("FormationCommand", m.formation)
     flags = FLAG_IN_TRANSITION if m.in_transition else 0
     return _header(TYPE_FORMATION, m) + _FORMATION.pack(m.vehicle, m.leader, m.lx, m.ly, m.rate_x, m.rate_y, name, flags, m.successor, m.mission_t_s)
 
@@ -195,9 +203,7 @@ def encode_scan(m: ScanMessage) -> bytes:
 
 def encode_order(m: PilotOrder) -> bytes:
     o = m.order
-    name = o.formation.encode("utf-8")
-    if len(name) > MAX_NAME_BYTES:
-        raise MessageError("PilotOrder", "formation", f"name longer than {MAX_NAME_BYTES} bytes")
+    name = _name("PilotOrder", o.formation)
     if o.side not in SIDES:
         raise MessageError("PilotOrder", "side", f"{o.side!r} is not one of {SIDES}")
     return _header(TYPE_ORDER, m) + _ORDER.pack(m.vehicle, name, SIDES.index(o.side), o.spacing, o.w_l, o.w_r, o.n_pref, o.gap_m)

@@ -38,6 +38,7 @@ from pathlib import Path
 from fleetctl.conventions import can_node_ids, last_port, mavlink_port, scan_port
 from fleetctl.launch_result import RunJudge
 from fleetctl.metrics import compute_metrics
+from fleetctl.recording.fleet_live import FleetLive
 from fleetctl.transport.security import FleetConfigs, generate
 
 DRIVER_MODES = ("mavlink", "odrive-can", "mixed")
@@ -383,19 +384,26 @@ def _port_open(port: int) -> bool:
         return False
 
 
-def supervise(plan: LaunchPlan, scenario, stop_requested) -> tuple[dict | None, dict]:
+def supervise(plan: LaunchPlan, scenario, stop_requested, live_server=None) -> tuple[dict | None, dict]:
     """Start everything, run to the mission's end (or ``sim.duration_s`` of
     route time, or a stop request), tear down.  Returns (metrics or None if
     no tick of the route was recorded, the end report added to launch.json).
-    Raises :class:`LaunchError` after teardown if a process died or nothing started."""
+    With ``live_server`` (a Foxglove WebSocket server) the fleet is shown on it
+    while it drives.  Raises :class:`LaunchError` after teardown if a process
+    died or nothing started."""
     launch = Launch(plan, scenario)
     judge = RunJudge(scenario, plan.out / "truth.jsonl", plan.out / "plan.jsonl")
     end = {"reason": "stopped"}
+    live = None
     try:
         launch.start(stop_requested)
+        if live_server is not None:  # the router is up: a session of the fleet's own, with vehicle 0's right to read
+            live = FleetLive(live_server, plan.zenoh_dir / "vehicle-0.json5", FLEET, scenario.world)
         route_deadline = time.monotonic() + ROUTE_START_WAIT_S
         while not stop_requested():
             launch.check_children()
+            if live is not None:
+                live.poll()
             if judge.update():
                 end["reason"] = "mission_complete"
                 break
@@ -410,6 +418,8 @@ def supervise(plan: LaunchPlan, scenario, stop_requested) -> tuple[dict | None, 
         end = {"reason": "error", "error": str(exc)}
         raise
     finally:
+        if live is not None:
+            live.close()
         end["sigkilled"] = launch.stop()
         end["exit_codes"] = {c.name: c.proc.returncode for c in launch.children if c.proc is not None}
         end["bad_log_lines"] = judge.bad_lines

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import zenoh
 from mcap.reader import make_reader
+from websockets.sync.client import connect
 
 from fleetctl.launch import LaunchPlan, free_base_port, secure_zenoh, sitl_argv, to_toml, vehicle_table
 from fleetctl.launch_result import RunJudge
@@ -195,14 +196,17 @@ def test_launch_runs_the_lockstep_mission_and_leaves_no_process(tmp_path):
     sc = _short_formation_keeping(path)
     lockstep = run_once(sc, sc.seed, None, plots=False)
     out = tmp_path / "launch"
-    proc = _launch(str(path), "--out", str(out), "--driver", "mavlink")
+    proc = _launch(str(path), "--out", str(out), "--driver", "mavlink", "--live", "--live-port", "0")
+    live_port = int(proc.stdout.readline().rsplit(":", 1)[1])  # "fleetctl launch: Foxglove WebSocket on ws://127.0.0.1:PORT"
     _wait_for(lambda: _route_time(out) >= 0.0 or proc.poll() is not None, 60.0, "the route to start")
+    live_topics = _live_topics(live_port, ("/tf", "/world", "/vehicle/0/pose"))
     status = subprocess.Popen([sys.executable, "-m", "fleetctl.cli", "status", "--once", "--json", "--fleet", "launch", "--wait", "4",
                                "--zenoh-config", str(out / "zenoh" / "vehicle-1.json5")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     refused = _outsider_is_refused(json.loads((out / "launch.json").read_text())["router"]["endpoints"][0])
     status.stdout_text, status.stderr_text = status.communicate(timeout=60)
     stdout, stderr = proc.communicate(timeout=90)
     assert refused
+    assert {"/tf", "/world", "/vehicle/0/pose"} <= live_topics  # the fleet on the Foxglove WebSocket while it drove
     assert status.returncode == 0, status.stderr_text
     roles = {v["id"]: v["role"] for v in json.loads(status.stdout_text)["vehicles"]}
     assert roles == {0: "decision-maker", **{i: "follower" for i in range(1, sc.vehicle_count)}}, roles
@@ -227,6 +231,18 @@ def test_launch_runs_the_lockstep_mission_and_leaves_no_process(tmp_path):
         with open(out / f"vehicle-{i}.mcap", "rb") as f:
             summary = make_reader(f).get_summary()
         assert summary.channels and all(c.schema_id in summary.schemas for c in summary.channels.values())
+
+
+def _live_topics(port: int, wanted: tuple[str, ...]) -> set[str]:
+    """Topics the launch's Foxglove WebSocket server advertises (until ``wanted`` are, or 20 s)."""
+    topics: set[str] = set()
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"], open_timeout=10, close_timeout=1) as ws:
+        end = time.monotonic() + 20.0
+        while not set(wanted) <= topics and time.monotonic() < end:
+            msg = ws.recv(timeout=20)
+            if isinstance(msg, str) and json.loads(msg).get("op") == "advertise":
+                topics |= {c["topic"] for c in json.loads(msg)["channels"]}
+    return topics
 
 
 def _outsider_is_refused(endpoint: str) -> bool:

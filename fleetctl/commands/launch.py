@@ -16,6 +16,7 @@ import sys
 import threading
 from pathlib import Path
 
+from fleetctl.commands import recording_options
 from fleetctl.settings import SettingsError
 
 CAN_PORT = 43200
@@ -28,6 +29,7 @@ def register(sub) -> None:
     p.add_argument("--driver", choices=("mavlink", "odrive-can", "mixed"), default="mavlink",
                    help="the vehicles' motor driver (mixed: odd vehicles on CAN)")
     p.add_argument("--base-port", type=int, default=None, help="sitl base port (default: a free range)")
+    recording_options.add_live_arguments(p, paced=False)
     p.set_defaults(func=run)
 
 
@@ -59,16 +61,19 @@ def run(args) -> int:
     except L.LaunchError as exc:
         print(f"fleetctl launch: {exc}", file=sys.stderr)
         return 2
+    live = recording_options.live_server(args, "fleetctl launch")
     stop = threading.Event()
     previous = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        metrics, end = L.supervise(plan, scenario, stop.is_set)
+        metrics, end = L.supervise(plan, scenario, stop.is_set, live)
     except L.LaunchError as exc:
         print(f"fleetctl launch: {exc}", file=sys.stderr)
         return 1
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
+        if live is not None:
+            live.close()
     if metrics is None:
         print(f"fleetctl launch: {scenario.name}: stopped before the route started -> {out}/", file=sys.stderr)
         return 130 if stop.is_set() else 1

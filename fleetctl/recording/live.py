@@ -18,6 +18,7 @@ from fleetctl.recording.mcap_file import SchemaSpec
 
 class LiveServer:
     def __init__(self, host: str = "127.0.0.1", port: int = 8765, name: str = "fleetctl"):
+        self._closed = False
         self.context = foxglove.Context()
         self.server = foxglove.start_server(name=name, host=host, port=port, context=self.context)
         self.port = self.server.port
@@ -35,6 +36,10 @@ class LiveServer:
         pass  # the server sends as it logs
 
     def close(self) -> None:
+        """Stop serving (idempotent: a recorder closes its sinks, their owner may too)."""
+        if self._closed:
+            return
+        self._closed = True
         for channel in self._channels.values():
             channel.close()
         self.server.stop()

@@ -22,7 +22,8 @@ import zenoh
 from mcap.reader import make_reader
 from websockets.sync.client import connect
 
-from fleetctl.launch import LaunchPlan, free_base_port, secure_zenoh, sitl_argv, to_toml, vehicle_table
+from fleetctl.launch import LaunchPlan, free_base_port, secure_zenoh, signing_keys, sitl_argv, to_toml, vehicle_table
+from drivers.mavlink.config import read_signing_key
 from fleetctl.launch_result import RunJudge
 from fleetctl.runner import run_once
 from fleetctl.scenario import load_scenario
@@ -114,6 +115,10 @@ def test_generated_vehicle_configs_load_through_the_real_loader(tmp_path, mode):
             assert cfg.driver["scanner"] == {"udp_port": 20000 + 10 * i + 5}  # narrowing has a [sensor]
             assert cfg.driver["start_pose"] == pytest.approx(list(sc.initial_poses()[i]))
     secure_zenoh(plan)  # the vehicles' Zenoh configs: this launch's credentials, refused by no check
+    signing_keys(plan)
+    for i, kind in enumerate(kinds):
+        if kind == "mavlink":  # each MAVLink driver signs with its own key, the one sitl gives its autopilot
+            assert read_signing_key(load_vehicle_config(tmp_path / f"vehicle-{i}.toml").driver["signing_key_file"]) != read_signing_key(plan.signing_dir / f"vehicle-{(i + 1) % sc.vehicle_count}.key")
     for i in range(sc.vehicle_count):
         assert config_from_file(load_vehicle_config(tmp_path / f"vehicle-{i}.toml").zenoh.config_file)
     assert plan.router_endpoint.startswith("tls/")
@@ -136,6 +141,7 @@ def test_the_launched_sitl_gives_its_odrive_axes_the_launch_watchdog(tmp_path):
 
     sc = load_scenario("narrowing")
     plan = LaunchPlan("narrowing", "odrive-can", tmp_path, 7447, free_base_port(sc.vehicle_count), 43200, sc.vehicle_count, True)
+    signing_keys(plan)  # sitl_argv names the launch's per-vehicle signing keys
     argv = sitl_argv(plan)
     argv[argv.index("--can-interface") + 1] = "virtual"  # in-process here: no namespace needed
     for extra, want in (([], 0.25), (None, LAUNCH_CAN_WATCHDOG_S)):

@@ -25,6 +25,7 @@ from websockets.sync.client import connect
 from fleetctl.launch import LaunchPlan, free_base_port, secure_zenoh, signing_keys, sitl_argv, to_toml, vehicle_table
 from drivers.mavlink.config import read_signing_key
 from fleetctl.launch_result import RunJudge
+from test_recording import check_foxglove_channels
 from fleetctl.runner import run_once
 from fleetctl.scenario import load_scenario
 from fleetctl.settings import load_toml
@@ -237,6 +238,7 @@ def test_launch_runs_the_lockstep_mission_and_leaves_no_process(tmp_path):
         with open(out / f"vehicle-{i}.mcap", "rb") as f:
             summary = make_reader(f).get_summary()
         assert summary.channels and all(c.schema_id in summary.schemas for c in summary.channels.values())
+    assert check_foxglove_channels(out / "vehicle-0.mcap") >= {"foxglove.FrameTransform", "foxglove.PoseInFrame", "foxglove.SceneUpdate"}
 
 
 def _live_topics(port: int, wanted: tuple[str, ...]) -> set[str]:

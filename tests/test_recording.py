@@ -55,6 +55,22 @@ def _decoder(schema):
     return desc, message_factory.GetMessageClass(desc)
 
 
+def check_foxglove_channels(path) -> set[str]:
+    """Decode every protobuf message of the recording at ``path`` against the schema its
+    channel carries, and check it has the fields of Foxglove's published schema; the
+    Foxglove schema names seen."""
+    seen = set()
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            if schema.encoding != "protobuf":
+                continue
+            desc, cls = _decoder(schema)
+            cls.FromString(message.data)
+            assert set(PUBLISHED_FIELDS[schema.name]) <= {fd.name for fd in desc.fields}, (channel.topic, schema.name)
+            seen.add(schema.name)
+    return seen
+
+
 def _has_file(pool, name) -> bool:
     try:
         pool.FindFileByName(name)

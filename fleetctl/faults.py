@@ -80,16 +80,20 @@ class FaultSchedule:
         """The programs that tick now (not killed, not frozen)."""
         return [n for i, n in enumerate(self.nodes) if not self.lost[i] and i not in self._frozen_until]
 
+    def _decision_maker(self):
+        """The decision-maker the fleet obeys: the live one of the highest epoch (None between a loss and an election)."""
+        live = [n for i, n in enumerate(self.nodes) if not self.lost[i] and n.brain is not None]
+        return max(live, key=lambda n: n.authority.epoch) if live else None
+
     def decision_maker_plan(self):
-        """The plan of the decision-maker the fleet obeys: the live one of the highest epoch."""
-        live = [n for i, n in enumerate(self.nodes) if not self.lost[i] and n.brain is not None and n.last_plan is not None]
-        return max(live, key=lambda n: n.authority.epoch).last_plan if live else None
+        node = self._decision_maker()
+        return node.last_plan if node is not None else None
 
     def _target(self, f: Fault) -> int:
         if f.vehicle is not None:
             return f.vehicle
-        live = [n for i, n in enumerate(self.nodes) if not self.lost[i] and n.brain is not None]
-        return max(live, key=lambda n: n.authority.epoch).vehicle_id if live else 0
+        node = self._decision_maker()
+        return node.vehicle_id if node is not None else 0
 
     def _start(self, f: Fault, t: float) -> None:
         i = self._target(f)

@@ -265,7 +265,7 @@ def test_after_a_split_the_sub_fleet_leader_pilots_itself_from_its_own_scan_and_
     sub, sub_veh = _node(clock, bus, 1, pose=(-0.5, -5.0, 0.0))
     sub.pilot_factory = _pilot
     fol, fol_veh = _node(clock, bus, 2, pose=(-0.5, -9.0, 0.0))
-    scans = _tap(bus, KEYS.scans)
+    scans = _tap(bus, "fleet/t/vehicle/*/scan")
     nodes = (lead, sub, fol)
 
     def tick():

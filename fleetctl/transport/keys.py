@@ -46,10 +46,6 @@ class FleetKeys:
     def scan(self, vehicle: int) -> str:
         return f"{self.prefix}/vehicle/{vehicle}/scan"
 
-    @property
-    def scans(self) -> str:
-        return f"{self.prefix}/vehicle/*/scan"
-
     def formation(self, vehicle: int) -> str:
         return f"{self.prefix}/vehicle/{vehicle}/formation"
 

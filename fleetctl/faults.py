@@ -10,7 +10,8 @@
 
 :func:`parse_fault` reads the command-line form (errors name the flag);
 :class:`FaultSchedule` applies faults to the lockstep harness's vehicle
-programs and their :class:`~fleetctl.transport.inproc.Link`.
+programs and their :class:`~fleetctl.transport.inproc.Link`,
+:class:`fleetctl.launch_faults.ProcessFaults` to the processes of a launch.
 """
 
 from __future__ import annotations
@@ -53,13 +54,17 @@ def parse_fault(text: str, where: str = "--fault") -> Fault:
     return Fault(kind, None if m["leader"] else int(m["vehicle"]), t, duration)
 
 
+def check_vehicles(faults: tuple[Fault, ...], vehicles: int) -> None:
+    for f in faults:
+        if f.vehicle is not None and not 0 <= f.vehicle < vehicles:
+            raise SettingsError("--fault", "", f"{f.label}: vehicle {f.vehicle} is not in the fleet (0..{vehicles - 1})")
+
+
 class FaultSchedule:
     """Applies faults to vehicle programs (``VehicleNode``s with an InProcBus ``Link``) as time passes."""
 
     def __init__(self, faults: tuple[Fault, ...], nodes: list):
-        for f in faults:
-            if f.vehicle is not None and not 0 <= f.vehicle < len(nodes):
-                raise SettingsError("--fault", "", f"{f.label}: vehicle {f.vehicle} is not in the fleet (0..{len(nodes) - 1})")
+        check_vehicles(faults, len(nodes))
         self.pending = sorted(faults, key=lambda f: f.t_s)
         self.nodes = nodes
         self.lost = np.zeros(len(nodes), dtype=bool)  # killed: its program is gone

@@ -5,9 +5,11 @@ and one ``fleetctl vehicle`` per vehicle, each with a VEHICLE.toml generated
 into the output directory: the same programs and configs a field deployment
 runs, on loopback.  The launcher writes ``launch.json`` (endpoints, every
 process with its pid) as it starts them, judges the run on the simulator's
-true poses and the decision-maker's plan log (:mod:`fleetctl.launch_result`),
-stops when the mission is complete or at ``sim.duration_s``, tears everything
-down and writes metrics.json.
+true poses and the vehicles' run logs (:mod:`fleetctl.launch_result`),
+injects the ``--fault``s by route time (:mod:`fleetctl.launch_faults`; a
+vehicle whose link a fault may cut reaches the router through a
+:class:`~fleetctl.link_relay.LinkRelay`), stops when the mission is complete
+or at ``sim.duration_s``, tears everything down and writes metrics.json.
 
 Teardown: every child runs in its own session (process group) and gets
 SIGTERM, then SIGKILL after a grace period; each also has the kernel's
@@ -36,7 +38,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fleetctl.conventions import can_node_ids, last_port, mavlink_port, scan_port
+from fleetctl.faults import Fault
+from fleetctl.launch_faults import ProcessFaults, relayed_vehicles
 from fleetctl.launch_result import RunJudge
+from fleetctl.link_relay import LinkRelay
 from fleetctl.metrics import compute_metrics
 from fleetctl.recording.fleet_live import FleetLive
 from fleetctl.transport.security import FleetConfigs, generate
@@ -49,6 +54,7 @@ SITL_WAIT_S = 15.0
 ROUTE_START_WAIT_S = 30.0  # from the last vehicle started to the decision-maker's first route tick
 GRACE_S = 5.0  # SIGTERM -> SIGKILL
 POLL_S = 0.2
+FAULT_POLL_S = 0.02  # how close to its time a fault is injected
 # The emulated ODrive boards' watchdog in a launch.  A vehicle's board is commissioned with 0.25 s (5 periods
 # of its 20 Hz loop on a computer of its own); here seven processes share the machine's cores, and a
 # vehicle program was measured silent for 0.21 s between two commands (with sitl's own ticks up to 0.2 s
@@ -75,10 +81,14 @@ class LaunchPlan:
     can_port: int
     vehicles: int
     namespace: bool
+    faults: tuple[Fault, ...] = ()
 
     @property
     def router_endpoint(self) -> str:
         return f"tls/127.0.0.1:{self.router_port}"  # mutual TLS + usrpwd + deny-by-default ACL (docs/security.md)
+
+    def run_log(self, i: int) -> Path:
+        return self.out / f"run-{i}.jsonl"
 
     @property
     def zenoh_dir(self) -> Path:
@@ -105,11 +115,14 @@ def zenoh_table(plan: LaunchPlan, process: str) -> dict:
     return {"config_file": str(plan.zenoh_dir / f"{process}.json5")}
 
 
-def secure_zenoh(plan: LaunchPlan) -> FleetConfigs:
+def secure_zenoh(plan: LaunchPlan, links: dict[int, int] | None = None) -> FleetConfigs:
     """Fresh per-launch credentials, certificates and configs (mode 0600) in
     ``DIR/zenoh``: only this launch's vehicles may read or write the fleet's
-    keys; every vehicle may lead (a successor takes over when the leader dies)."""
-    made = generate(plan.zenoh_dir, FLEET, range(plan.vehicles), plan.router_endpoint, leaders=range(plan.vehicles))
+    keys; every vehicle may lead (a successor takes over when the leader dies).
+    ``links``: vehicle -> port of the relay it reaches the router through."""
+    endpoints = {i: f"tls/127.0.0.1:{port}" for i, port in (links or {}).items()}
+    made = generate(plan.zenoh_dir, FLEET, range(plan.vehicles), plan.router_endpoint, leaders=range(plan.vehicles),
+                    vehicle_endpoints=endpoints)
     assert made.router == plan.zenoh_dir / "router.json5" and all(made.vehicles[i] == plan.zenoh_dir / f"vehicle-{i}.json5" for i in made.vehicles)
     return made
 
@@ -292,7 +305,11 @@ class Launch:
     plan: LaunchPlan
     scenario: object
     children: list[Child] = field(default_factory=list)
+    relays: dict[int, LinkRelay] = field(default_factory=dict)  # vehicle -> the cuttable link to its router
     started_s: float = field(default_factory=time.monotonic)
+
+    def vehicle_children(self) -> dict[int, Child]:
+        return {int(c.name.rsplit("-", 1)[1]): c for c in self.children if c.role in ("leader", "follower")}
 
     def write_manifest(self) -> None:
         p = self.plan
@@ -304,7 +321,9 @@ class Launch:
                                                              for i in range(p.vehicles) if p.driver_of(i) == "mavlink"},
                      **({"can": {"interface": "udp_multicast", "channel": CAN_GROUP,
                                  "ports": {str(i): p.can_port + i for i in p.can_vehicles}}} if p.can_vehicles else {})},
-            "truth_log": "truth.jsonl", "plan_log": "plan.jsonl",
+            "truth_log": "truth.jsonl", "run_logs": {str(i): p.run_log(i).name for i in range(p.vehicles)},
+            "faults": [f.label for f in p.faults],
+            "link_relays": {str(i): f"tls/127.0.0.1:{r.port}" for i, r in self.relays.items()},
             "processes": [c.describe() for c in self.children],
         }
         tmp = p.out / "launch.json.tmp"
@@ -319,7 +338,8 @@ class Launch:
 
     def start(self, stop_requested) -> None:
         p, sc = self.plan, self.scenario
-        secure_zenoh(p)
+        self.relays = {i: LinkRelay(p.router_port).start() for i in relayed_vehicles(p.faults, p.vehicles)}
+        secure_zenoh(p, {i: r.port for i, r in self.relays.items()})
         signing_keys(p)
         self.spawn(Child("router", "router", router_argv(p), p.out))
         self._wait(lambda: _port_open(p.router_port), ROUTER_WAIT_S, "the router to listen", stop_requested)
@@ -329,9 +349,8 @@ class Launch:
         for i in [*range(1, p.vehicles), 0]:  # followers first: their stop commands feed the ODrive watchdogs
             cfg = p.out / f"vehicle-{i}.toml"
             cfg.write_text(to_toml(vehicle_table(p, sc, i)))
-            argv = ["vehicle", "--config", str(cfg), "--record", str(p.out / f"vehicle-{i}.mcap")]  # every bus message, per vehicle
-            if i == 0:
-                argv += ["--plan-log", str(p.out / "plan.jsonl")]
+            argv = ["vehicle", "--config", str(cfg), "--record", str(p.out / f"vehicle-{i}.mcap"),  # every bus message, per vehicle
+                    "--run-log", str(p.run_log(i))]  # every vehicle: any of them may come to decide
             self.spawn(Child(f"vehicle-{i}", "leader" if i == 0 else "follower", argv, p.out, config=cfg))
 
     def _wait(self, ready, timeout_s: float, what: str, stop_requested) -> None:
@@ -373,6 +392,8 @@ class Launch:
                     killed.append(c.name)
                     c.signal(signal.SIGKILL)
                     c.proc.wait()
+        for relay in self.relays.values():
+            relay.close()
         return killed
 
 
@@ -392,11 +413,12 @@ def supervise(plan: LaunchPlan, scenario, stop_requested, live_server=None) -> t
     while it drives.  Raises :class:`LaunchError` after teardown if a process
     died or nothing started."""
     launch = Launch(plan, scenario)
-    judge = RunJudge(scenario, plan.out / "truth.jsonl", plan.out / "plan.jsonl")
+    judge = RunJudge(scenario, plan.out / "truth.jsonl", [plan.run_log(i) for i in range(plan.vehicles)])
     end = {"reason": "stopped"}
-    live = None
+    live = faults = None
     try:
         launch.start(stop_requested)
+        faults = ProcessFaults(plan.faults, launch.vehicle_children(), launch.relays, judge)
         if live_server is not None:  # the router is up: a session of the fleet's own, with vehicle 0's right to read
             live = FleetLive(live_server, plan.zenoh_dir / "vehicle-0.json5", FLEET, scenario.world)
         route_deadline = time.monotonic() + ROUTE_START_WAIT_S
@@ -413,13 +435,18 @@ def supervise(plan: LaunchPlan, scenario, stop_requested, live_server=None) -> t
             if judge.route_start_now is None and time.monotonic() > route_deadline:
                 raise LaunchError(f"the decision-maker did not start its route within {ROUTE_START_WAIT_S:g} s of its start "
                                   f"(its driver never became healthy?); see {plan.out / 'logs' / 'vehicle-0.err'}")
-            time.sleep(POLL_S)
+            route_t = judge.route_time(time.monotonic())
+            if route_t is not None:
+                faults.apply(route_t)
+            time.sleep(_poll_s(faults, route_t))
     except LaunchError as exc:
         end = {"reason": "error", "error": str(exc)}
         raise
     finally:
         if live is not None:
             live.close()
+        if faults is not None:
+            faults.release()
         end["sigkilled"] = launch.stop()
         end["exit_codes"] = {c.name: c.proc.returncode for c in launch.children if c.proc is not None}
         end["bad_log_lines"] = judge.bad_lines
@@ -431,7 +458,15 @@ def supervise(plan: LaunchPlan, scenario, stop_requested, live_server=None) -> t
             stale += int(report["node"].get("stops_stale", 0))
     if not judge.ticks:
         return None, end
-    return compute_metrics(judge.result(stale_commands=stale)), end
+    return compute_metrics(judge.result(stale_commands=stale, extra_events=faults.events if faults else ())), end
+
+
+def _poll_s(faults: ProcessFaults, route_t: float | None) -> float:
+    """Sleep of the supervision loop: POLL_S, shorter when a fault is due sooner."""
+    due = faults.next_due_s()
+    if due is None or route_t is None:
+        return POLL_S
+    return min(POLL_S, max(FAULT_POLL_S, due - route_t))
 
 
 def _append_end(out: Path, end: dict) -> None:

@@ -1,17 +1,25 @@
-"""A real-time run judged like a lockstep one: the truth and plan logs of a
-launch (:mod:`fleetctl.runlog`) turned into a :class:`fleetctl.runner.SimResult`
-for :func:`fleetctl.metrics.compute_metrics`, and watched by the scenario's
-mission monitor while the run goes.
+"""A real-time run judged like a lockstep one: the truth log and the
+vehicles' run logs of a launch (:mod:`fleetctl.runlog`) turned into a
+:class:`fleetctl.runner.SimResult` for :func:`fleetctl.metrics.compute_metrics`,
+and watched by the scenario's mission monitor while the run goes.
 
 The run's ticks are the control grid ``t = k * control_period_s`` of route
-time (t = 0 when the decision-maker started its route).  At each tick: the
-true poses are the physics step nearest to that instant (``fleetctl sitl``
-logs every step), and what the fleet was told is the newest plan the
-decision-maker had made by then.  Formation changes are taken from every
+time (t = 0 when the first decision-maker started its route).  At each tick:
+the true poses are the physics step nearest to that instant (``fleetctl
+sitl`` logs every step), and what the fleet was told is the newest plan made
+by then in the highest leader epoch so far: after a failover the successor's
+plans count, and a deposed decision-maker that wakes up and decides on at
+its old epoch until it hears the new one is ignored, as the fleet ignores
+it.  All vehicles of a launch share one clock (``time.monotonic``), so the
+logs merge on their ``now``.  Formation changes are taken from every obeyed
 plan, not only the sampled ones.  Contacts are checked on every physics step
-of the route, as the lockstep harness does.  A tick is judged only once both
-logs have passed it, so the monitor never sees a plan that a later line
-would have replaced.
+of the route, as the lockstep harness does.  A tick is judged once the truth
+log has passed it and the merged plans have passed it by ``MERGE_LAG_S``
+(the logs are read one after the other, so a line of another log made before
+the tick may not have been read yet); plan lines that still arrive behind
+that are counted in ``late_lines`` and not used.  The vehicles' events
+(watchdog stops and resumes, leader loss and election) and the launcher's
+fault events join the result's events on the route clock.
 """
 
 from __future__ import annotations
@@ -46,25 +54,54 @@ class _Truth:
     w: list[np.ndarray] = field(default_factory=list)
 
 
+MERGE_LAG_S = 0.5
+
+
 class RunJudge:
-    def __init__(self, scenario: Scenario, truth_path, plan_path):
+    def __init__(self, scenario: Scenario, truth_path, run_log_paths):
         self.scenario = scenario
         self.n = scenario.vehicle_count
         self.tc = scenario.sim.control_period_s
         self._truth_log = JsonLinesTail(truth_path)
-        self._plan_log = JsonLinesTail(plan_path)
+        self._run_logs = [JsonLinesTail(p) for p in run_log_paths]
+        self._last_now = [-math.inf] * len(self._run_logs)  # per log: its lines come in time order
         self.monitor = mission_monitor(scenario)
         self.truth = _Truth()
-        self.plans: list[dict] = []  # route plans (t known), in order
+        self.plans: list[dict] = []  # route plans (t known) of every log, in order of their ``now``
         self._plan_now: list[float] = []
-        self.route_start_now: float | None = None  # the decision-maker's clock (time.monotonic) at t = 0
+        self._scanned = 0  # plans[:_scanned] have been weighed against the epochs before them
+        self._epoch = -1  # the highest epoch among them
+        self.route_start_now: float | None = None  # the decision-makers' clock (time.monotonic) at t = 0
         self.ticks: list[_Tick] = []
         self.completed = False
         self.rejected_lines = 0  # parsed, but not a valid log line
+        self.late_lines = 0  # valid plan lines read after the ticks they belong to were judged
+        self.vehicle_events: list[dict] = []  # {"now", "kind", "vehicle", "detail"}
+        self.lost = np.zeros(self.n, dtype=bool)  # vehicles whose program is dead (:meth:`mark_lost`)
+        self._lost_from: dict[int, int] = {}  # vehicle -> first tick index it is lost at
 
     @property
     def bad_lines(self) -> int:
-        return self._truth_log.bad_lines + self._plan_log.bad_lines + self.rejected_lines
+        return self._truth_log.bad_lines + sum(log.bad_lines for log in self._run_logs) + self.rejected_lines
+
+    @property
+    def decision_maker(self) -> int | None:
+        """The vehicle whose plan the fleet follows now (the newest line of the highest epoch)."""
+        for p in reversed(self.plans):
+            if p["epoch"] >= self._top_epoch():
+                return p["vehicle"]
+        return None
+
+    def _top_epoch(self) -> int:
+        return max((p["epoch"] for p in self.plans), default=-1)
+
+    def route_time(self, now: float) -> float | None:
+        return None if self.route_start_now is None else now - self.route_start_now
+
+    def mark_lost(self, vehicle: int, route_t: float) -> None:
+        """``vehicle``'s program was killed at ``route_t``: from then on it follows nothing."""
+        self.lost[vehicle] = True
+        self._lost_from.setdefault(vehicle, max(0, math.ceil(route_t / self.tc - 1e-9)))
 
     @property
     def route_t(self) -> float | None:
@@ -75,23 +112,43 @@ class RunJudge:
         True once the mission is complete (no tick is added after that)."""
         for line in self._truth_log.read():
             self._add_truth(line)
-        for line in self._plan_log.read():
-            self._add_plan(line)
+        for which, log in enumerate(self._run_logs):
+            for line in log.read():
+                if "event" in line:
+                    self._add_event(line)
+                else:
+                    self._add_plan(line, which)
         if self.route_start_now is None or not self.truth.t:
             return self.completed
         while not self.completed:
             k = len(self.ticks)
             at = self.route_start_now + k * self.tc
-            if self.truth.t[-1] < at or self._plan_now[-1] < at:
+            if self.truth.t[-1] < at or self._plan_now[-1] < at + MERGE_LAG_S:
                 break  # not both past it yet
-            j = bisect.bisect_right(self._plan_now, at) - 1
+            j = self._obeyed_at(at)
             i = self._nearest_truth(at)
             tick = _Tick(k * self.tc, i, self.plans[j])
             self.ticks.append(tick)
             p = tick.plan
-            if self.monitor.observe(tick.t, self.truth.pose[i], np.asarray(p["leader_of"]), np.asarray(p["target_slots"]), p["in_transition"]):
+            lost = self._lost_at(k)
+            if self.monitor.observe(tick.t, self.truth.pose[i], np.asarray(p["leader_of"]), np.asarray(p["target_slots"]), p["in_transition"], lost):
                 self.completed = True
         return self.completed
+
+    def _obeyed_at(self, at: float) -> int:
+        """Index of the plan the fleet followed at ``at``: the newest made by then in the highest epoch so far."""
+        j = max(bisect.bisect_right(self._plan_now, at) - 1, 0)  # none yet at t = 0: the first
+        while self._scanned <= j:  # weigh each plan once, in time order, against the epochs before it
+            p = self.plans[self._scanned]
+            self._epoch = max(self._epoch, p["epoch"])
+            p["obeyed"] = p["epoch"] >= self._epoch
+            self._scanned += 1
+        while j > 0 and not self.plans[j]["obeyed"]:
+            j -= 1
+        return max(j, 0)
+
+    def _lost_at(self, k: int) -> np.ndarray:
+        return np.array([self._lost_from.get(v, k + 1) <= k for v in range(self.n)])
 
     def _add_truth(self, line: dict) -> None:
         try:
@@ -108,11 +165,24 @@ class RunJudge:
         tr = self.truth
         tr.t.append(t), tr.pose.append(pose), tr.v.append(v), tr.w.append(w)
 
-    def _add_plan(self, line: dict) -> None:
+    def _add_event(self, line: dict) -> None:
+        try:
+            event, now = line["event"], float(line["now"])
+            kind, vehicle, detail = str(event["kind"]), int(event["vehicle"]), str(event["detail"])
+        except (KeyError, TypeError, ValueError):
+            self.rejected_lines += 1
+            return
+        if not (math.isfinite(now) and 0 <= vehicle < self.n):
+            self.rejected_lines += 1
+            return
+        self.vehicle_events.append({"now": now, "kind": kind, "vehicle": vehicle, "detail": detail})
+
+    def _add_plan(self, line: dict, which: int) -> None:
         try:
             if line["t"] is None:
                 return  # before the route started
             now, t = float(line["now"]), float(line["t"])
+            vehicle, epoch = int(line["vehicle"]), int(line["epoch"])
             leader_of = np.asarray(line["leader_of"], dtype=int).reshape(self.n)
             for key in ("slots", "target_slots"):
                 np.asarray(line[key], dtype=float).reshape(self.n, 2)
@@ -121,13 +191,18 @@ class RunJudge:
             ok = isinstance(line["in_transition"], bool) and isinstance(line["telemetry"], dict) and isinstance(line["formation"], str)
         except (KeyError, TypeError, ValueError):
             ok = False
-        if not ok or not (math.isfinite(now) and math.isfinite(t)) or (self._plan_now and now <= self._plan_now[-1]):
+        if not ok or not (math.isfinite(now) and math.isfinite(t)) or now <= self._last_now[which] or not 0 <= vehicle < self.n or epoch < 0:
             self.rejected_lines += 1
             return
+        self._last_now[which] = now
         if self.route_start_now is None:
             self.route_start_now = now - t
-        self.plans.append({**line, "leader_of": leader_of, "changes": changes})
-        self._plan_now.append(now)
+        at = bisect.bisect_right(self._plan_now, now)
+        if at < self._scanned:  # behind what was judged already: too late to count
+            self.late_lines += 1
+            return
+        self.plans.insert(at, {**line, "vehicle": vehicle, "epoch": epoch, "leader_of": leader_of, "changes": changes})
+        self._plan_now.insert(at, now)
 
     def _nearest_truth(self, at: float) -> int:
         t = self.truth.t
@@ -136,8 +211,9 @@ class RunJudge:
             return i - 1
         return i if i == 0 or t[i] - at < at - t[i - 1] else i - 1
 
-    def result(self, *, stale_commands: int = 0) -> SimResult:
-        """The run so far as a SimResult (needs at least one judged tick)."""
+    def result(self, *, stale_commands: int = 0, extra_events=()) -> SimResult:
+        """The run so far as a SimResult (needs at least one judged tick);
+        ``extra_events`` (the launcher's fault events, on the route clock) join the vehicles'."""
         if not self.ticks:
             raise ValueError("no tick of the route was recorded")
         sc, ticks, tr = self.scenario, self.ticks, self.truth
@@ -146,10 +222,13 @@ class RunJudge:
         leader_of = np.stack([tk.plan["leader_of"] for tk in ticks])
         telemetry_keys = sorted({key for tk in ticks for key in tk.plan["telemetry"]})
         telemetry = {key: np.array([_num(tk.plan["telemetry"].get(key)) for tk in ticks]) for key in telemetry_keys}
-        last_now = self.route_start_now + ticks[-1].t
-        changes = [ch for p, now in zip(self.plans, self._plan_now) if now <= last_now for ch in p["changes"]]
+        changes = [ch for p in self.plans[:self._scanned] if p["obeyed"] for ch in p["changes"]]
         lx, ly, eth = _relative_to_leaders(pose, leader_of, sc.vehicle.guide_offset_m)
         contacts = self._contacts(idx[0], idx[-1])
+        end = ticks[-1].t
+        events = [{"t": round(e["now"] - self.route_start_now, 3), "kind": e["kind"], "vehicle": e["vehicle"], "detail": e["detail"]}
+                  for e in self.vehicle_events]
+        events = [e for e in events + list(extra_events) if e["t"] <= end + 1e-9]
         return SimResult(
             scenario=sc, seed=sc.seed, t=np.array([tk.t for tk in ticks]), pose=pose,
             v=np.stack([tr.v[i] for i in idx]), w=np.stack([tr.w[i] for i in idx]), leader_of=leader_of,
@@ -157,8 +236,9 @@ class RunJudge:
             target_slots=np.stack([np.asarray(tk.plan["target_slots"], dtype=float) for tk in ticks]),
             lx=lx, ly=ly, e_theta=eth, in_transition=np.array([tk.plan["in_transition"] for tk in ticks]),
             telemetry=telemetry, contacts=contacts, changes=changes,
-            events=sorted(contacts.events, key=lambda e: e["t"]), wall_time_s=ticks[-1].t,
+            events=sorted(contacts.events + events, key=lambda e: e["t"]), wall_time_s=ticks[-1].t,
             stale_commands=stale_commands, formation=[tk.plan["formation"] for tk in ticks],
+            lost=np.stack([self._lost_at(k) for k in range(len(ticks))]),
         )
 
     def _contacts(self, first: int, last: int) -> ContactMonitor:

@@ -1,10 +1,16 @@
 """The two logs a real-time run is judged on, and their readers.
 
-* the *plan log* (``fleetctl vehicle --plan-log``, on the decision-maker):
-  one JSON line per control tick with what the fleet was told, the
-  :class:`~fleetctl.core.fleet.FleetPlan` (roles, slots, target slots,
-  transition flag, formation, changes, telemetry), stamped ``now`` on the
-  node's clock and ``t`` on the route's clock (None before the route starts);
+* the *run log* of each vehicle (``fleetctl vehicle --run-log``): while the
+  vehicle is the fleet's decision-maker, one JSON line per control tick with
+  what the fleet was told, the :class:`~fleetctl.core.fleet.FleetPlan`
+  (roles, slots, target slots, transition flag, formation, changes,
+  telemetry) and the deciding vehicle and its leader epoch, stamped ``now``
+  on the node's clock and ``t`` on the route's clock (None before the route
+  starts); and whatever its role, one line per event of the vehicle program
+  (``{"now", "event": {kind, vehicle, detail}}``: watchdog stops and resumes,
+  leader loss, election, stepping down).  A fleet that changes its
+  decision-maker leaves its plan in several logs; :class:`fleetctl.launch_result.RunJudge`
+  merges them by epoch;
 * the *truth log* (``fleetctl sitl --truth-log``): the true poses of every
   physics step (:class:`sim_backend.realtime.TruthLog`).
 
@@ -22,10 +28,12 @@ from pathlib import Path
 from fleetctl.core.fleet import FleetPlan
 
 
-def plan_line(now: float, t: float | None, plan: FleetPlan) -> dict:
+def plan_line(now: float, t: float | None, plan: FleetPlan, vehicle: int, epoch: int) -> dict:
     return {
         "now": round(now, 6),
         "t": None if t is None else round(t, 6),
+        "vehicle": int(vehicle),
+        "epoch": int(epoch),
         "leader_of": [int(x) for x in plan.leader_of],
         "slots": [[round(float(a), 5), round(float(b), 5)] for a, b in plan.slots],
         "target_slots": [[round(float(a), 5), round(float(b), 5)] for a, b in plan.target_slots],
@@ -37,24 +45,33 @@ def plan_line(now: float, t: float | None, plan: FleetPlan) -> dict:
     }
 
 
-class PlanLog:
-    """Writes the decision-maker's plan of every tick (flushed every ``flush_every`` lines)."""
+class RunLog:
+    """Writes a vehicle's plans (while it decides) and its events, each line
+    flushed as written: a process killed mid-run loses none of them."""
 
-    def __init__(self, path: str | Path, flush_every: int = 4):
+    def __init__(self, path: str | Path, vehicle: int):
         self.file = open(path, "w", encoding="utf-8")
-        self.flush_every = flush_every
+        self.vehicle = vehicle
         self._last: FleetPlan | None = None
+        self._events_written = 0
         self.lines = 0
 
-    def record(self, now: float, route_start_s: float | None, plan: FleetPlan | None) -> None:
-        if plan is None or plan is self._last:
-            return
-        self._last = plan
-        t = None if route_start_s is None else now - route_start_s
-        self.file.write(json.dumps(plan_line(now, t, plan)) + "\n")
+    def record(self, now: float, node) -> None:
+        """After a tick of ``node`` (a :class:`~fleetctl.node.vehicle.VehicleNode`):
+        its new plan if it decided, and its events since the last call."""
+        plan = node.last_plan
+        if plan is not None and plan is not self._last and node.brain is not None:
+            self._last = plan
+            t = None if node.route_start_s is None else now - node.route_start_s
+            self._write(plan_line(now, t, plan, self.vehicle, node.authority.epoch))
+        for event in node.events[self._events_written:]:
+            self._write({"now": event["t"], "event": {k: event[k] for k in ("kind", "vehicle", "detail")}})
+        self._events_written = len(node.events)
+
+    def _write(self, line: dict) -> None:
+        self.file.write(json.dumps(line) + "\n")
+        self.file.flush()
         self.lines += 1
-        if self.lines % self.flush_every == 0:
-            self.file.flush()
 
     def close(self) -> None:
         if not self.file.closed:

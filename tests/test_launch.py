@@ -67,9 +67,9 @@ def _pids(out) -> list[int]:
 
 
 def _route_time(out) -> float:
-    """Route time of the decision-maker's newest logged plan (-1 before the route starts)."""
+    """Route time of the first decision-maker's newest logged plan (-1 before the route starts)."""
     try:
-        lines = (out / "plan.jsonl").read_text().splitlines()
+        lines = (out / "run-0.jsonl").read_text().splitlines()
     except FileNotFoundError:
         return -1.0
     for line in reversed(lines):
@@ -172,26 +172,78 @@ def test_the_judge_samples_the_newest_plan_and_the_nearest_true_pose_and_counts_
     slots = [[0.0, 0.0], *[[float(x), float(y)] for x, y in sc.fleet.slots()]]
     plan_lines = [{"now": 100.5, "t": None}]  # before the route: ignored
     for k in range(30):  # plans at 25 Hz, route started at now = 100.6
-        plan_lines.append({"now": 100.6 + 0.04 * k + 0.003, "t": 0.04 * k + 0.003, "leader_of": [-1] + [0] * (n - 1),
+        plan_lines.append({"now": 100.6 + 0.04 * k + 0.003, "t": 0.04 * k + 0.003, "vehicle": 0, "epoch": 0, "leader_of": [-1] + [0] * (n - 1),
                            "slots": slots, "target_slots": slots, "in_transition": False, "formation": f"f{k}",
                            "changes": [{"t": 0.2, "kind": "scale", "formation": "f", "reason": "r", "factors": {}}] if k == 4 else [],
                            "telemetry": {"x": float(k)}})
     plans.write_text("\n".join(json.dumps(p) for p in plan_lines) + "\n" + '{"now": 200, "t"')  # half a line: waits
-    judge = RunJudge(sc, truth, plans)
+    judge = RunJudge(sc, truth, [plans])
     judge.update()
     assert judge.bad_lines == 2
     assert judge.route_start_now == pytest.approx(100.6)
     ticks = judge.ticks
-    # grid ticks at route t = 0, 0.04, ... while both logs have passed them (truth to 101.98, plans to 101.763)
-    assert [round(tk.t, 3) for tk in ticks[:3]] == [0.0, 0.04, 0.08] and len(ticks) == 30
+    # grid ticks at route t = 0, 0.04, ... while the truth has passed them and the plans (to 101.763) by MERGE_LAG_S
+    assert [round(tk.t, 3) for tk in ticks[:3]] == [0.0, 0.04, 0.08] and len(ticks) == 17
     # route t = 0.04 is now = 100.64: the newest plan then is the one made at 100.603 (k=0), not 100.643
     assert ticks[1].plan["formation"] == "f0" and ticks[2].plan["formation"] == "f1"
     assert judge.truth.t[ticks[1].truth] == pytest.approx(100.64)
     assert judge.truth.t[ticks[3].truth] == pytest.approx(100.72)  # 100.72 is a step; 100.71 would round either way
     res = judge.result(stale_commands=3)
-    assert res.pose.shape == (30, n, 3) and res.stale_commands == 3
+    assert res.pose.shape == (17, n, 3) and res.stale_commands == 3
     assert [c.kind for c in res.changes] == ["scale"]
     assert res.telemetry["x"][1] == 0.0
+
+
+@pytest.mark.parametrize("spec", ["kill:7@3", "freeze:1@3", "boom@3"])
+def test_a_bad_launch_fault_exits_2_naming_the_flag_before_anything_starts(tmp_path, spec):
+    out = tmp_path / "o"
+    proc = subprocess.run([sys.executable, "-m", "fleetctl.cli", "launch", "formation-keeping", "--out", str(out), "--fault", spec],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "--fault" in proc.stderr and "Traceback" not in proc.stderr
+    assert not out.exists()
+
+
+def _plan(now, vehicle, epoch, formation, n, changes=()):
+    leader_of = [vehicle if i != vehicle else -1 for i in range(n)]
+    slots = [[0.0, 0.0]] * n
+    return {"now": now, "t": now - 100.0, "vehicle": vehicle, "epoch": epoch, "leader_of": leader_of, "slots": slots,
+            "target_slots": slots, "in_transition": False, "formation": formation, "telemetry": {},
+            "changes": [{"t": now - 100.0, "kind": kind, "formation": formation, "reason": "r", "factors": {}} for kind in changes]}
+
+
+def test_the_judge_follows_the_highest_epoch_across_run_logs_and_ignores_a_deposed_leader(tmp_path):
+    """A failover as the run logs of a launch show it: vehicle 0 decides (epoch 0) and is frozen at
+    route t = 1.0; vehicle 1 takes over at 1.6 (epoch 1); vehicle 0 wakes at 2.0 and decides on at
+    epoch 0 for a while.  The fleet follows vehicle 1 from 1.6 on, so must the judge."""
+    sc = _short_formation_keeping(tmp_path / "fk.toml")
+    n = sc.vehicle_count
+    pose = np.array(sc.initial_poses()).tolist()
+    (tmp_path / "truth.jsonl").write_text("".join(json.dumps({"t": 100.0 + 0.02 * k, "pose": pose, "v": [0.0] * n, "w": [0.0] * n}) + "\n"
+                                                  for k in range(250)))
+    log0 = [_plan(100.0 + 0.04 * k, 0, 0, "a", n) for k in range(25)]
+    log0 += [_plan(102.0 + 0.04 * k, 0, 0, "deposed", n, changes=("reshape",) if k == 2 else ()) for k in range(6)]
+    log1 = [{"now": 101.6, "event": {"kind": "leader-lost", "vehicle": 0, "detail": "vehicle 0 silent for 0.60 s"}},
+            {"now": 101.6, "event": {"kind": "leader-elected", "vehicle": 1, "detail": "epoch 1"}},
+            {"now": 101.6, "event": {"kind": "bogus", "vehicle": 99, "detail": "not a vehicle"}}]
+    log1 += [_plan(101.6 + 0.04 * k, 1, 1, "b", n, changes=("restore",) if k == 3 else ()) for k in range(60)]
+    logs = [tmp_path / "run-0.jsonl", tmp_path / "run-1.jsonl", tmp_path / "run-2.jsonl"]
+    for path, lines in zip(logs, (log0, log1, [])):
+        path.write_text("".join(json.dumps(x) + "\n" for x in lines))
+    judge = RunJudge(sc, tmp_path / "truth.jsonl", logs)
+    judge.mark_lost(0, 1.0)
+    judge.update()
+    with open(logs[2], "a") as f:  # a line from before the judged ticks, read after them
+        f.write(json.dumps(_plan(100.5, 2, 0, "late", n)) + "\n")
+    judge.update()
+    assert judge.late_lines == 1 and judge.bad_lines == 1  # the event of vehicle 99
+    assert judge.decision_maker == 1
+    by_t = {round(tk.t, 2): tk.plan["formation"] for tk in judge.ticks}
+    assert by_t[0.52] == "a" and by_t[1.32] == "a"  # silence between the loss and the election: the last word holds
+    assert by_t[1.6] == "b" and by_t[2.12] == "b" and by_t[2.8] == "b"  # the deposed leader's plans are not obeyed
+    res = judge.result(extra_events=[{"t": 1.0, "kind": "fault", "vehicle": 0, "detail": "freeze:leader@1+1"}])
+    assert [c.kind for c in res.changes] == ["restore"]
+    assert [(e["kind"], e["vehicle"], e["t"]) for e in res.events] == [("fault", 0, 1.0), ("leader-lost", 0, 1.6), ("leader-elected", 1, 1.6)]
+    assert not res.lost[res.t < 1.0 - 1e-9].any() and res.lost[res.t >= 1.0 - 1e-9, 0].all() and not res.lost[:, 1:].any()
 
 
 # --- slow: real processes
@@ -300,6 +352,59 @@ def test_a_crashed_vehicle_or_ctrl_c_stops_every_process(tmp_path, how):
         m = json.loads((out / "metrics.json").read_text())
         assert not m["mission_completed"] and not m["passed"]  # the part that ran, reported as unfinished
     _wait_for(lambda: not any(_alive(pid) for pid in pids), 5.0, "every launched process to be gone")
+
+
+@pytest.mark.slow
+def test_launch_faults_freeze_drop_link_and_kill_each_leader_in_turn(tmp_path):
+    """Issue 8's faults on real processes, one after the other: the decision-maker
+    SIGSTOPped for 2 s, then its successor's Zenoh link cut for 2 s (its process
+    running on), then the next one SIGKILLed.  Each time every follower stops within
+    300 ms, a survivor leads within 1 s, the deposed ones step down, and the fleet
+    ends the mission in formation."""
+    path = tmp_path / "fk30.toml"
+    sc = _short_formation_keeping(path, route_s=30.0)
+    out = tmp_path / "launch"
+    faults = {"freeze:0@6+2": 6.0, "drop-link-leader@12+2": 12.0, "kill-leader@20": 20.0}
+    proc = _launch(str(path), "--out", str(out), *(a for f in faults for a in ("--fault", f)))
+    try:
+        stdout, stderr = proc.communicate(timeout=150)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, stderr[-3000:]
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["passed"] and m["mission_completed"] and m["collisions"] == 0 and m["final_max_slot_error_m"] <= 0.5
+    events = m["events"]
+    hits = [e for e in events if e["kind"] == "fault"]
+    assert [round(e["t"]) for e in hits] == [6, 12, 20] and [e["vehicle"] for e in hits[:1]] == [0]
+    elected = [e for e in events if e["kind"] == "leader-elected"]
+    assert [e["detail"].split(",")[0] for e in elected] == ["epoch 1", "epoch 2", "epoch 3"]
+    for hit, new in zip(hits, elected):
+        leader = hit["vehicle"]  # the decision-maker at the fault, as the launcher resolved "-leader"
+        assert hit["t"] < new["t"] <= hit["t"] + 1.0 and new["vehicle"] != leader
+        # the watchdog fires on a leader state 0.3 s old, and the last one was made before the fault: the stop
+        # comes by hit + 0.3 s, give or take the follower's tick (one control period) on a loaded machine
+        stops = {e["vehicle"]: e["t"] for e in events if e["kind"] == "watchdog-stop" and hit["t"] <= e["t"] <= hit["t"] + 0.3 + sc.sim.control_period_s}
+        followers = set(range(sc.vehicle_count)) - {leader} - {h["vehicle"] for h in hits if h["detail"].startswith("kill")}
+        assert followers <= set(stops), (hit, stops)
+    assert [e["vehicle"] for e in events if e["kind"] == "stepped-down"] == [hits[0]["vehicle"], hits[1]["vehicle"]]
+    manifest = json.loads((out / "launch.json").read_text())
+    killed = hits[2]["vehicle"]
+    assert manifest["end"]["exit_codes"] == {**{p["name"]: 0 for p in manifest["processes"]}, f"vehicle-{killed}": -9}
+    assert not any(_alive(pid) for pid in _pids(out))
+    # from its resume on, every follower of the lost leader is within 1 m of its new slot (the judge's record,
+    # re-read from the logs); the deposed leader itself joins its new slot later, at a bounded catch-up speed
+    judge = RunJudge(sc, out / "truth.jsonl", [out / name for name in manifest["run_logs"].values()])
+    judge.mark_lost(killed, hits[2]["t"])
+    judge.update()
+    res = judge.result()
+    err = np.hypot(res.target_slots[..., 0] - res.lx, res.target_slots[..., 1] - res.ly)
+    err[res.lost | (res.leader_of < 0)] = np.nan
+    for hit, new in zip(hits, elected):
+        for f in set(range(sc.vehicle_count)) - {hit["vehicle"], new["vehicle"], killed}:
+            resumed = next(e["t"] for e in events if e["kind"] == "watchdog-resume" and e["vehicle"] == f and e["t"] >= new["t"])
+            window = (res.t >= resumed) & (res.t < new["t"] + 5.0)
+            assert np.nanmax(err[window, f]) <= 1.0, (hit, f, resumed, [e for e in events if hit["t"] <= e["t"] <= hit["t"] + 2])
 
 
 def test_a_leader_whose_speed_is_unknown_at_first_ramps_from_rest():

@@ -110,6 +110,33 @@ def test_a_leader_that_comes_back_steps_down_and_rejoins(fault):
     assert res.leader_of[-1, 0] == 1  # the old leader follows the new one
 
 
+def test_a_successor_whose_own_link_is_cut_does_not_take_over():
+    """Cut off, the successor hears the decision-maker fall silent, and the rest of the fleet too:
+    it stops and waits; a takeover then would be a second leader the moment its link returns."""
+    res, m = _run(_fk(), "drop-link:1@20+2")
+    _completed(m)
+    assert not _events(res, "leader-elected")
+    (withheld,) = _events(res, "takeover-withheld")
+    assert withheld["vehicle"] == 1 and "hears only 0 of the other 3" in withheld["detail"]
+    assert (res.leader_of[-1] == res.leader_of[0]).all()
+
+
+def test_a_successor_takes_over_only_with_a_majority_of_the_fleet():
+    from fleetctl.node.authority import Authority
+
+    def lost_leader(fleet_size, heard):
+        a = Authority(1, 0, 0.5, fleet_size)
+        a.name_successor(1, 0.0)
+        for i in heard:
+            a.heard(i, 0, 0.2 if i == 0 else 1.0)  # the decision-maker last heard 0.8 s ago
+        assert a.lost(1.0)
+        return a.has_quorum(1.0)
+
+    assert not lost_leader(2, [])  # a fleet of two: the follower cannot tell its cut link from a dead leader
+    assert lost_leader(3, [2]) and not lost_leader(3, [])
+    assert lost_leader(5, [2, 3]) and not lost_leader(5, [2]) and not lost_leader(5, [0, 0])  # the silent leader is no vote
+
+
 def test_a_follower_that_freezes_rejoins_without_an_election():
     res, m = _run(_fk(), "freeze:3@20+2")
     _completed(m)

@@ -3,7 +3,7 @@
 machine, judged on the simulator's ground truth (see :mod:`fleetctl.launch`).
 
 Writes DIR/launch.json at start, one VEHICLE.toml per vehicle, the logs of
-every process (DIR/logs/), the truth and plan logs, and at the end
+every process (DIR/logs/), the truth log and every vehicle's run log, and at the end
 metrics.json (and the end of the run in launch.json).  Exit 0 if the run passed, 1 if it failed
 or a process died, 2 for bad input, 130 after SIGINT/SIGTERM (everything
 stopped, metrics of the part that ran written).
@@ -29,18 +29,24 @@ def register(sub) -> None:
     p.add_argument("--driver", choices=("mavlink", "odrive-can", "mixed"), default="mavlink",
                    help="the vehicles' motor driver (mixed: odd vehicles on CAN)")
     p.add_argument("--base-port", type=int, default=None, help="sitl base port (default: a free range)")
+    p.add_argument("--fault", action="append", default=[], metavar="SPEC",
+                   help="inject a fault by route time, several allowed: kill-leader@T, kill:V@T (SIGKILL), "
+                        "freeze:V@T+D (SIGSTOP for D s), drop-link:V@T+D (the vehicle's Zenoh link cut for D s)")
     recording_options.add_live_arguments(p, paced=False)
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     from fleetctl import launch as L
+    from fleetctl.faults import check_vehicles, parse_fault
     from fleetctl.inputs import check_run
     from fleetctl.outputs import write_json
     from fleetctl.scenario import builtin_names, load_scenario
 
     scenario = load_scenario(args.scenario)
     check_run(scenario)
+    faults = tuple(parse_fault(f) for f in args.fault)
+    check_vehicles(faults, scenario.vehicle_count)
     if args.driver != "mavlink" and scenario.vehicle_count > 32:
         raise SettingsError("fleetctl launch", "--driver", "one CAN channel carries at most 32 vehicles")
     if args.base_port is not None and not 1024 <= args.base_port <= 65535 - L.last_port(0, scenario.vehicle_count):
@@ -53,11 +59,11 @@ def run(args) -> int:
         if namespace:
             L.enter_network_namespace()  # before any process or thread: all of them live in it
         out.mkdir(parents=True, exist_ok=True)
-        for stale in ("truth.jsonl", "plan.jsonl", "metrics.json"):
+        for stale in ("truth.jsonl", "metrics.json", *(p.name for p in out.glob("run-*.jsonl"))):
             (out / stale).unlink(missing_ok=True)
         plan = L.LaunchPlan(scenario=ref, driver=args.driver, out=out, router_port=L.free_tcp_port(),
                             base_port=args.base_port or L.free_base_port(scenario.vehicle_count), can_port=CAN_PORT,
-                            vehicles=scenario.vehicle_count, namespace=namespace)
+                            vehicles=scenario.vehicle_count, namespace=namespace, faults=faults)
     except L.LaunchError as exc:
         print(f"fleetctl launch: {exc}", file=sys.stderr)
         return 2

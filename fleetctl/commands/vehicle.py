@@ -22,7 +22,7 @@ from fleetctl.commands.options import run_until_signalled, zenoh_bus
 from fleetctl.core.follower import FollowerController
 from fleetctl.node.loop import RateLoop
 from fleetctl.node.vehicle import NodeTimings, VehicleNode
-from fleetctl.runlog import PlanLog
+from fleetctl.runlog import RunLog
 from fleetctl.scenario import load_scenario
 from fleetctl.sdnotify import SdNotifier
 from fleetctl.settings import SettingsError
@@ -37,8 +37,9 @@ def register(sub) -> None:
     p.add_argument("--config", required=True, help="VEHICLE.toml (see deploy/vehicles/)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: until SIGINT/SIGTERM)")
     recording_options.add_record_arguments(p, "recordings/vehicle-ID-UTC.mcap")  # recording hook
-    p.add_argument("--plan-log", default=None, metavar="FILE",
-                   help="decision-maker only: write the fleet plan of every tick as JSON lines (fleetctl launch judges the run on it)")
+    p.add_argument("--run-log", default=None, metavar="FILE",
+                   help="write this vehicle's events and, while it decides, the fleet plan of every tick as JSON lines "
+                        "(fleetctl launch judges the run on them)")
     p.set_defaults(func=run)
 
 
@@ -118,9 +119,7 @@ def run(args) -> int:
     scenario = _mission(cfg, source)
     clock = CLOCKS[cfg.clock]
     z = cfg.zenoh
-    if args.plan_log and cfg.role != "leader":
-        raise SettingsError("fleetctl vehicle", "--plan-log", "only the decision-maker (role = \"leader\") has a plan")
-    bus = driver = node = loop = watch = recorder = plan_log = None
+    bus = driver = node = loop = watch = recorder = run_log = None
     notifier = SdNotifier()
     report: dict = {"vehicle": cfg.vehicle_id, "role": cfg.role}
     try:
@@ -129,17 +128,17 @@ def run(args) -> int:
         node = build_node(cfg, scenario, bus, driver, clock).start()
         watch = _clock_watch(cfg, bus, clock, notifier)
         tick = node.tick
-        if args.plan_log:
+        if args.run_log:
             try:
-                plan_log = PlanLog(args.plan_log)
+                run_log = RunLog(args.run_log, cfg.vehicle_id)
             except OSError as exc:
-                raise SettingsError("fleetctl vehicle", "--plan-log", f"cannot write {args.plan_log}: {exc}") from None
+                raise SettingsError("fleetctl vehicle", "--run-log", f"cannot write {args.run_log}: {exc}") from None
 
-            def tick():  # node.tick, then the plan it made (same now, on the loop's thread)
+            def tick():  # node.tick, then the plan it made and its events (same now, on the loop's thread)
                 now = clock()
                 node.publish_state(now)
                 node.act(now)
-                plan_log.record(now, node.route_start_s, node.last_plan)
+                run_log.record(now, node)
         recorder = _recorder(args, cfg, scenario, node, driver, bus, clock)  # recording hook
         if recorder is not None:
             tick = recorder.wrap(tick)
@@ -165,8 +164,8 @@ def run(args) -> int:
             driver.close()
         if bus is not None:
             bus.close()
-        if plan_log is not None:
-            plan_log.close()
+        if run_log is not None:
+            run_log.close()
     report["bus"] = dict(bus.counters)
     if notifier.enabled:
         report["notify"] = dict(notifier.counters)

@@ -14,7 +14,15 @@ successor is the decision-maker's (the lowest-id vehicle it hears, or the
 lowest id but its own), sent in every FormationCommand, so every vehicle
 agrees on it before anything fails.
 
-Thread-safety: :meth:`judge` and :meth:`heard_decision_maker` run on the
+The successor takes over only while it hears a majority of the fleet (itself
+and the vehicles whose states reached it within the lease; the silent
+decision-maker is not counted): a successor whose own link is cut hears the
+decision-maker fall silent too, and taking over then would make it a second
+leader the moment its link returns.  A fleet of two therefore never fails
+over (its follower stops and stays stopped), and neither does a fleet that
+has lost half its vehicles.
+
+Thread-safety: :meth:`judge` and :meth:`heard` run on the
 transport's threads, the rest on the control loop's; a lock guards the state.
 """
 
@@ -25,13 +33,15 @@ from collections import Counter
 
 
 class Authority:
-    def __init__(self, vehicle_id: int, decision_maker: int, lease_s: float):
+    def __init__(self, vehicle_id: int, decision_maker: int, lease_s: float, fleet_size: int):
         self.vehicle_id = vehicle_id
+        self.fleet_size = fleet_size
         self.decision_maker = decision_maker
         self.epoch = 0
         self.successor: int | None = None
         self.lease_s = lease_s
         self._heard_s: float | None = None  # stamp of the decision-maker's newest state (the successor watches)
+        self._others_s: dict[int, float] = {}  # the other vehicles' newest state stamps (the successor's quorum)
         self._lock = threading.Lock()
 
     def judge(self, sender: int, epoch: int, counters: Counter, what: str) -> bool:
@@ -58,10 +68,24 @@ class Authority:
                 self._heard_s = now  # a grace of one lease from the moment it knows
             self.successor = successor
 
-    def heard_decision_maker(self, sender: int, epoch: int, stamp_s: float) -> None:
+    def heard(self, sender: int, epoch: int, stamp_s: float) -> None:
+        """A vehicle's state reached the successor: the decision-maker's heartbeat, or a vote of the quorum."""
         with self._lock:
-            if sender == self.decision_maker and epoch >= self.epoch:
-                self._heard_s = stamp_s if self._heard_s is None else max(self._heard_s, stamp_s)
+            if sender == self.decision_maker:
+                if epoch >= self.epoch:
+                    self._heard_s = stamp_s if self._heard_s is None else max(self._heard_s, stamp_s)
+            elif sender != self.vehicle_id and 0 <= sender < self.fleet_size:
+                self._others_s[sender] = max(self._others_s.get(sender, stamp_s), stamp_s)
+
+    def has_quorum(self, now: float) -> bool:
+        """This vehicle and those it heard within the lease (not the decision-maker) are a majority of the fleet."""
+        with self._lock:
+            heard = sum(1 for i, s in self._others_s.items() if i != self.decision_maker and now - s <= self.lease_s)
+        return 2 * (1 + heard) > self.fleet_size
+
+    def heard_count(self, now: float) -> int:
+        with self._lock:
+            return sum(1 for i, s in self._others_s.items() if i != self.decision_maker and now - s <= self.lease_s)
 
     def lost(self, now: float) -> bool:
         """True on the successor once the decision-maker has been silent for the lease."""

@@ -120,7 +120,7 @@ class VehicleNode:
         self.controller = controller
         self.limits = limits
         self.brain = brain
-        self.authority = Authority(vehicle_id, decision_maker, timings.leader_lease_s)
+        self.authority = Authority(vehicle_id, decision_maker, timings.leader_lease_s, fleet_size)
         self.pilot_factory = pilot_factory
         self.brain_factory = brain_factory  # what this vehicle decides with if it takes over
         self.events: list[dict] = []  # watchdog stops and resumes, leader loss and election
@@ -161,6 +161,7 @@ class VehicleNode:
         self._commanded = False
         self._watching: int | None = None
         self._lost: set[int] = set()  # decision-makers this vehicle replaced
+        self._withheld = False  # a takeover is being withheld for want of a quorum
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> "VehicleNode":
@@ -334,20 +335,35 @@ class VehicleNode:
         if self.brain is not None and authority.decision_maker != me:
             self._step_down(now)
         elif successor and authority.lost(now):
-            self._take_over(now)
-            successor = False
+            if authority.has_quorum(now):
+                self._take_over(now)
+                successor = False
+            else:
+                self._withhold_takeover(now)
+        else:
+            self._withheld = False
         watch = authority.decision_maker if successor else None
         if watch != self._watching:
             if self._watch_sub is not None:
                 self._watch_sub.close()
-            self._watch_sub = self.bus.subscribe(self.keys.state(watch), self.on_watched_payload) if watch is not None else None
+            # every vehicle's state: the decision-maker's is the heartbeat, the others' the quorum
+            self._watch_sub = self.bus.subscribe(self.keys.states, self.on_watched_payload) if watch is not None else None
             self._watching = watch
 
     def on_watched_payload(self, payload: bytes) -> None:
-        """The decision-maker's state, on its successor: the heartbeat it watches."""
+        """A vehicle's state, on the decision-maker's successor."""
         msg = self._decode(payload, VehicleState, "watch")
         if msg is not None:
-            self.authority.heard_decision_maker(msg.sender, msg.epoch, msg.stamp_s)
+            self.authority.heard(msg.sender, msg.epoch, msg.stamp_s)
+
+    def _withhold_takeover(self, now: float) -> None:
+        """The decision-maker is silent, but so is most of the fleet: this vehicle is the one cut off."""
+        if not self._withheld:  # one event per silence
+            self._withheld = True
+            heard = self.authority.heard_count(now)
+            self._event(now, "takeover-withheld", f"vehicle {self.decision_maker} silent, but this vehicle hears only {heard} of the "
+                        f"other {self.fleet_size - 2} vehicles", vehicle=self.vehicle_id)
+        self.counters["takeover_no_quorum"] += 1
 
     def _take_over(self, now: float) -> None:
         if self.brain_factory is None:

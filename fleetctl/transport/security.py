@@ -130,11 +130,17 @@ def router_config(fleet: str, vehicle_ids: Iterable[int], leaders: Iterable[int]
     }
 
 
+# A vehicle whose link to the router drops (radio, cable, a router restart) tries again every 0.2 s at
+# first, then at most every 0.5 s: Zenoh's default (1 s, doubling to 4 s) left a follower stopped for up
+# to 4 s after its link was back.
+RECONNECT = {"period_init_ms": 200, "period_max_ms": 500, "period_increase_factor": 1.5}
+
+
 def vehicle_config(endpoint: str, user: str, password: str, tls: dict | None) -> dict:
     """``tls``: ``root_ca_certificate``, ``connect_certificate``, ``connect_private_key`` paths, or None."""
     return {
         "mode": "client",
-        "connect": {"endpoints": check_endpoints("router", [endpoint])},
+        "connect": {"endpoints": check_endpoints("router", [endpoint]), "retry": dict(RECONNECT)},
         "listen": {"endpoints": []},
         "scouting": _SCOUTING,
         "transport": {"auth": {"usrpwd": {"user": user, "password": password}}, **_tls_link(tls)},
@@ -149,13 +155,16 @@ def _tls_link(tls: dict | None) -> dict:
 
 
 def generate(out_dir: str | Path, fleet: str, vehicle_ids: Iterable[int], router_endpoint: str, *,
-             leaders: Iterable[int] = (0,), tls: bool = True, install_dir: str | None = None) -> FleetConfigs:
+             leaders: Iterable[int] = (0,), tls: bool = True, install_dir: str | None = None,
+             vehicle_endpoints: dict[int, str] | None = None) -> FleetConfigs:
     """Fresh credentials, certificates (``tls``) and the router's and every vehicle's config in ``out_dir``.
 
     ``router_endpoint``: as vehicles reach the router, ``tls/HOST:PORT`` (or
     ``tcp/`` with ``tls=False``).  ``leaders``: the vehicles allowed to publish
     FormationCommands and PilotOrders (the decision-maker, vehicle 0 by default).
     ``install_dir``: where the files will be on each machine (default: here).
+    ``vehicle_endpoints``: vehicle -> the endpoint it reaches the router at
+    instead of ``router_endpoint`` (same host: a relay in front of the router).
     Every config is checked with :func:`config_from_file` before returning.
     """
     ids, leader_ids = _ids(vehicle_ids, leaders)
@@ -178,7 +187,7 @@ def generate(out_dir: str | Path, fleet: str, vehicle_ids: Iterable[int], router
     vehicles = {i: out / f"vehicle-{i}.json5" for i in ids}
     for i, path in vehicles.items():
         _write_private(path, _json5(f"Zenoh session of vehicle {i} of fleet {fleet}, generated {stamp}", vehicle_config(
-            router_endpoint, users[i], passwords[i], tls_files and tls_files.vehicles[i])))
+            (vehicle_endpoints or {}).get(i, router_endpoint), users[i], passwords[i], tls_files and tls_files.vehicles[i])))
     for path in (router, *vehicles.values()):
         config_from_file(path)
     tls_of = tls_files.files if tls_files else {}

@@ -55,12 +55,6 @@ ROUTE_START_WAIT_S = 30.0  # from the last vehicle started to the decision-maker
 GRACE_S = 5.0  # SIGTERM -> SIGKILL
 POLL_S = 0.2
 FAULT_POLL_S = 0.02  # how close to its time a fault is injected
-# The emulated ODrive boards' watchdog in a launch.  A vehicle's board is commissioned with 0.25 s (5 periods
-# of its 20 Hz loop on a computer of its own); here seven processes share the machine's cores, and a
-# vehicle program was measured silent for 0.21 s between two commands (with sitl's own ticks up to 0.2 s
-# late): on 0.25 s that latched WATCHDOG_TIMER_EXPIRED on a follower 227 s into narrowing, a fault nothing
-# re-arms, and the fleet ended without it.  1 s still stops the wheels of a dead vehicle program.
-LAUNCH_CAN_WATCHDOG_S = 1.0
 CLONE_NEWNET = 0x40000000
 PR_SET_PDEATHSIG = 1
 
@@ -170,7 +164,7 @@ def sitl_argv(plan: LaunchPlan) -> list[str]:
             "--status-period", "10", "--signing-keys", str(plan.signing_dir)]
     if plan.can_vehicles:
         argv += ["--can-interface", "udp_multicast", "--can-channel", CAN_GROUP, "--can-port", str(plan.can_port),
-                 "--can-vehicles", ",".join(map(str, plan.can_vehicles)), "--can-watchdog", repr(LAUNCH_CAN_WATCHDOG_S)]
+                 "--can-vehicles", ",".join(map(str, plan.can_vehicles))]  # the commissioned boards' 0.25 s watchdog
     return argv
 
 

@@ -133,11 +133,11 @@ def test_generated_vehicle_configs_load_through_the_real_loader(tmp_path, mode):
         assert argv[argv.index("--can-vehicles") + 1] == ",".join(str(i) for i, k in enumerate(kinds) if k == "odrive-can")
 
 
-def test_the_launched_sitl_gives_its_odrive_axes_the_launch_watchdog(tmp_path):
-    """sitl's --can-watchdog (what launch passes) reaches every emulated axis; without it the board's 0.25 s."""
+def test_the_launched_sitl_gives_its_odrive_axes_the_commissioned_watchdog(tmp_path):
+    """A launch's emulated boards run the commissioned 0.25 s watchdog (a program that stalls past it
+    finds its axes latched and its driver re-arms them); sitl's --can-watchdog sets another."""
     from fleetctl.cli import build_parser
     from fleetctl.commands.sitl import build
-    from fleetctl.launch import LAUNCH_CAN_WATCHDOG_S
     from sim_backend.odrive_emulator import CanVehicleEmulator
 
     sc = load_scenario("narrowing")
@@ -145,9 +145,8 @@ def test_the_launched_sitl_gives_its_odrive_axes_the_launch_watchdog(tmp_path):
     signing_keys(plan)  # sitl_argv names the launch's per-vehicle signing keys
     argv = sitl_argv(plan)
     argv[argv.index("--can-interface") + 1] = "virtual"  # in-process here: no namespace needed
-    for extra, want in (([], 0.25), (None, LAUNCH_CAN_WATCHDOG_S)):
-        args = build_parser().parse_args(argv if extra is None else [a for a in argv if a not in ("--can-watchdog", repr(LAUNCH_CAN_WATCHDOG_S))])
-        runner = build(sc, args)
+    for extra, want in (([], 0.25), (["--can-watchdog", "1.5"], 1.5)):
+        runner = build(sc, build_parser().parse_args(argv + extra))
         try:
             emus = [hw for hws in runner.hardware for hw in hws if isinstance(hw, CanVehicleEmulator)]
             assert len(emus) == sc.vehicle_count

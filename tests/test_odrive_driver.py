@@ -101,7 +101,7 @@ def test_start_pose_is_where_dead_reckoning_begins(rig):
 
 
 def test_watchdog_expires_when_control_loop_stops_and_telemetry_does_not_feed_it(rig):
-    r = rig(axis=AxisConfig(watchdog_timeout_s=0.2), encoder_mode="rtr", encoder_period_s=0.01)
+    r = rig(axis=AxisConfig(watchdog_timeout_s=0.2), encoder_mode="rtr", encoder_period_s=0.01, rearm_after_watchdog=False)
     r.run(1.0, v=1.0)
     assert r.driver.health().state is HealthState.OK
     r.run(1.0, v=None)  # control loop silent; RTR telemetry still flowing
@@ -118,6 +118,22 @@ def test_watchdog_expires_when_control_loop_stops_and_telemetry_does_not_feed_it
     r.run(0.5, v=1.0)
     assert r.driver.health().state is HealthState.OK
     assert r.emu.left.vel > 0.5
+
+
+def test_a_control_loop_back_from_a_stall_re_arms_a_watchdog_latch_but_no_other_error(rig):
+    """A frozen vehicle program (SIGSTOP for 2 s): its wheels stop on the board's watchdog; when
+    it commands again the driver clears that latch and drives on.  A motor error is not cleared."""
+    r = rig()
+    r.run(1.0, v=1.0)
+    r.run(2.0, v=None)  # the program is frozen
+    assert r.driver.health().state is HealthState.FAULT and r.emu.left.axis_error == 0x800 and abs(r.physics.v[0]) < 0.02
+    r.run(1.0, v=1.0)  # it runs again
+    assert r.driver.health().state is HealthState.OK and r.physics.v[0] > 0.9
+    assert r.driver.counters["watchdog_rearms"] == 2 and r.emu.left.counts["watchdog_expired"] == 1
+    r.emu.left.inject_error(0x800 | 0x1)  # the watchdog's bit with another (INVALID_STATE): not the watchdog's alone
+    r.run(1.0, v=1.0)
+    assert r.driver.health().state is HealthState.FAULT and r.driver.counters["watchdog_rearms"] == 2
+    assert abs(r.emu.left.vel) < 1e-6
 
 
 def test_a_slow_starting_control_loop_does_not_trip_the_watchdog(rig):

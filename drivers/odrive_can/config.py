@@ -72,6 +72,7 @@ class OdriveCanConfig:
     max_odometry_step_turns: float = field(25.0, gt=0.0, doc="larger position jumps re-baseline odometry")
     start_pose: tuple[float, float, float] = field((0.0, 0.0, 0.0), doc="world pose (x, y, theta) at start")
     degraded_window_s: float = field(1.0, gt=0.0, le=60.0, doc="DEGRADED while rejects happened this recently")
+    rearm_after_watchdog: bool = field(True, doc="an axis whose only error is WATCHDOG_TIMER_EXPIRED is cleared and put back in closed loop when the control loop commands again (the watchdog stopped the wheels while the loop was silent); every other axis error stays latched")
     scanner: ScannerConfig | None = field(None, doc="[driver.scanner]: a range scanner sending OBSTACLE_DISTANCE over UDP; absent: no scans")
 
     def __post_init__(self) -> None:

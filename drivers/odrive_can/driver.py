@@ -19,6 +19,15 @@ shorten it: ``axis.config.enable_watchdog = True`` and
 is commissioned (the emulator's default is that commissioned board), which
 stops the wheels of a dead driver process within 0.5 s.
 
+Re-arming after the watchdog: a control loop that stalls past the watchdog
+(a process frozen, a machine overloaded) finds its axes latched in
+WATCHDOG_TIMER_EXPIRED.  The watchdog has done its job then, and the loop
+commanding again is proof it is back, so ``command``/``stop`` clear such an
+axis and return it to closed loop (``rearm_after_watchdog``, on by default;
+at most every ``ARM_RETRY_S``; counted as ``watchdog_rearms``).  Any other
+axis error (motor, encoder, controller) stays latched: :meth:`health` says
+FAULT until someone calls :meth:`arm`.
+
 Receiving runs in :meth:`poll`, either on the driver's own thread
 (``threaded=True``) or called by the owner (lockstep SITL, tests).  Every
 frame goes through one ``try``: bad frames are counted by reason and logged
@@ -169,8 +178,22 @@ class OdriveCanDriver:
             log.exception("odrive-can: stop failed")
 
     def _arm_once(self) -> None:
-        if not self._armed and not self._closed:
+        """On the control loop's calls: arm at the first, re-arm axes the watchdog latched after a silence."""
+        if self._closed:
+            return
+        if not self._armed:
             self.arm()
+            return
+        if not self.config.rearm_after_watchdog:
+            return
+        now = self._clock()
+        with self._lock:
+            expired = [a.node for a in self._axes.values()
+                       if a.axis_error == p.AXIS_ERROR_WATCHDOG_TIMER_EXPIRED and not a.error_flags and now - a.armed_s >= ARM_RETRY_S]
+            self._counts["watchdog_rearms"] += len(expired)
+        for node in expired:
+            log.warning("odrive-can: axis %d latched WATCHDOG_TIMER_EXPIRED (the control loop was silent); re-arming", node)
+            self._arm_axis(node)
 
     def close(self) -> None:
         if self._closed:

@@ -114,7 +114,8 @@ def build_nodes(scenario: Scenario, world: LockstepWorld, bus: InProcBus, brain,
     successors = build_takeover_factory(scenario)
     nodes = []
     for i, driver in enumerate(world.drivers):
-        controller = FollowerController(scenario.controller, limits, compensate_latency=scenario.sim.latency_compensation)
+        controller = FollowerController(scenario.controller, limits, compensate_latency=scenario.sim.latency_compensation,
+                                        command_period_s=scenario.sim.control_period_s)
         node = VehicleNode(
             i, world.n, driver, driver, bus.link(f"vehicle-{i}"), keys, controller, limits,
             brain=brain if i == DECISION_MAKER else None, ranges=driver if scenario.sensor is not None else None,

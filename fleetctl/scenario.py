@@ -21,6 +21,7 @@ import numpy as np
 
 from fleetctl.core.control import ControllerGains, VehicleLimits
 from fleetctl.core.decision_settings import DecisionSettings
+from fleetctl.core.follower import LEADER_STATE_TIMEOUT_S
 from fleetctl.core.formations import MIN_SLOT_GAP_M
 from fleetctl.core.frenet import repeated_point
 from fleetctl.core.geometry import slot_pose_world
@@ -73,6 +74,10 @@ class SimSpec:
         ratio = self.control_period_s / self.physics_dt_s
         if abs(ratio - round(ratio)) > 1e-6:
             raise ValueError("sim.control_period_s must be a whole multiple of sim.physics_dt_s")
+        # a follower uses a state command_latency_s + up to one period old, and its command holds one more period
+        if self.command_latency_s + 2.0 * self.control_period_s >= LEADER_STATE_TIMEOUT_S:
+            raise ValueError(f"sim.command_latency_s + 2 x sim.control_period_s must stay below the followers' "
+                             f"{LEADER_STATE_TIMEOUT_S:g} s leader-state watchdog, or every follower stops")
 
 
 @dataclass(frozen=True)

@@ -66,6 +66,9 @@ class VehicleConfig:
         FleetKeys(self.fleet)  # ValueError names the rule
         if (self.role == "leader") != (self.vehicle_id == self.decision_maker):
             raise ValueError(f"role {self.role!r} but decision_maker is {self.decision_maker} and vehicle_id {self.vehicle_id}")
+        if self.timings.leader_state_s <= 2.0 / self.rate_hz:  # a state is up to a period old when used, and the command holds one more
+            raise ValueError(f"timings.leader_state_s ({self.timings.leader_state_s:g} s) must exceed two control periods "
+                             f"(2 / rate_hz = {2.0 / self.rate_hz:g} s), or every follower stops")
 
     @property
     def driver_type(self) -> str:

@@ -162,7 +162,7 @@ def test_missing_library_names_the_scenario_key(tmp_path):
     "edit,limit",
     [
         (lambda t: {**t, "sim": {**t["sim"], "duration_s": 300.0}}, "MAX_RECORDED_VEHICLE_TICKS"),
-        (lambda t: {**t, "sim": {**t["sim"], "duration_s": 20.0, "physics_dt_s": 0.001, "control_period_s": 0.1}}, "MAX_CONTACT_TESTS"),
+        (lambda t: {**t, "sim": {**t["sim"], "duration_s": 20.0, "physics_dt_s": 0.001, "control_period_s": 0.05}}, "MAX_CONTACT_TESTS"),
     ],
 )
 def test_run_size_limits_after_vehicles_are_named(tmp_path, edit, limit):

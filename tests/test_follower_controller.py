@@ -1,5 +1,7 @@
 import math
 
+import pytest
+
 from fleetctl.core.control import ControllerGains, VehicleLimits
 from fleetctl.core.follower import FollowerController
 from fleetctl.core.interfaces import PoseEstimate
@@ -21,6 +23,18 @@ def test_no_leader_or_stale_leader_means_stop():
     assert not cmd.stale and cmd.v > 0
     cmd = fc.step(10.31, own)
     assert cmd.stale and cmd.v == 0.0 and cmd.w == 0.0
+
+
+def test_a_command_that_would_outlive_the_watchdog_is_not_given():
+    """At 20 Hz a command holds 50 ms: based on a state 0.26 s old it would still be driving
+    on it at 0.31 s. The follower stops one period early, so it is stopped by 0.3 s."""
+    fc = FollowerController(ControllerGains(), VehicleLimits(), leader_timeout_s=0.3, command_period_s=0.05)
+    fc.on_slot(FormationCommand(0, 1, 0.0, 1, 0, 0.0, -5.0))
+    fc.on_leader_state(VehicleState(0, 1, 10.0, 0, 0, 0, 1.0, 0.0))
+    own = PoseEstimate(0.0, -0.5, -5.0, 0.0)
+    assert not fc.step(10.249, own).stale and fc.step(10.251, own).stale
+    with pytest.raises(ValueError, match="shorter than the leader timeout"):
+        FollowerController(ControllerGains(), VehicleLimits(), leader_timeout_s=0.3, command_period_s=0.3)
 
 
 def test_out_of_order_states_are_counted_and_ignored():

@@ -67,7 +67,7 @@ def build_node(cfg: VehicleConfig, scenario, bus, driver, clock) -> VehicleNode:
     t = cfg.timings
     limits = scenario.vehicle.limits
     controller = FollowerController(scenario.controller, limits, compensate_latency=scenario.sim.latency_compensation,
-                                    leader_timeout_s=t.leader_state_s)
+                                    leader_timeout_s=t.leader_state_s, command_period_s=1.0 / cfg.rate_hz)
     timings = NodeTimings(own_pose_timeout_s=t.own_pose_s, order_timeout_s=t.order_s,
                           fleet_state_timeout_s=t.fleet_state_s, formation_period_s=t.formation_period_s,
                           leader_lease_s=t.leader_lease_s, max_clock_skew_s=t.max_clock_skew_s)

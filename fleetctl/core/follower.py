@@ -6,8 +6,12 @@ no clock and no I/O: the node passes ``now_s`` in, so the same object runs in
 lockstep SITL, in real time over Zenoh and in tests.
 
 Stale input is not hidden: if the leader state is older than
-``leader_timeout_s`` (the 300 ms command watchdog of the runtime) ``step``
-returns a stop command and :attr:`stale` is True.  Its speed never exceeds
+``leader_timeout_s`` (the 300 ms command watchdog of the runtime) less one
+``command_period_s`` ``step`` returns a stop command and :attr:`stale` is
+True.  A command holds until the next tick, so it must still be based on a
+state younger than the timeout when it ends: a follower then stops within
+``leader_timeout_s`` of its leader's last state at any control rate (at
+300 ms sharp it stopped up to one tick later, 0.31 s after a kill at 50 Hz).  Its speed never exceeds
 the leader's by more than ``catch_up_mps``: a follower that stopped on the
 watchdog, or starts far behind, closes in at a bounded speed, not at v_max.
 """
@@ -20,6 +24,9 @@ from fleetctl.core.control import ControllerGains, VehicleLimits, follower_law_o
 from fleetctl.core.interfaces import PoseEstimate
 from fleetctl.core.messages import FormationCommand, VehicleState
 from fleetctl.core.prediction import predict_leader_one
+
+
+LEADER_STATE_TIMEOUT_S = 0.3  # the runtime's command watchdog
 
 
 @dataclass(frozen=True)
@@ -37,13 +44,17 @@ class FollowerController:
         limits: VehicleLimits,
         *,
         compensate_latency: bool = True,
-        leader_timeout_s: float = 0.3,
+        leader_timeout_s: float = LEADER_STATE_TIMEOUT_S,
+        command_period_s: float = 0.0,
         catch_up_mps: float = 1.5,
     ):
+        if not 0.0 <= command_period_s < leader_timeout_s:
+            raise ValueError(f"command period {command_period_s} s must be shorter than the leader timeout {leader_timeout_s} s")
         self.gains = gains
         self.limits = limits
         self.compensate_latency = compensate_latency
         self.leader_timeout_s = leader_timeout_s
+        self._max_state_age_s = leader_timeout_s - command_period_s  # at the tick that commands
         self.catch_up_mps = catch_up_mps  # never faster than the leader by more: a follower rejoining after a stop closes in gently
         self.leader: VehicleState | None = None
         self.slot: FormationCommand | None = None
@@ -61,7 +72,7 @@ class FollowerController:
 
     def step(self, now_s: float, own: PoseEstimate | None) -> FollowerCommand:
         lead, slot = self.leader, self.slot
-        if lead is None or slot is None or own is None or now_s - lead.stamp_s > self.leader_timeout_s:
+        if lead is None or slot is None or own is None or now_s - lead.stamp_s > self._max_state_age_s:
             return FollowerCommand(0.0, 0.0, stale=True, saturated=False)
         lpose = (lead.x, lead.y, lead.theta)
         if self.compensate_latency:

@@ -7,10 +7,10 @@ The run's ticks are the control grid ``t = k * control_period_s`` of route
 time (t = 0 when the first decision-maker started its route).  At each tick:
 the true poses are the physics step nearest to that instant (``fleetctl
 sitl`` logs every step), and what the fleet was told is the newest plan made
-by then in the highest leader epoch so far: after a failover the successor's
-plans count, and a deposed decision-maker that wakes up and decides on at
-its old epoch until it hears the new one is ignored, as the fleet ignores
-it.  All vehicles of a launch share one clock (``time.monotonic``), so the
+by then in the highest leader epoch so far, by the vehicle that opened that
+epoch: after a failover the successor's plans count, and a deposed
+decision-maker that wakes up and decides on until it hears the new epoch is
+ignored, as the fleet ignores it.  All vehicles of a launch share one clock (``time.monotonic``), so the
 logs merge on their ``now``.  Formation changes are taken from every obeyed
 plan, not only the sampled ones.  Contacts are checked on every physics step
 of the route, as the lockstep harness does.  A tick is judged once the truth
@@ -71,6 +71,7 @@ class RunJudge:
         self._plan_now: list[float] = []
         self._scanned = 0  # plans[:_scanned] have been weighed against the epochs before them
         self._epoch = -1  # the highest epoch among them
+        self._epoch_owner: dict[int, int] = {}  # epoch -> the vehicle whose plan first carried it
         self.route_start_now: float | None = None  # the decision-makers' clock (time.monotonic) at t = 0
         self.ticks: list[_Tick] = []
         self.completed = False
@@ -141,7 +142,8 @@ class RunJudge:
         while self._scanned <= j:  # weigh each plan once, in time order, against the epochs before it
             p = self.plans[self._scanned]
             self._epoch = max(self._epoch, p["epoch"])
-            p["obeyed"] = p["epoch"] >= self._epoch
+            owner = self._epoch_owner.setdefault(p["epoch"], p["vehicle"])
+            p["obeyed"] = p["epoch"] >= self._epoch and p["vehicle"] == owner  # one decision-maker per epoch
             self._scanned += 1
         while j > 0 and not self.plans[j]["obeyed"]:
             j -= 1

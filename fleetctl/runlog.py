@@ -63,7 +63,7 @@ class RunLog:
         if plan is not None and plan is not self._last and node.brain is not None:
             self._last = plan
             t = None if node.route_start_s is None else now - node.route_start_s
-            self._write(plan_line(now, t, plan, self.vehicle, node.authority.epoch))
+            self._write(plan_line(now, t, plan, self.vehicle, node.last_plan_epoch))
         for event in node.events[self._events_written:]:
             self._write({"now": event["t"], "event": {k: event[k] for k in ("kind", "vehicle", "detail")}})
         self._events_written = len(node.events)

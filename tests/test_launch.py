@@ -221,6 +221,7 @@ def test_the_judge_follows_the_highest_epoch_across_run_logs_and_ignores_a_depos
                                                   for k in range(250)))
     log0 = [_plan(100.0 + 0.04 * k, 0, 0, "a", n) for k in range(25)]
     log0 += [_plan(102.0 + 0.04 * k, 0, 0, "deposed", n, changes=("reshape",) if k == 2 else ()) for k in range(6)]
+    log0 += [_plan(102.25, 0, 1, "deposed", n, changes=("split",))]  # it heard epoch 1 while deciding: not its epoch
     log1 = [{"now": 101.6, "event": {"kind": "leader-lost", "vehicle": 0, "detail": "vehicle 0 silent for 0.60 s"}},
             {"now": 101.6, "event": {"kind": "leader-elected", "vehicle": 1, "detail": "epoch 1"}},
             {"now": 101.6, "event": {"kind": "bogus", "vehicle": 99, "detail": "not a vehicle"}}]

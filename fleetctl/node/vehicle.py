@@ -132,6 +132,7 @@ class VehicleNode:
         self.leader_id = vehicle_id if brain is not None else decision_maker  # whom this vehicle follows (itself: leads)
         self.last_command: tuple[float, float] = (0.0, 0.0)
         self.last_plan: FleetPlan | None = None
+        self.last_plan_epoch = 0  # the epoch last_plan was made in
         self.route_start_s: float | None = None
         self._lock = threading.Lock()
         self._raw_pose: PoseEstimate | None = None  # as the pose source stamped it: what goes on the wire
@@ -444,6 +445,7 @@ class VehicleNode:
         if self.route_start_s is None and self.driver.health().state in _CAN_MOVE:
             self.route_start_s = now  # a route run on while the autopilot armed would start mid-route
         t = 0.0 if self.route_start_s is None else now - self.route_start_s
+        epoch = self.last_plan_epoch = self.authority.epoch  # read once: a successor's command may raise it meanwhile
         poses, speeds, scans, reports = self._fleet_view(now)
         plan = self.last_plan = self.brain.plan(t, poses, speeds, scans, reports)
         pose = self._pose
@@ -455,12 +457,12 @@ class VehicleNode:
             v, w = self._command(*plan.leader_cmd.get(self.vehicle_id, (0.0, 0.0)), now)
         for i, order in plan.orders.items():
             try:
-                payload = encode_order(PilotOrder(self.vehicle_id, self._next_seq("order"), now, i, order, self.authority.epoch))
+                payload = encode_order(PilotOrder(self.vehicle_id, self._next_seq("order"), now, i, order, epoch))
             except MessageError as exc:  # a brain bug (a long formation name): counted, not fatal
                 self._reject("order_unencodable", str(exc))
                 continue
             self.bus.publish(self.keys.order(i), payload)
-        self._publish_formation(plan, now, t)
+        self._publish_formation(plan, now, t, epoch)
         return v, w
 
     def _fleet_view(self, now: float) -> tuple[np.ndarray, np.ndarray, dict[int, RangeScan], dict]:
@@ -484,7 +486,7 @@ class VehicleNode:
         self._publish_scan(own)
         return poses, speeds, {self.vehicle_id: own}, reports
 
-    def _publish_formation(self, plan: FleetPlan, now: float, mission_t: float) -> None:
+    def _publish_formation(self, plan: FleetPlan, now: float, mission_t: float, epoch: int) -> None:
         # brains hand out new arrays when roles or slots change (FleetPlan's contract): identity first, values second
         current = (plan.leader_of, plan.slots, plan.slot_rate, plan.in_transition)
         last = self._published
@@ -498,7 +500,7 @@ class VehicleNode:
         if not (np.isfinite(plan.slots).all() and np.isfinite(rates).all()):
             self.counters["formation_not_finite"] += 1  # a slot from an unknown pose: send nothing rather than garbage
             return
-        seq, successor, epoch = self._next_seq("formation"), self._successor(now), self.authority.epoch
+        seq, successor = self._next_seq("formation"), self._successor(now)
         self.authority.name_successor(successor, now)
         for i in range(len(leader_of)):
             msg = FormationCommand(self.vehicle_id, seq, now, i, int(leader_of[i]), float(plan.slots[i, 0]), float(plan.slots[i, 1]),

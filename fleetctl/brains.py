@@ -10,7 +10,7 @@ from fleetctl.core.fleet import FleetBrain, Takeover
 from fleetctl.core.formations import FormationLibrary, paper_library_path
 from fleetctl.core.frenet import Route
 from fleetctl.core.pilot import SubFleetPilot
-from fleetctl.core.roles import RoleSwappedBrain
+from fleetctl.core.roles import RolePermutedBrain, succession
 from fleetctl.core.route import ScriptedRoute
 from fleetctl.scenario import Scenario
 from fleetctl.settings import MissingFileError, SettingsError, load_toml
@@ -59,9 +59,11 @@ def build_takeover_factory(scenario: Scenario) -> Callable[[Takeover], FleetBrai
     """What a successor decides with when the decision-maker is lost: the same
     brain led by the successor, every formation held around it (nobody moves
     at the takeover; the lost leader's place stays free).  The decision layer
-    runs on the library rerooted around the successor, in role space, without
-    split formations (they name the lost leader): a fleet lost while split is
-    not taken over (None: it stays stopped on its watchdogs, which is safe)."""
+    runs on the library rerooted around the successor, in role space, after
+    every earlier takeover of the mission (:func:`~fleetctl.core.roles.succession`),
+    without split formations (they name the lost leader): a fleet lost while
+    split is not taken over, nor by a vehicle that missed an epoch (None: it
+    stays stopped on its watchdogs, which is safe)."""
     if scenario.decision is None:
         return lambda takeover: build_brain(scenario).led_by(takeover.vehicle)
     library = load_library(scenario.decision.library, scenario)
@@ -72,9 +74,15 @@ def build_takeover_factory(scenario: Scenario) -> Callable[[Takeover], FleetBrai
     def take_over(takeover: Takeover) -> FleetBrain | None:
         if splits & set(takeover.formation.split("+")):
             return None
-        inner = DecisionBrain(library.rerooted(takeover.vehicle), route, scenario.decision,
+        if not takeover.leaders or takeover.leaders[-1] != takeover.previous:
+            return None  # this vehicle missed an epoch: it does not know who plays which role
+        try:
+            rerooted, vehicle_of_role = succession(library, (*takeover.leaders, takeover.vehicle))
+        except ValueError:  # a chain this library cannot follow (a decision-maker other than vehicle 0 at first)
+            return None
+        inner = DecisionBrain(rerooted, route, scenario.decision,
                               vehicle_width=scenario.vehicle.width_m, guide_offset=scenario.vehicle.guide_offset_m)
-        return RoleSwappedBrain(inner, takeover.vehicle)
+        return RolePermutedBrain(inner, vehicle_of_role)
 
     return take_over
 

@@ -156,6 +156,34 @@ def test_a_successor_takes_over_the_decision_layer_and_finishes_the_narrowing():
     assert (res.leader_of[-1] == np.array([1, -1, 1, 1, 1])).all()
 
 
+def _places(library, vehicle_of_role):
+    """Every vehicle's place in every formation, in vehicle order, relative to the first vehicle."""
+    out = {}
+    for f in library.formations:
+        rel = np.vstack([np.zeros((1, 2)), f.slots()])  # by role, in the leader's frame
+        by_vehicle = rel[np.argsort(vehicle_of_role)]
+        out[f.name] = by_vehicle - by_vehicle[0]
+    return out
+
+
+@pytest.mark.parametrize("chain", [(0, 1), (0, 1, 2), (0, 3, 1, 4)])
+def test_every_takeover_holds_the_formation_as_it_is(chain):
+    """Takeover after takeover, each vehicle keeps its place in every formation (the new leader
+    leads from where it is): rerooting the first library around a later successor instead sent
+    the deposed leader back to its first place, through its neighbours."""
+    from fleetctl.brains import load_library
+    from fleetctl.core.roles import succession
+
+    library = load_library("paper", load_scenario("narrowing"))
+    before = _places(*succession(library, chain[:-1]))
+    after = _places(*succession(library, chain))
+    for name, places in after.items():
+        assert np.allclose(places, before[name]), name
+    assert succession(library, chain)[1][0] == chain[-1]
+    with pytest.raises(ValueError):
+        succession(library, (0, 1, 1))
+
+
 @pytest.mark.parametrize("spec", ["kill-leader", "kill:1@5+2", "freeze:1@5", "drop-link:x@5+1", "freeze:1@5+0", "boom@3"])
 def test_bad_fault_specs_are_named(spec):
     with pytest.raises(SettingsError, match="--fault"):

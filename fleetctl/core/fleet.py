@@ -54,6 +54,7 @@ class Takeover:
     previous: int
     mission_t_s: float
     formation: str = ""  # the formation the fleet was last told (a split cannot be taken over)
+    leaders: tuple[int, ...] = ()  # the decision-maker of each epoch so far (epoch 0 first, ``previous`` last); () if one was missed
 
 
 class FleetBrain(Protocol):

@@ -1,51 +1,70 @@
 """A brain that decides in role space for a fleet whose vehicles changed roles.
 
 The decision layer and its formation library number the fleet by role, role 0
-the leader.  After leader loss a successor leads: :class:`RoleSwappedBrain`
+the leader.  After leader loss a successor leads: :class:`RolePermutedBrain`
 runs an inner brain (on a library :meth:`~fleetctl.core.formations.FormationLibrary.rerooted`
-around the successor) with role 0 played by the successor and the
-successor's old role by the lost leader, and translates everything that
+around the successor's role) in which role 0 is played by the successor and
+the successor's old role by the lost leader, and translates everything that
 crosses it: poses, speeds, scans and reports in, roles, slots, commands,
-orders and telemetry out.
+orders and telemetry out.  :func:`succession` folds every takeover of the
+mission into one library and one role map, so a second or third takeover
+holds the formation as it is too (rerooting the first library again sent a
+deposed leader back to a place it had left, through its neighbours).
 """
 
 from __future__ import annotations
 
 import re
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from fleetctl.core.fleet import FleetBrain, FleetPlan
+from fleetctl.core.formations import FormationLibrary
 from fleetctl.core.interfaces import RangeScan
 
 _INDEXED = re.compile(r"(.*)\[(\d+)\]$")  # telemetry keys name a (sub-)leader: "alpha_l[0]"
 
 
-class RoleSwappedBrain:
-    def __init__(self, inner: FleetBrain, vehicle: int):
-        """``inner`` decides in role space; ``vehicle`` plays role 0, the old leader role ``vehicle``."""
+def succession(library: FormationLibrary, leaders: Sequence[int]) -> tuple[FormationLibrary, np.ndarray]:
+    """The library and the role map (``vehicle_of_role``) after the fleet was led
+    by ``leaders`` in turn (epoch 0's decision-maker first, the new one last),
+    starting from ``library`` with vehicle i in role i and ``leaders[0]`` in role 0."""
+    n = library.spec.vehicles
+    vehicle_of_role = np.arange(n)
+    if not leaders or leaders[0] != 0:
+        raise ValueError(f"leaders {list(leaders)}: the library's leader (vehicle 0) comes first")
+    for new in leaders[1:]:
+        if not 0 <= new < n:
+            raise ValueError(f"leader {new}: not a vehicle of this {n}-vehicle library")
+        role = int(np.flatnonzero(vehicle_of_role == new)[0])
+        if role == 0:
+            raise ValueError(f"leaders {list(leaders)}: vehicle {new} takes over from itself")
+        library = library.rerooted(role)
+        vehicle_of_role[[0, role]] = vehicle_of_role[[role, 0]]
+    return library, vehicle_of_role
+
+
+class RolePermutedBrain:
+    def __init__(self, inner: FleetBrain, vehicle_of_role: np.ndarray):
+        """``inner`` decides in role space; role r is played by vehicle ``vehicle_of_role[r]``."""
         self.inner = inner
         self.needs_fleet_state = getattr(inner, "needs_fleet_state", True)
-        self.swap = vehicle
+        self.vehicle_of_role = np.asarray(vehicle_of_role, dtype=int)
+        self.role_of_vehicle = np.argsort(self.vehicle_of_role)
         self._cache: dict[str, tuple[object, np.ndarray]] = {}  # inner array -> translated one, while it is the same object
 
-    def _v(self, i: int) -> int:
-        """Role <-> vehicle (the map is its own inverse)."""
-        return 0 if i == self.swap else self.swap if i == 0 else i
-
     def plan(self, t: float, poses: np.ndarray, speeds: np.ndarray, scans: Mapping[int, RangeScan], reports: Mapping | None = None) -> FleetPlan:
-        order = np.arange(len(poses))
-        order[[0, self.swap]] = order[[self.swap, 0]]
-        p = self.inner.plan(t, poses[order], speeds[order], {self._v(i): s for i, s in scans.items()},
-                            {self._v(i): r for i, r in (reports or {}).items()})
+        by_role, role, vehicle = self.vehicle_of_role, self.role_of_vehicle, self.vehicle_of_role
+        p = self.inner.plan(t, poses[by_role], speeds[by_role], {int(role[i]): s for i, s in scans.items()},
+                            {int(role[i]): r for i, r in (reports or {}).items()})
         return FleetPlan(
-            leader_of=self._translated("leader_of", p.leader_of, lambda a: np.where(a[order] < 0, -1, order[np.maximum(a[order], 0)])),
-            slots=self._translated("slots", p.slots, lambda a: a[order]),
-            slot_rate=self._translated("slot_rate", p.slot_rate, lambda a: a[order]),
-            target_slots=self._translated("target_slots", p.target_slots, lambda a: a[order]),
-            leader_cmd={self._v(i): c for i, c in p.leader_cmd.items()},
-            orders={self._v(i): o for i, o in p.orders.items()},
+            leader_of=self._translated("leader_of", p.leader_of, lambda a: np.where(a[role] < 0, -1, vehicle[np.maximum(a[role], 0)])),
+            slots=self._translated("slots", p.slots, lambda a: a[role]),
+            slot_rate=self._translated("slot_rate", p.slot_rate, lambda a: a[role]),
+            target_slots=self._translated("target_slots", p.target_slots, lambda a: a[role]),
+            leader_cmd={int(vehicle[r]): c for r, c in p.leader_cmd.items()},
+            orders={int(vehicle[r]): o for r, o in p.orders.items()},
             formation=p.formation,
             in_transition=p.in_transition,
             changes=p.changes,
@@ -61,4 +80,4 @@ class RoleSwappedBrain:
 
     def _key(self, key: str) -> str:
         m = _INDEXED.match(key)
-        return f"{m.group(1)}[{self._v(int(m.group(2)))}]" if m else key
+        return f"{m.group(1)}[{int(self.vehicle_of_role[int(m.group(2))])}]" if m else key

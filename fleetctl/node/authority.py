@@ -42,6 +42,7 @@ class Authority:
         self.lease_s = lease_s
         self._heard_s: float | None = None  # stamp of the decision-maker's newest state (the successor watches)
         self._others_s: dict[int, float] = {}  # the other vehicles' newest state stamps (the successor's quorum)
+        self._leaders: dict[int, int] = {0: decision_maker}  # epoch -> its decision-maker, as this vehicle saw them
         self._lock = threading.Lock()
 
     def judge(self, sender: int, epoch: int, counters: Counter, what: str) -> bool:
@@ -55,6 +56,7 @@ class Authority:
                 return True
             if epoch > self.epoch and sender == self.successor:
                 self.epoch, self.decision_maker = epoch, sender
+                self._leaders[epoch] = sender
                 self._heard_s = None
                 counters["epoch_changes"] += 1
                 return True
@@ -93,6 +95,12 @@ class Authority:
             return (self.successor == self.vehicle_id and self.decision_maker != self.vehicle_id
                     and self._heard_s is not None and now - self._heard_s > self.lease_s)
 
+    def leaders(self) -> tuple[int, ...]:
+        """The decision-maker of every epoch up to this one, or () if this vehicle missed one."""
+        with self._lock:
+            chain = tuple(self._leaders.get(e, -1) for e in range(self.epoch + 1))
+        return () if -1 in chain else chain
+
     def silent_for(self, now: float) -> float:
         with self._lock:
             return float("inf") if self._heard_s is None else now - self._heard_s
@@ -103,5 +111,6 @@ class Authority:
             previous = self.decision_maker
             self.epoch += 1
             self.decision_maker = self.vehicle_id
+            self._leaders[self.epoch] = self.vehicle_id
             self.successor = None
             return previous, self.epoch

@@ -373,7 +373,7 @@ class VehicleNode:
         with self._lock:
             clock, formation = self._mission_clock, self._formation_name
         mission_t = clock[0] + (now - clock[1]) if clock is not None else 0.0
-        brain = self.brain_factory(Takeover(self.vehicle_id, self.decision_maker, mission_t, formation))
+        brain = self.brain_factory(Takeover(self.vehicle_id, self.decision_maker, mission_t, formation, self.authority.leaders()))
         if brain is None:
             if not self.counters["takeover_impossible"]:
                 self._event(now, "leader-lost", f"vehicle {self.decision_maker} silent; no takeover in formation {formation!r}",

@@ -103,6 +103,8 @@ class ContactMonitor:
         self.iu = np.triu_indices(n, k=1)
         self.pair_contact = np.zeros(len(self.iu[0]), dtype=bool)
         self.world_contact = np.zeros(n, dtype=bool)
+        self._any_pair_contact = False  # any True in pair_contact / world_contact
+        self._any_world_contact = False
         self.vehicle_events = 0
         self.world_events = 0
         self.min_vehicle_distance = np.inf
@@ -110,21 +112,28 @@ class ContactMonitor:
         self.events: list[dict] = []
 
     def check(self, t: float, pose: np.ndarray) -> None:
+        # Called at every physics step: while nothing touches (the common case), the
+        # minima alone settle it, and the per-pair bookkeeping is skipped.  sqrt is
+        # monotonic, so "the closest pair is apart" means every pair is apart.
         xy = pose[:, :2]
         if self.n > 1:
             diff = xy[self.iu[0]] - xy[self.iu[1]]
             dist = np.sqrt((diff**2).sum(-1))
-            self.min_vehicle_distance = min(self.min_vehicle_distance, float(dist.min()))
-            if self.length is None:
-                touching = dist <= self.width
-            else:
-                touching = dist <= 2.0 * self.radius
-                if touching.any():
-                    corners = box_corners(pose, self.length, self.width)
-                    for k in np.flatnonzero(touching):
-                        touching[k] = _boxes_overlap(corners[self.iu[0][k]], corners[self.iu[1][k]])
-            self.vehicle_events += self._rising(t, touching, self.pair_contact, lambda k: f"vehicles {self.iu[0][k]} and {self.iu[1][k]} in contact")
-            self.pair_contact = touching
+            closest = float(dist.min())
+            self.min_vehicle_distance = min(self.min_vehicle_distance, closest)
+            reach = self.width if self.length is None else 2.0 * self.radius
+            if not closest > reach or self._any_pair_contact:  # else apart now and before (NaN: check all)
+                if self.length is None:
+                    touching = dist <= self.width
+                else:
+                    touching = dist <= 2.0 * self.radius
+                    if touching.any():
+                        corners = box_corners(pose, self.length, self.width)
+                        for k in np.flatnonzero(touching):
+                            touching[k] = _boxes_overlap(corners[self.iu[0][k]], corners[self.iu[1][k]])
+                self.vehicle_events += self._rising(t, touching, self.pair_contact, lambda k: f"vehicles {self.iu[0][k]} and {self.iu[1][k]} in contact")
+                self.pair_contact = touching
+                self._any_pair_contact = bool(touching.any())
         if not self.world.empty:
             clearance = self.world.point_distance(xy) - self.radius
             if self.length is not None:
@@ -133,10 +142,14 @@ class ContactMonitor:
                 cand = clearance <= self.radius
                 if cand.any():
                     clearance[cand] = box_world_distance(box_corners(pose[cand], self.length, self.width), self.world)
-            self.min_clearance = min(self.min_clearance, float(clearance.min()))
+            lowest = float(clearance.min())
+            self.min_clearance = min(self.min_clearance, lowest)
+            if lowest > 0.0 and not self._any_world_contact:
+                return  # clear now and before
             touching_w = clearance <= 0.0
             self.world_events += self._rising(t, touching_w, self.world_contact, lambda i: f"vehicle {i} touches the world")
             self.world_contact = touching_w
+            self._any_world_contact = bool(touching_w.any())
 
     def _rising(self, t: float, now: np.ndarray, before: np.ndarray, describe) -> int:
         """Record and count the contacts that started at this step."""

@@ -28,6 +28,7 @@ from fleetctl.faults import Fault, FaultSchedule
 from fleetctl.core.fleet import FleetBrain, FleetPlan, FormationChange
 from fleetctl.core.follower import FollowerController
 from fleetctl.core.geometry import relative_state
+from fleetctl.core.messages import DecodeOnce
 from fleetctl.metrics import compute_metrics
 from fleetctl.missions import mission_monitor
 from fleetctl.node.vehicle import VehicleNode
@@ -112,13 +113,14 @@ def build_nodes(scenario: Scenario, world: LockstepWorld, bus: InProcBus, brain,
     limits = scenario.vehicle.limits
     pilots = build_pilot_factory(scenario)
     successors = build_takeover_factory(scenario)
+    decoder = DecodeOnce()  # the bus hands a leader's state to each of its followers: decoded once, for all
     nodes = []
     for i, driver in enumerate(world.drivers):
         controller = FollowerController(scenario.controller, limits, compensate_latency=scenario.sim.latency_compensation)
         node = VehicleNode(
             i, world.n, driver, driver, bus.link(f"vehicle-{i}"), keys, controller, limits,
             brain=brain if i == DECISION_MAKER else None, ranges=driver if scenario.sensor is not None else None,
-            decision_maker=DECISION_MAKER, pilot_factory=pilots, brain_factory=successors, clock=clock,
+            decision_maker=DECISION_MAKER, pilot_factory=pilots, brain_factory=successors, clock=clock, decoder=decoder,
         )
         nodes.append(node.start())
     return nodes

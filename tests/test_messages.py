@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from fleetctl.core.messages import (
-    MAX_MESSAGE_BYTES, MAX_SECTORS, MAX_VEHICLES, FormationCommand, MessageError, PilotOrder, PilotReport, ScanMessage,
+    MAX_MESSAGE_BYTES, MAX_SECTORS, MAX_VEHICLES, DecodeOnce, FormationCommand, MessageError, PilotOrder, PilotReport, ScanMessage,
     VehicleState, decode, encode_formation, encode_order, encode_report, encode_scan, encode_vehicle_state,
 )
 from fleetctl.core.pilot import SubFleetOrder, SubFleetReport
@@ -162,3 +162,25 @@ def test_formation_name_limits():
         decode(good[:-16 - tail] + b"\xff" * 16 + good[-tail:])
     with pytest.raises(MessageError, match="flags"):
         decode(good[:-tail] + bytes([0x80]) + good[-tail + 1:])
+
+
+@given(st.lists(st.binary(max_size=80), max_size=20), ids, seqs, stamps, fin, fin)
+def test_decode_once_is_decode(junk, sender, seq, stamp, x, y):
+    """The lockstep bus's shared decoder: decode's result, or decode's error, for every payload, every time."""
+    good = encode_vehicle_state(VehicleState(sender, seq, stamp, x, y, 0.1, 1.0, 0.0))
+    once = DecodeOnce(capacity=3)
+    for payload in [good, *junk, good, bytearray(good), *junk]:
+        try:
+            expected = decode(payload)
+        except MessageError as exc:
+            with pytest.raises(MessageError) as caught:
+                once(payload)
+            assert str(caught.value) == str(exc)
+        else:
+            assert once(payload) == expected
+
+
+def test_decode_once_hands_every_subscriber_the_same_message():
+    payload = encode_vehicle_state(VehicleState(1, 2, 3.0, 4.0, 5.0, 0.0, 1.0, 0.0))
+    once = DecodeOnce()
+    assert once(payload) is once(bytes(bytearray(payload)))  # equal bytes, another object: one decode

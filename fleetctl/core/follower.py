@@ -14,7 +14,7 @@ watchdog, or starts far behind, closes in at a bounded speed, not at v_max.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from fleetctl.core.control import ControllerGains, VehicleLimits, follower_law_one
 from fleetctl.core.interfaces import PoseEstimate
@@ -22,8 +22,7 @@ from fleetctl.core.messages import FormationCommand, VehicleState
 from fleetctl.core.prediction import predict_leader_one
 
 
-@dataclass(frozen=True)
-class FollowerCommand:
+class FollowerCommand(NamedTuple):  # one per follower per tick: a tuple is built in a third of a frozen dataclass's time
     v: float
     w: float
     stale: bool

@@ -25,6 +25,7 @@ VERSION = 2
 
 _HEADER = struct.Struct("<2sBBHIId")  # magic, version, type, sender, epoch, seq, stamp
 _VEHICLE_STATE = struct.Struct("<5dHB")  # x, y, theta, v, w, leader, health
+_STATE_WIRE = struct.Struct(_HEADER.format + _VEHICLE_STATE.format[1:])  # both in one: every vehicle sends one per tick
 _FORMATION = struct.Struct("<HH4d16sBHd")  # vehicle, leader, lx, ly, dlx/dt, dly/dt, formation name, flags, successor, mission t
 _SCAN_HEAD = struct.Struct("<4dH")  # first bearing, increment, min range, max range, sectors
 _ORDER = struct.Struct("<H16sB5d")  # vehicle, formation name, side, spacing, w_l, w_r, n_pref, gap
@@ -174,7 +175,9 @@ def _header(mtype: int, m) -> bytes:
 
 
 def encode_vehicle_state(m: VehicleState) -> bytes:
-    return _header(TYPE_VEHICLE_STATE, m) + _VEHICLE_STATE.pack(m.x, m.y, m.theta, m.v, m.w, m.leader, m.health)
+    _vehicle_id("VehicleState", "sender", m.sender)
+    return _STATE_WIRE.pack(MAGIC, VERSION, TYPE_VEHICLE_STATE, m.sender, m.epoch, m.seq & 0xFFFFFFFF, m.stamp_s,
+                            m.x, m.y, m.theta, m.v, m.w, m.leader, m.health)
 
 
 def _name(message: str, text: str) -> bytes:
@@ -236,6 +239,30 @@ def decode(payload: bytes) -> Message:
     if not abs(stamp) <= MAX_STAMP_S:  # also catches NaN
         _finite(name, "stamp_s", stamp, MAX_STAMP_S)
     return decoder(buf, (sender, seq, stamp), epoch)
+
+
+class DecodeOnce:
+    """:func:`decode` for a transport that hands one payload to many subscribers
+    (the lockstep bus gives every follower of a leader the same bytes object):
+    each distinct payload is decoded once and every caller gets the same
+    message.  That is :func:`decode`'s result exactly, since decoding is a pure
+    function of the bytes and messages are immutable.  Failures are not kept:
+    each caller gets its own :class:`MessageError`."""
+
+    def __init__(self, capacity: int = 4096):
+        self.capacity = capacity  # payloads remembered; a tick's worth is plenty, older ones never come again
+        self._memo: dict[bytes, Message] = {}
+
+    def __call__(self, payload: bytes) -> Message:
+        if type(payload) is not bytes:  # unhashable or mutable: no memo
+            return decode(payload)
+        msg = self._memo.get(payload)
+        if msg is None:
+            msg = decode(payload)
+            if len(self._memo) >= self.capacity:
+                self._memo.clear()
+            self._memo[payload] = msg
+        return msg
 
 
 def _decode_vehicle_state(buf: bytes, head: tuple, epoch: int) -> VehicleState:

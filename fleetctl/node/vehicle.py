@@ -59,7 +59,7 @@ from fleetctl.core.fleet import FleetBrain, FleetPlan, Takeover
 from fleetctl.core.follower import FollowerCommand, FollowerController
 from fleetctl.core.interfaces import HealthState, MotionDriver, PoseEstimate, PoseSource, RangeScan, RangeSource
 from fleetctl.core.messages import (
-    HEALTH_CODE, FormationCommand, MessageError, PilotOrder, PilotReport, ScanMessage, VehicleState, decode,
+    HEALTH_CODE, FormationCommand, Message, MessageError, PilotOrder, PilotReport, ScanMessage, VehicleState, decode,
     encode_formation, encode_order, encode_report, encode_scan, encode_vehicle_state,
 )
 from fleetctl.core.pilot import SubFleetPilot
@@ -105,6 +105,7 @@ class VehicleNode:
         clock: Callable[[], float] = time.monotonic,
         timings: NodeTimings = NodeTimings(),
         predict_own_pose: bool = True,
+        decoder: Callable[[bytes], Message] = decode,
     ):
         if not 0 <= vehicle_id < fleet_size:
             raise ValueError(f"vehicle id {vehicle_id} outside the fleet of {fleet_size}")
@@ -128,6 +129,7 @@ class VehicleNode:
         self.clock = clock
         self.timings = timings
         self.predict_own_pose = predict_own_pose
+        self._decoder = decoder  # messages.decode, or one shared by a fleet on one bus (messages.DecodeOnce)
         self.counters: Counter[str] = Counter()
         self.leader_id = vehicle_id if brain is not None else decision_maker  # whom this vehicle follows (itself: leads)
         self.last_command: tuple[float, float] = (0.0, 0.0)
@@ -269,7 +271,7 @@ class VehicleNode:
 
     def _decode(self, payload: bytes, kind: type, what: str):
         try:
-            msg = decode(payload)
+            msg = self._decoder(payload)
         except MessageError as exc:
             self._reject(f"{what}_bad_{exc.field.split('[')[0].split('.')[0]}", str(exc))
             return None

@@ -16,7 +16,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass, field
-from typing import Mapping, Protocol, runtime_checkable
+from typing import Mapping, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -43,9 +43,12 @@ class Health:
         return self.state is HealthState.OK
 
 
-@dataclass(frozen=True)
-class PoseEstimate:
-    """A stamped pose in the world frame, with body speeds when the source knows them."""
+class PoseEstimate(NamedTuple):
+    """A stamped pose in the world frame, with body speeds when the source knows them.
+
+    Immutable; a named tuple because every vehicle builds two per control tick
+    (the source's, and the node's prediction to "now"), in a third of the time
+    a frozen dataclass takes."""
 
     stamp_s: float
     x: float

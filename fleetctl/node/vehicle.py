@@ -156,6 +156,8 @@ class VehicleNode:
         self._watch_sub: Subscription | None = None  # the successor's ear on the decision-maker
         self._state_key = keys.state(vehicle_id)  # built once: published every tick
         self._formation_keys = [keys.formation(i) for i in range(fleet_size)]
+        self._unknown_poses = np.full((fleet_size, 3), np.nan)  # the decision-maker's fleet view before any state
+        self._unknown_speeds = np.full((fleet_size, 2), np.nan)
         self._leader_sub: Subscription | None = None
         self._mission_clock: tuple[float, float] | None = None  # (mission t, stamp) of the newest formation
         self._formation_name = ""
@@ -450,9 +452,8 @@ class VehicleNode:
         return v, w
 
     def _fleet_view(self, now: float) -> tuple[np.ndarray, np.ndarray, dict[int, RangeScan], dict]:
-        n = self.fleet_size
-        poses = np.full((n, 3), np.nan)
-        speeds = np.full((n, 2), np.nan)
+        poses = self._unknown_poses.copy()  # a copy of a NaN template: np.full costs four times as much, every tick
+        speeds = self._unknown_speeds.copy()
         horizon = now - self.timings.fleet_state_timeout_s
         with self._lock:
             states = [s for s in self._states.values() if s.stamp_s >= horizon]

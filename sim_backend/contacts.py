@@ -15,6 +15,9 @@ import numpy as np
 
 from sim_backend.world import World
 
+_SQRT2 = 1.4142135623730951 * (1.0 + 1e-12)  # rounded up: a bound on how far a point moved from its largest coordinate change
+_SKIP_MARGIN_M = 1e-6  # far above the rounding of distances in a world of kilometres
+
 
 def box_corners(pose: np.ndarray, length: float, width: float) -> np.ndarray:
     """(n, 4, 2) world corners of rectangles centred on ``pose[n, 3]``."""
@@ -105,6 +108,7 @@ class ContactMonitor:
         self.world_contact = np.zeros(n, dtype=bool)
         self._any_pair_contact = False  # any True in pair_contact / world_contact
         self._any_world_contact = False
+        self._world_ref: tuple[np.ndarray, float] | None = None  # (positions, lowest disc clearance) at the last exact world check
         self.vehicle_events = 0
         self.world_events = 0
         self.min_vehicle_distance = np.inf
@@ -139,7 +143,10 @@ class ContactMonitor:
                 self.pair_contact = touching
                 self._any_pair_contact = bool(touching.any())
         if not self.world.empty:
+            if self._clear_of_world(xy):
+                return
             clearance = self.world.point_distance(xy) - self.radius
+            self._world_ref = (xy.copy(), float(clearance.min()))
             if self.length is not None:
                 # the circumscribed disc is a conservative bound; where it says
                 # "close", compute the exact rectangle distance instead
@@ -154,6 +161,22 @@ class ContactMonitor:
             self.world_events += self._rising(t, touching_w, self.world_contact, lambda i: f"vehicle {i} touches the world")
             self.world_contact = touching_w
             self._any_world_contact = bool(touching_w.any())
+
+    def _clear_of_world(self, xy: np.ndarray) -> bool:
+        """True when no vehicle can be closer to the world than the lowest clearance
+        seen so far (nor touch it): then the exact check would change nothing.
+
+        The distance to the world changes no faster than the vehicle moves (it is
+        1-Lipschitz), and each vehicle has moved at most sqrt(2) * the largest
+        coordinate change since the last exact check, whose disc clearances
+        (``point_distance - radius``) bound the exact ones from below, rectangles
+        included.  A margin far above rounding keeps the skip on the safe side."""
+        ref = self._world_ref
+        if ref is None:
+            return False
+        ref_xy, ref_low = ref
+        moved = float(np.abs(xy - ref_xy).max()) * _SQRT2
+        return ref_low - moved > max(self.min_clearance, 0.0) + _SKIP_MARGIN_M  # NaN: False, check
 
     def _rising(self, t: float, now: np.ndarray, before: np.ndarray, describe) -> int:
         """Record and count the contacts that started at this step."""

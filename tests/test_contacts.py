@@ -43,14 +43,15 @@ def _reference(poses: np.ndarray, width: float, length: float | None):
 @settings(max_examples=60, deadline=None)
 @given(
     n=st.integers(2, 4),
-    steps=st.integers(1, 30),
+    steps=st.integers(1, 60),
     seed=st.integers(0, 2**32 - 1),
     boxes=st.booleans(),
+    stride=st.sampled_from([0.01, 0.1, 0.6]),  # small strides: most steps are provably clear and skipped
 )
-def test_monitor_matches_brute_force(n, steps, seed, boxes):
+def test_monitor_matches_brute_force(n, steps, seed, boxes, stride):
     rng = np.random.default_rng(seed)
     start = rng.uniform([0.0, 0.0, -np.pi], [12.0, 8.0, np.pi], (n, 3))
-    walk = np.cumsum(rng.normal(0.0, 0.6, (steps, n, 3)), axis=0)  # vehicles wander into and out of contact
+    walk = np.cumsum(rng.normal(0.0, stride, (steps, n, 3)), axis=0)  # vehicles wander into and out of contact
     poses = start[None] + walk
     width, length = 1.5, (2.5 if boxes else None)
     mon = ContactMonitor(n, width, length, WORLD)

@@ -241,7 +241,10 @@ class _Recorder:
         self.formation.append(plan.formation)
         telemetry = self.telemetry
         for key, val in plan.telemetry.items():
-            telemetry.setdefault(key, [math.nan] * k).append(float(val))
+            series = telemetry.get(key)
+            if series is None:  # not setdefault: its default (k NaNs) would be built for every key at every tick
+                series = telemetry[key] = [math.nan] * k
+            series.append(float(val))
         for series in telemetry.values():
             if len(series) <= k:
                 series.append(math.nan)

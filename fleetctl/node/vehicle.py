@@ -532,7 +532,7 @@ class VehicleNode:
     def _publish_scan(self, scan: RangeScan) -> None:
         """A leader's scans on the bus: for recorders and status tools."""
         msg = ScanMessage(self.vehicle_id, self._next_seq("scan"), scan.stamp_s, scan.first_bearing_rad, scan.increment_rad,
-                          scan.min_range_m, scan.max_range_m, tuple(float(r) for r in scan.ranges_m))
+                          scan.min_range_m, scan.max_range_m, tuple(np.asarray(scan.ranges_m, dtype=float).tolist()))
         try:
             self.bus.publish(self.keys.scan(self.vehicle_id), encode_scan(msg))
         except MessageError as exc:  # a scanner with more sectors than the protocol carries

@@ -30,7 +30,8 @@ def integrate_unicycle(pose: Array, v: Array | float, w: Array | float, dt: Arra
     safe = np.where(half == 0.0, 1e-20, half)  # sin(h)/h is exact to rounding down to tiny h
     dist = v * dt * (np.sin(safe) / safe)
     mid = th + half
-    out = np.empty(np.broadcast_shapes(p.shape, np.shape(dist) + (3,)))
+    # the physics steps a fleet every few milliseconds: skip broadcast_shapes when the shapes agree
+    out = np.empty(p.shape if dist.shape == th.shape else np.broadcast_shapes(p.shape, dist.shape + (3,)))
     out[..., 0] = p[..., 0] + dist * np.cos(mid)
     out[..., 1] = p[..., 1] + dist * np.sin(mid)
     out[..., 2] = wrap_angle(th + dth)

@@ -600,8 +600,8 @@ class VehicleNode:
 
     # ------------------------------------------------------------ counters
     def _next_seq(self, stream: str) -> int:
-        self._seq[stream] = (self._seq[stream] + 1) & 0xFFFFFFFF
-        return self._seq[stream]
+        seq = self._seq[stream] = (self._seq[stream] + 1) & 0xFFFFFFFF
+        return seq
 
     def _count(self, name: str) -> None:
         with self._lock:

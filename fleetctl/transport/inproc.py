@@ -94,7 +94,7 @@ class InProcBus:
             subs = self._routes.get(key)
             if subs is None:
                 subs = self._routes[key] = [s for s in self._subs if key_matches(s.key_expr, key)]
-            for sub in tuple(subs):  # a callback may (un)subscribe
+            for sub in subs:  # a callback that (un)subscribes drops the routes but never changes this list
                 if not sub.open:
                     continue
                 link = sub.link

@@ -1,0 +1,35 @@
+"""The lockstep bus: latency on the virtual clock, publication order, and
+subscriptions that change while a payload is being delivered."""
+
+from fleetctl.transport.inproc import InProcBus
+
+
+def test_delivery_waits_for_the_latency_and_keeps_order():
+    bus = InProcBus(latency_s=0.1)
+    got = []
+    bus.subscribe("fleet/a/*", lambda p: got.append(p))
+    bus.publish("fleet/a/x", b"1")
+    bus.publish("fleet/a/y", b"2")
+    bus.deliver(0.05)
+    assert got == []
+    bus.deliver(0.1)
+    assert got == [b"1", b"2"]
+
+
+def test_subscriptions_changed_by_a_callback_apply_from_the_next_payload():
+    bus = InProcBus()
+    got: list[tuple[str, bytes]] = []
+    late = []
+
+    def first(payload: bytes) -> None:
+        got.append(("first", payload))
+        if payload == b"1":
+            second.close()  # closed before its turn: it must not get this payload
+            late.append(bus.subscribe("k", lambda p: got.append(("late", p))))  # new: only from the next payload
+
+    bus.subscribe("k", first)
+    second = bus.subscribe("k", lambda p: got.append(("second", p)))
+    bus.publish("k", b"1")
+    bus.publish("k", b"2")
+    bus.deliver(0.0)
+    assert got == [("first", b"1"), ("first", b"2"), ("late", b"2")]

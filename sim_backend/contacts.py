@@ -17,6 +17,7 @@ from sim_backend.world import World
 
 _SQRT2 = 1.4142135623730951 * (1.0 + 1e-12)  # rounded up: a bound on how far a point moved from its largest coordinate change
 _SKIP_MARGIN_M = 1e-6  # far above the rounding of distances in a world of kilometres
+_MIN_SLACK_M = 0.01  # keep a reference only with this much room (a physics step moves a vehicle about a centimetre)
 
 
 def box_corners(pose: np.ndarray, length: float, width: float) -> np.ndarray:
@@ -108,6 +109,7 @@ class ContactMonitor:
         self.world_contact = np.zeros(n, dtype=bool)
         self._any_pair_contact = False  # any True in pair_contact / world_contact
         self._any_world_contact = False
+        self._pairs_ref: tuple[np.ndarray, float] | None = None  # (positions, closest pair) at the last exact pair check
         self._world_ref: tuple[np.ndarray, float] | None = None  # (positions, lowest disc clearance) at the last exact world check
         self.vehicle_events = 0
         self.world_events = 0
@@ -116,67 +118,78 @@ class ContactMonitor:
         self.events: list[dict] = []
 
     def check(self, t: float, pose: np.ndarray) -> None:
-        # Called at every physics step: while nothing touches (the common case), the
-        # minima alone settle it, and the per-pair bookkeeping is skipped.  sqrt is
-        # monotonic, so "the closest pair is apart" means every pair is apart.
+        # Called at every physics step, so two shortcuts, neither of which changes
+        # a result: while nothing touches, the minima alone settle a step (sqrt is
+        # monotonic: the closest pair apart means every pair apart); and a step at
+        # which no distance can have fallen below its minimum so far, nor to
+        # contact, is not computed at all (see _moved).
         xy = pose[:, :2]
         if self.n > 1:
-            # per coordinate: the same sums as ((xy[i] - xy[j])**2).sum(-1), without
-            # gathering pairs of rows and summing an axis of two (7x faster at 100 vehicles)
-            i, j = self.iu
-            x, y = pose[:, 0], pose[:, 1]
-            dx, dy = x[i] - x[j], y[i] - y[j]
-            dist = np.sqrt(dx * dx + dy * dy)
-            closest = float(dist.min())
-            self.min_vehicle_distance = min(self.min_vehicle_distance, closest)
-            reach = self.width if self.length is None else 2.0 * self.radius
-            if not closest > reach or self._any_pair_contact:  # else apart now and before (NaN: check all)
-                if self.length is None:
-                    touching = dist <= self.width
-                else:
-                    touching = dist <= 2.0 * self.radius
-                    if touching.any():
-                        corners = box_corners(pose, self.length, self.width)
-                        for k in np.flatnonzero(touching):
-                            touching[k] = _boxes_overlap(corners[self.iu[0][k]], corners[self.iu[1][k]])
-                self.vehicle_events += self._rising(t, touching, self.pair_contact, lambda k: f"vehicles {self.iu[0][k]} and {self.iu[1][k]} in contact")
-                self.pair_contact = touching
-                self._any_pair_contact = bool(touching.any())
+            self._check_pairs(t, pose, xy)
         if not self.world.empty:
-            if self._clear_of_world(xy):
-                return
-            clearance = self.world.point_distance(xy) - self.radius
-            self._world_ref = (xy.copy(), float(clearance.min()))
-            if self.length is not None:
-                # the circumscribed disc is a conservative bound; where it says
-                # "close", compute the exact rectangle distance instead
-                cand = clearance <= self.radius
-                if cand.any():
-                    clearance[cand] = box_world_distance(box_corners(pose[cand], self.length, self.width), self.world)
-            lowest = float(clearance.min())
-            self.min_clearance = min(self.min_clearance, lowest)
-            if lowest > 0.0 and not self._any_world_contact:
-                return  # clear now and before
-            touching_w = clearance <= 0.0
-            self.world_events += self._rising(t, touching_w, self.world_contact, lambda i: f"vehicle {i} touches the world")
-            self.world_contact = touching_w
-            self._any_world_contact = bool(touching_w.any())
+            self._check_world(t, pose, xy)
 
-    def _clear_of_world(self, xy: np.ndarray) -> bool:
-        """True when no vehicle can be closer to the world than the lowest clearance
-        seen so far (nor touch it): then the exact check would change nothing.
+    def _check_pairs(self, t: float, pose: np.ndarray, xy: np.ndarray) -> None:
+        reach = self.width if self.length is None else 2.0 * self.radius
+        ref = self._pairs_ref
+        if ref is not None and ref[1] - 2.0 * self._moved(ref[0], xy) > max(self.min_vehicle_distance, reach) + _SKIP_MARGIN_M:
+            return  # every pair is farther apart than the closest seen so far, and than contact
+        # per coordinate: the same sums as ((xy[i] - xy[j])**2).sum(-1), without
+        # gathering pairs of rows and summing an axis of two (7x faster at 100 vehicles)
+        i, j = self.iu
+        x, y = pose[:, 0], pose[:, 1]
+        dx, dy = x[i] - x[j], y[i] - y[j]
+        dist = np.sqrt(dx * dx + dy * dy)
+        closest = float(dist.min())
+        self.min_vehicle_distance = min(self.min_vehicle_distance, closest)
+        # a reference only where it can save a later step: with no slack now, none later
+        self._pairs_ref = (xy.copy(), closest) if closest - max(self.min_vehicle_distance, reach) > _MIN_SLACK_M else None
+        if closest > reach and not self._any_pair_contact:
+            return  # apart now and before: no event, the contact state stays all-False
+        if self.length is None:
+            touching = dist <= self.width
+        else:
+            touching = dist <= 2.0 * self.radius
+            if touching.any():
+                corners = box_corners(pose, self.length, self.width)
+                for k in np.flatnonzero(touching):
+                    touching[k] = _boxes_overlap(corners[i[k]], corners[j[k]])
+        self.vehicle_events += self._rising(t, touching, self.pair_contact, lambda k: f"vehicles {i[k]} and {j[k]} in contact")
+        self.pair_contact = touching
+        self._any_pair_contact = bool(touching.any())
 
-        The distance to the world changes no faster than the vehicle moves (it is
-        1-Lipschitz), and each vehicle has moved at most sqrt(2) * the largest
-        coordinate change since the last exact check, whose disc clearances
-        (``point_distance - radius``) bound the exact ones from below, rectangles
-        included.  A margin far above rounding keeps the skip on the safe side."""
+    def _check_world(self, t: float, pose: np.ndarray, xy: np.ndarray) -> None:
         ref = self._world_ref
-        if ref is None:
-            return False
-        ref_xy, ref_low = ref
-        moved = float(np.abs(xy - ref_xy).max()) * _SQRT2
-        return ref_low - moved > max(self.min_clearance, 0.0) + _SKIP_MARGIN_M  # NaN: False, check
+        # disc clearances (point distance - radius) bound the rectangles' from below
+        if ref is not None and ref[1] - self._moved(ref[0], xy) > max(self.min_clearance, 0.0) + _SKIP_MARGIN_M:
+            return  # every vehicle is farther from the world than the lowest clearance so far
+        clearance = self.world.point_distance(xy) - self.radius
+        lowest_disc = float(clearance.min())
+        self._world_ref = (xy.copy(), lowest_disc) if lowest_disc - max(self.min_clearance, 0.0) > _MIN_SLACK_M else None
+        if self.length is not None:
+            # the circumscribed disc is a conservative bound; where it says
+            # "close", compute the exact rectangle distance instead
+            cand = clearance <= self.radius
+            if cand.any():
+                clearance[cand] = box_world_distance(box_corners(pose[cand], self.length, self.width), self.world)
+        lowest = float(clearance.min())
+        self.min_clearance = min(self.min_clearance, lowest)
+        if lowest > 0.0 and not self._any_world_contact:
+            return  # clear now and before
+        touching_w = clearance <= 0.0
+        self.world_events += self._rising(t, touching_w, self.world_contact, lambda k: f"vehicle {k} touches the world")
+        self.world_contact = touching_w
+        self._any_world_contact = bool(touching_w.any())
+
+    @staticmethod
+    def _moved(ref_xy: np.ndarray, xy: np.ndarray) -> float:
+        """An upper bound on how far any vehicle moved since ``ref_xy``: sqrt(2) times
+        the largest coordinate change (NaN for a NaN pose, and NaN compares False:
+        no shortcut).  Distances between vehicles, and to the world, change no
+        faster than the vehicles move (they are 1-Lipschitz), so a distance d at
+        the reference is still at least d - moved (d - 2 moved for a pair); a
+        margin far above rounding keeps the shortcut on the safe side."""
+        return float(np.abs(xy - ref_xy).max()) * _SQRT2
 
     def _rising(self, t: float, now: np.ndarray, before: np.ndarray, describe) -> int:
         """Record and count the contacts that started at this step."""

@@ -6,7 +6,9 @@ event* is a pair (vehicle-vehicle, or vehicle-world) going from apart to
 touching: a pair that stays in contact for a while counts once.
 
 Cost matters for the 100-vehicle fleet: the broad phase is one vectorised
-distance matrix; exact rectangle tests run only on the few candidate pairs.
+distance matrix; exact rectangle tests run only on the few candidate pairs;
+and a physics step at which no distance can reach a new minimum or contact
+is not computed (:meth:`ContactMonitor.check`).
 """
 
 from __future__ import annotations

@@ -28,6 +28,7 @@ from fleetctl.faults import Fault, FaultSchedule
 from fleetctl.core.fleet import FleetBrain, FleetPlan, FormationChange
 from fleetctl.core.follower import FollowerController
 from fleetctl.core.geometry import relative_state
+from fleetctl.core.messages import DecodeOnce
 from fleetctl.metrics import compute_metrics
 from fleetctl.missions import mission_monitor
 from fleetctl.node.vehicle import VehicleNode
@@ -112,6 +113,7 @@ def build_nodes(scenario: Scenario, world: LockstepWorld, bus: InProcBus, brain,
     limits = scenario.vehicle.limits
     pilots = build_pilot_factory(scenario)
     successors = build_takeover_factory(scenario)
+    decoder = DecodeOnce()  # the bus hands a leader's state to each of its followers: decoded once, for all
     nodes = []
     for i, driver in enumerate(world.drivers):
         controller = FollowerController(scenario.controller, limits, compensate_latency=scenario.sim.latency_compensation,
@@ -119,7 +121,7 @@ def build_nodes(scenario: Scenario, world: LockstepWorld, bus: InProcBus, brain,
         node = VehicleNode(
             i, world.n, driver, driver, bus.link(f"vehicle-{i}"), keys, controller, limits,
             brain=brain if i == DECISION_MAKER else None, ranges=driver if scenario.sensor is not None else None,
-            decision_maker=DECISION_MAKER, pilot_factory=pilots, brain_factory=successors, clock=clock,
+            decision_maker=DECISION_MAKER, pilot_factory=pilots, brain_factory=successors, clock=clock, decoder=decoder,
         )
         nodes.append(node.start())
     return nodes
@@ -240,7 +242,10 @@ class _Recorder:
         self.formation.append(plan.formation)
         telemetry = self.telemetry
         for key, val in plan.telemetry.items():
-            telemetry.setdefault(key, [math.nan] * k).append(float(val))
+            series = telemetry.get(key)
+            if series is None:  # not setdefault: its default (k NaNs) would be built for every key at every tick
+                series = telemetry[key] = [math.nan] * k
+            series.append(float(val))
         for series in telemetry.values():
             if len(series) <= k:
                 series.append(math.nan)

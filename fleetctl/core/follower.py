@@ -18,7 +18,7 @@ watchdog, or starts far behind, closes in at a bounded speed, not at v_max.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 from fleetctl.core.control import ControllerGains, VehicleLimits, follower_law_one
 from fleetctl.core.interfaces import PoseEstimate
@@ -29,8 +29,7 @@ from fleetctl.core.prediction import predict_leader_one
 LEADER_STATE_TIMEOUT_S = 0.3  # the runtime's command watchdog
 
 
-@dataclass(frozen=True)
-class FollowerCommand:
+class FollowerCommand(NamedTuple):  # one per follower per tick: a tuple is built in a third of a frozen dataclass's time
     v: float
     w: float
     stale: bool

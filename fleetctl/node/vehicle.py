@@ -59,7 +59,7 @@ from fleetctl.core.fleet import FleetBrain, FleetPlan, Takeover
 from fleetctl.core.follower import FollowerCommand, FollowerController
 from fleetctl.core.interfaces import HealthState, MotionDriver, PoseEstimate, PoseSource, RangeScan, RangeSource
 from fleetctl.core.messages import (
-    HEALTH_CODE, FormationCommand, MessageError, PilotOrder, PilotReport, ScanMessage, VehicleState, decode,
+    HEALTH_CODE, FormationCommand, Message, MessageError, PilotOrder, PilotReport, ScanMessage, VehicleState, decode,
     encode_formation, encode_order, encode_report, encode_scan, encode_vehicle_state,
 )
 from fleetctl.core.pilot import SubFleetPilot
@@ -105,6 +105,7 @@ class VehicleNode:
         clock: Callable[[], float] = time.monotonic,
         timings: NodeTimings = NodeTimings(),
         predict_own_pose: bool = True,
+        decoder: Callable[[bytes], Message] = decode,
     ):
         if not 0 <= vehicle_id < fleet_size:
             raise ValueError(f"vehicle id {vehicle_id} outside the fleet of {fleet_size}")
@@ -128,6 +129,7 @@ class VehicleNode:
         self.clock = clock
         self.timings = timings
         self.predict_own_pose = predict_own_pose
+        self._decoder = decoder  # messages.decode, or one shared by a fleet on one bus (messages.DecodeOnce)
         self.counters: Counter[str] = Counter()
         self.leader_id = vehicle_id if brain is not None else decision_maker  # whom this vehicle follows (itself: leads)
         self.last_command: tuple[float, float] = (0.0, 0.0)
@@ -155,6 +157,8 @@ class VehicleNode:
         self._watch_sub: Subscription | None = None  # the successor's ear on the decision-maker
         self._state_key = keys.state(vehicle_id)  # built once: published every tick
         self._formation_keys = [keys.formation(i) for i in range(fleet_size)]
+        self._unknown_poses = np.full((fleet_size, 3), np.nan)  # the decision-maker's fleet view before any state
+        self._unknown_speeds = np.full((fleet_size, 2), np.nan)
         self._leader_sub: Subscription | None = None
         self._mission_clock: tuple[float, float] | None = None  # (mission t, stamp) of the newest formation
         self._formation_name = ""
@@ -271,7 +275,7 @@ class VehicleNode:
 
     def _decode(self, payload: bytes, kind: type, what: str):
         try:
-            msg = decode(payload)
+            msg = self._decoder(payload)
         except MessageError as exc:
             self._reject(f"{what}_bad_{exc.field.split('[')[0].split('.')[0]}", str(exc))
             return None
@@ -466,9 +470,8 @@ class VehicleNode:
         return v, w
 
     def _fleet_view(self, now: float) -> tuple[np.ndarray, np.ndarray, dict[int, RangeScan], dict]:
-        n = self.fleet_size
-        poses = np.full((n, 3), np.nan)
-        speeds = np.full((n, 2), np.nan)
+        poses = self._unknown_poses.copy()  # a copy of a NaN template: np.full costs four times as much, every tick
+        speeds = self._unknown_speeds.copy()
         horizon = now - self.timings.fleet_state_timeout_s
         with self._lock:
             states = [s for s in self._states.values() if s.stamp_s >= horizon]
@@ -547,7 +550,7 @@ class VehicleNode:
     def _publish_scan(self, scan: RangeScan) -> None:
         """A leader's scans on the bus: for recorders and status tools."""
         msg = ScanMessage(self.vehicle_id, self._next_seq("scan"), scan.stamp_s, scan.first_bearing_rad, scan.increment_rad,
-                          scan.min_range_m, scan.max_range_m, tuple(float(r) for r in scan.ranges_m))
+                          scan.min_range_m, scan.max_range_m, tuple(np.asarray(scan.ranges_m, dtype=float).tolist()))
         try:
             self.bus.publish(self.keys.scan(self.vehicle_id), encode_scan(msg))
         except MessageError as exc:  # a scanner with more sectors than the protocol carries
@@ -615,8 +618,8 @@ class VehicleNode:
 
     # ------------------------------------------------------------ counters
     def _next_seq(self, stream: str) -> int:
-        self._seq[stream] = (self._seq[stream] + 1) & 0xFFFFFFFF
-        return self._seq[stream]
+        seq = self._seq[stream] = (self._seq[stream] + 1) & 0xFFFFFFFF
+        return seq
 
     def _count(self, name: str) -> None:
         with self._lock:

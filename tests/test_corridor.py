@@ -171,7 +171,7 @@ def test_gaps_are_disjoint_sorted_and_inside_the_window(sp, route, bin_m):
     prev_hi = -math.inf
     for g in gaps:
         assert g.width > 0.0
-        assert g.n_lo > prev_hi  # disjoint and separated by at least one occupied bin
+        assert g.n_lo >= prev_hi  # disjoint: bounds are the surfaces, so a lone return leaves two gaps touching at it
         assert lo_edge - 1e-9 <= g.n_lo and g.n_hi <= hi_edge + 1e-9
         assert g.open_lo == (abs(g.n_lo - lo_edge) < 1e-9)
         assert g.open_hi == (abs(g.n_hi - hi_edge) < 1e-9)

@@ -113,4 +113,4 @@ def test_a_sub_table_changes_only_the_keys_it_names():
     table = tomllib.loads((resources.files("fleetctl.scenarios") / "narrowing.toml").read_text())
     table["decision"]["influence"] = {"K1": 1.0}
     influence = parse_scenario(table, source="t").decision.influence
-    assert (influence.K1, influence.B, influence.B1, influence.A) == (1.0, 20.0, 20.0, 0.0062)
+    assert (influence.K1, influence.K2, influence.B, influence.B1) == (1.0, 2.0, 20.0, 20.0)

@@ -77,8 +77,15 @@ def scan_points(scan: RangeScan, pose: np.ndarray) -> tuple[np.ndarray, np.ndarr
     return pts, idx
 
 
-def free_gaps(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, n_leader: float, cfg: CorridorSettings) -> list[Gap]:
-    """Free lateral gaps over the look-ahead window, sorted right to left."""
+def free_gaps(
+    scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, n_leader: float, cfg: CorridorSettings,
+    bearing_offsets: np.ndarray | None = None,
+) -> list[Gap]:
+    """Free lateral gaps over the look-ahead window, sorted right to left.
+
+    ``bearing_offsets`` (per sector, rad) place each return where in its sector
+    its nearest ray lies (:func:`fleetctl.core.perception.nearest_ray_offsets`);
+    None: at the sector centres."""
     # ~70 points: the cost is the number of numpy calls, not their size, so
     # every step below is a handful of whole-array operations
     half, step = cfg.max_lateral_m, cfg.bin_m
@@ -93,6 +100,8 @@ def free_gaps(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, 
     px0, py0 = float(pose[0]), float(pose[1])
     ri = r[idx]
     bearing = scan.first_bearing_rad + scan.increment_rad * idx + pose[2]
+    if bearing_offsets is not None:  # [faithful] where in its sector each nearest return lies
+        bearing = bearing + bearing_offsets[idx]
     pts = np.empty((m, 2))
     px = pts[:, 0]
     py = pts[:, 1]
@@ -148,7 +157,34 @@ def free_gaps(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, 
         k = min(max(math.floor((float(right) + half) / step), 0), nbins)
         occupied[0] += 1
         occupied[k + 1 if k < nbins else nbins] -= 1
-    return [g for g in _runs(np.cumsum(occupied[:nbins]) > 0, -half, step, n_leader) if g.width >= cfg.min_gap_m]
+    gaps = _runs(np.cumsum(occupied[:nbins]) > 0, -half, step, n_leader)
+    # [faithful] a bound is the surface itself, not the edge of its bin: the bins only say which
+    # surfaces are adjacent to the free run (up to bin_m per side otherwise: 12 m read as 11.5 m)
+    gaps = _exact_bounds(gaps, seg_lo_n[mark], seg_hi_n[mark], lo, hi, left, right, half, step, nbins, n_leader)
+    return [g for g in gaps if g.width >= cfg.min_gap_m]
+
+
+def _exact_bounds(gaps, seg_lo, seg_hi, lo_bin, hi_bin, left, right, half, step, nbins, n_leader) -> list[Gap]:
+    """Each gap's bounds moved from its bin edges to the nearest surface in the adjacent bin."""
+    out = []
+    for g in gaps:
+        a = int(round((g.n_lo - n_leader + half) / step))  # first free bin
+        b = int(round((g.n_hi - n_leader + half) / step))  # first occupied bin after the run
+        n_lo, n_hi = g.n_lo, g.n_hi
+        if not g.open_lo:
+            below = seg_hi[hi_bin == a - 1].tolist()
+            if right != -np.inf and min(max(math.floor((float(right) + half) / step), 0), nbins) == a - 1:
+                below.append(float(right))
+            if below:
+                n_lo = max(min(max(below) + n_leader, g.n_lo), g.n_lo - step)
+        if not g.open_hi:
+            above = seg_lo[lo_bin == b].tolist()
+            if left != np.inf and min(max(math.floor((float(left) + half) / step), 0), nbins) == b:
+                above.append(float(left))
+            if above:
+                n_hi = min(max(min(above) + n_leader, g.n_hi), g.n_hi + step)
+        out.append(Gap(n_lo, n_hi, g.open_lo, g.open_hi))
+    return out
 
 
 def _clip_segments(sa, sb, na, nb, s_min, s_max):

@@ -44,10 +44,9 @@ from fleetctl.core.fleet import FleetPlan, FormationChange
 from fleetctl.core.formations import FormationLibrary, SlotTransition, step_slots
 from fleetctl.core.frenet import Route
 from fleetctl.core.geometry import relative_state
-from fleetctl.core.influence import alpha_limit, calibrated_spacing_gain, dynamic_spacing, lateral_factor
+from fleetctl.core.influence import alpha_limit, calibrated_spacing_gain, dynamic_spacing, influence_distance
 from fleetctl.core.interfaces import RangeScan
 from fleetctl.core.pilot import RemotePilot, SubFleetOrder, SubFleetPilot, SubFleetReport
-from fleetctl.core.steering import boundary_distances
 
 
 SPACING_STEP_M = 0.25  # smallest spacing change worth moving the slots for
@@ -109,8 +108,11 @@ class DecisionBrain:
         self.groups = [SubFleet(0, list(range(1, n)), base.name, base.spec.spacing, None, self.new_pilot(), math.nan)]
         self.tan_theta = math.tan(math.radians(settings.estimator.theta_deg))
         ist = settings.influence
-        l0 = base.half_widths()[0] + base.spec.spacing
-        self.alpha_m = alpha_limit(base.half_widths(library.spec.min_spacing_m)[0], l0, ist.K1)
+        # [faithful] eq. 32 with the one l_0 = w + d (steering.boundary_distances): at the
+        # minimum spacing the base formation's half-width is w_min and l_0 = w_min + d_m
+        d_m = library.spec.min_spacing_m
+        w_min = base.half_widths(d_m)[0]
+        self.alpha_m = alpha_limit(w_min, influence_distance(w_min, d_m), ist.K1)
         self.C = ist.C if ist.C is not None else calibrated_spacing_gain(base.spec.spacing, library.spec.min_spacing_m, self.alpha_m, ist.spacing_rule)
 
     def new_pilot(self) -> SubFleetPilot:
@@ -157,6 +159,8 @@ class DecisionBrain:
             for key, val in g.telemetry.items():
                 telemetry[f"{key}[{g.leader}]"] = val
         telemetry["groups"] = float(len(self.groups))
+        if len(self.groups) == 1 and not self.baseline:  # [faithful] what the reshape is decided on
+            telemetry["reshape_width[0]"] = self.reshape_width(self.groups[0])
         name = "+".join(sorted({g.formation for g in self.groups}))
         # no copies: these arrays are replaced, never written in place, once handed out
         return FleetPlan(
@@ -213,23 +217,24 @@ class DecisionBrain:
                     changes += self._subfleet_scale(t, g, g.perception.lane.width)
         return changes
 
-    def _factors(self, g: SubFleet, f) -> tuple[float, float]:
-        """alpha_l, alpha_r (eqs. 25-26) that formation ``f`` at its nominal spacing
-        would feel centred where the fleet is now: a candidate is judged by its
-        own width (measured from its centre, as in :func:`steer`)."""
-        lane, n = g.perception.lane, g.telemetry.get("n", math.nan)
-        if lane is None or not math.isfinite(n):
-            return 0.0, 0.0
-        l_l, l_r, l0 = boundary_distances(n, lane.n_lo, lane.n_hi, *f.half_widths(f.max_spacing), f.max_spacing)
-        k1 = self.s.influence.K1
-        return lateral_factor(l_l, l0, k1), lateral_factor(l_r, l0, k1)
+    def _factors(self, g: SubFleet) -> tuple[float, float]:
+        """[faithful] alpha_l, alpha_r (eqs. 25-26) as the (sub-)fleet's pilot evaluated
+        them on its last command (:func:`steer`): the one alpha, the one telemetered."""
+        a_l, a_r = g.telemetry.get("alpha_l", 0.0), g.telemetry.get("alpha_r", 0.0)
+        return (a_l if math.isfinite(a_l) else 0.0), (a_r if math.isfinite(a_r) else 0.0)
+
+    def reshape_width(self, g: SubFleet) -> float:
+        """[faithful] The free width below which ``g``'s formation no longer fits at its
+        minimum spacing (with margins): the reshape trigger, eq. 32's event in metres."""
+        f = self.lib.get(g.formation)
+        return f.width(f.min_spacing) + 2.0 * self.lib.spec.width_margin_m
 
     def _formation_change(self, t: float, g: SubFleet, width: float) -> list[FormationChange]:
         dec = self.lib.next_change(g.formation, g.spacing, width)
         f = self.lib.get(dec.formation)
-        a_l, a_r = self._factors(g, f)
+        a_l, a_r = self._factors(g)
         spacing = dec.spacing
-        if self.s.use_eq31:
+        if self.s.use_eq31 and dec.formation == g.formation:  # [faithful] eq. 31 scales the current formation
             spacing = min(spacing, dynamic_spacing(f.max_spacing, a_l, a_r, self.C, f.min_spacing, self.s.influence.spacing_rule))
         spacing = f.clamp_spacing(spacing)
         if dec.formation == g.formation:
@@ -259,7 +264,10 @@ class DecisionBrain:
             kind = "restore" if dec.formation == base else "reshape"
         else:
             kind = "scale"
-        factors = {"alpha_l": round(a_l, 4), "alpha_r": round(a_r, 4), "alpha_m": round(self.alpha_m, 4), "lane_width_m": round(width, 3), "spacing_m": round(spacing, 3)}
+        factors = {
+            "alpha_l": round(a_l, 4), "alpha_r": round(a_r, 4), "alpha_m": round(self.alpha_m, 4),
+            "lane_width_m": round(width, 3), "reshape_width_m": round(self.reshape_width(g), 3), "spacing_m": round(spacing, 3),
+        }
         # a scaling episode is reported when it starts and every metre after; changes of shape always
         out = []
         if kind != "scale" or g.last_scale_spacing is None or abs(spacing - g.last_scale_spacing) >= 1.0:

@@ -25,7 +25,7 @@ class DecisionSettings:
     widen_dwell_s: float = field(6.0, ge=0.0, le=120.0, doc="no widening this soon after a narrowing change (lane estimates on a bend fluctuate)")
     lane_min_width_m: float = field(2.5, gt=0.0, le=50.0, doc="free gaps narrower than this are not lanes")
     use_eq31: bool = field(True, doc="bound the spacing by eq. 31 as well as by the measured width")
-    influence: InfluenceSettings = field(default_factory=lambda: InfluenceSettings(A=0.0062, B=20.0, B1=20.0))
+    influence: InfluenceSettings = field(default_factory=lambda: InfluenceSettings(B=20.0, B1=20.0))
     corridor: CorridorSettings = field(default_factory=CorridorSettings)
     estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
     steering: SteeringSettings = field(default_factory=SteeringSettings)

@@ -15,8 +15,8 @@ Extraction (per scan, body frame x forward, y left):
    surface seen at incidence >= lambda produces.  A full-circle scan is
    joined across its seam.
 3. A cluster is a *road boundary* if it runs along the side: it reaches
-   beside or behind the vehicle (x <= 0), or leaves the forward corridor
-   (|y| > ``corridor_half_width_m``), or is long along x and thin across
+   beside or behind the vehicle (x <= 0), or lies wholly beside the forward
+   corridor (|y| > ``corridor_half_width_m``), or is long along x and thin across
    (x extent >= 2 y extent and >= ``boundary_min_length_m``).  Otherwise a
    cluster of >= ``obstacle_min_points`` points whose near face is within
    ``lookahead_m`` is an *obstacle ahead*; the nearest one is used.  Single
@@ -87,11 +87,12 @@ class EstimatorSettings:
     lookahead_m: float = field(40.0, gt=0.0, doc="obstacles farther than this are ignored")
     cluster_incidence_deg: float = field(25.0, gt=0.0, lt=90.0, doc="lambda of the breakpoint rule")
     cluster_min_gap_m: float = field(0.5, ge=0.0, doc="constant part of the breakpoint distance")
-    max_missing_sectors: int = field(2, ge=0, doc="empty sectors a cluster may bridge")
+    max_missing_sectors: int = field(0, ge=0, doc="empty sectors a cluster may bridge (0: a ray that saw nothing between two returns means no straight surface joins them; bridging made two grazing returns from opposite walls an obstacle)")
     boundary_min_length_m: float = field(5.0, gt=0.0, doc="x extent of a long thin cluster that is a boundary")
     obstacle_min_points: int = field(2, ge=1, doc="points an obstacle cluster needs")
     obstacle_confirm_updates: int = field(2, ge=0, doc="updates after seeding before an obstacle is reported")
     channel_x_margin_m: float = field(2.0, ge=0.0, doc="x window around the obstacle for boundary points")
+    nearest_ray_fraction: float = field(2.0 / 3.0, ge=0.0, le=1.0, doc="where a sector's nearest return lies on a surface seen at grazing incidence, from its centre (0) to its edge towards the nearer neighbour (1): 1 - 1/m for m rays per sector (the SITL's 3: 2/3)")
     var_floor: float = field(1e-10, gt=0.0, doc="eigenvalue floor of P")
     var_cap: float = field(1e6, gt=0.0, doc="eigenvalue cap of P (long dropouts)")
 
@@ -535,9 +536,13 @@ class RoadEstimator:
         xext, yext = mx - mn
         k = len(starts)
         # x >= max(2 y, L) is x >= 2 y and x >= L (no NaN here)
+        # a cluster wholly beside the forward corridor is a road edge; one that reaches into it
+        # is in the way, however far it extends sideways (a wide block, or a face seen while
+        # the leader turns towards its channel: the corridor is in the body frame)
         boundary = (
             (xmin <= 0.0)
-            | (np.maximum(mx[1], -ymin) > s.corridor_half_width_m)
+            | (ymin > s.corridor_half_width_m)
+            | (mx[1] < -s.corridor_half_width_m)
             | (xext >= np.maximum(2.0 * yext, s.boundary_min_length_m))
         )
         obstacle = (counts >= s.obstacle_min_points) & (xmin <= s.lookahead_m) & ~boundary

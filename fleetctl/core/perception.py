@@ -38,6 +38,9 @@ GATE_CHI2_2DOF = 13.8  # 99.9 % of a chi-square with 2 degrees of freedom
 # gate (a taper, an obstacle entering the window) re-seeds the filter within
 # two scans instead of being tracked slowly.
 LANE_DRIFT_M2_PER_S = 0.02
+# tan of the incidence above which a surface counts as seen at grazing incidence:
+# road edges up to ~63 deg off the heading, obstacle faces seen within ~27 deg of square-on not
+GRAZING_TAN = 0.5
 
 
 @dataclass(frozen=True)
@@ -76,7 +79,8 @@ class LeaderPerception:
         self.counters["scans"] += 1
         self.road = self.estimator.update(scan)
         s, n, _ = self.route.project_point(float(pose[0]), float(pose[1]))
-        self.gaps = [g for g in free_gaps(scan, pose, self.route, s, n, self.cfg) if g.width >= min_width]
+        offsets = nearest_ray_offsets(scan, self.estimator.s.nearest_ray_fraction)
+        self.gaps = [g for g in free_gaps(scan, pose, self.route, s, n, self.cfg, offsets) if g.width >= min_width]
         gap = choose_gap(self.gaps, n_pref, side, fit_width)
         if gap is None:
             self.counters["no_gap"] += 1
@@ -136,3 +140,40 @@ def choose_gap(gaps: list[Gap], n_pref: float, side: str | None, fit_width: floa
     if inside:
         return inside[0]
     return min(gaps, key=lambda g: min(abs(g.n_lo - n_pref), abs(g.n_hi - n_pref)))
+
+
+def nearest_ray_offsets(scan: RangeScan, fraction: float) -> np.ndarray:
+    """Per sector, the bearing (rad, relative to the sector's centre) of the ray that
+    gave its nearest return, as far as the scan tells.
+
+    A sector reports the nearest thing it sees.  On a surface seen at grazing
+    incidence (a road edge ahead: the range falls steeply towards one
+    neighbour, by more than GRAZING_TAN r * increment) that is the ray at the
+    sector's edge on the side of the nearer neighbour (a straight surface's
+    range falls monotonically towards the foot of the perpendicular); placing
+    the return at the centre instead read a road 12 m wide as 10 m.  Elsewhere
+    (a face seen square-on, its ends, an isolated return) the nearest ray can be
+    anywhere in the sector and the centre stays the estimate: shifting an
+    obstacle's end towards the face would widen the channel beside it.  ``fraction`` is
+    that edge ray's offset as a fraction of the half-increment: 1 - 1/m for a
+    sensor casting m rays per sector evenly (the SITL's 3: 2/3), close to 1
+    for a dense one (2/3 then errs on the narrow side)."""
+    r = np.asarray(scan.ranges_m, dtype=float)
+    n = len(r)
+    out = np.zeros(n)
+    if n < 3 or fraction <= 0.0:
+        return out
+    full = scan.increment_rad * n >= 2.0 * math.pi - 1e-9
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(r) & (r >= scan.min_range_m) & (r <= scan.max_range_m)
+        rr = np.where(ok, r, np.inf)  # no return: never the nearer neighbour
+        prev, nxt = np.roll(rr, 1), np.roll(rr, -1)
+        if not full:
+            prev[0] = nxt[-1] = np.inf
+        steep = GRAZING_TAN * rr * scan.increment_rad  # a range step above this: incidence above atan(GRAZING_TAN)
+        up = ok & (nxt < prev) & (rr - nxt > steep)  # nearer towards higher bearings
+        down = ok & (prev < nxt) & (rr - prev > steep)
+    half = 0.5 * scan.increment_rad * fraction
+    out[up] = half
+    out[down] = -half
+    return out

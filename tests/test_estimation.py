@@ -68,15 +68,13 @@ def test_moving_vehicle_tracks_range_rate():
     assert out[-1].S_l == pytest.approx(truth.ranges_m[i], abs=0.3)
 
 
-def test_obstacle_ends_and_channels():
+def test_obstacle_ends():
     poses = [np.array([x, 0.0, 0.0]) for x in np.arange(0.0, 10.0, 0.5)]
     est, out = run(OBSTACLE, RangeSensorSpec(noise_sigma_m=0.02), poses)
     e = out[-1]
     assert e.obstacle_valid
     assert e.theta_1 > 0 > e.theta_2
     assert e.l_1 == pytest.approx(4.0, abs=1.5) and e.l_2 == pytest.approx(-4.0, abs=1.5)
-    assert e.W_1_valid and e.W_1 == pytest.approx(16.0, abs=1.5)
-    assert e.W_2_valid and e.W_2 == pytest.approx(16.0, abs=1.5)
     assert e.S_1 * math.cos(e.theta_1) == pytest.approx(30.0 - 9.5, abs=1.0)
 
 

@@ -302,20 +302,16 @@ class DecisionBrain:
         "In the path" is read off the free gaps over the look-ahead (the
         paper's safety zone): the fleet's footprint fits in no single gap, and
         an occupied stretch between two gaps overlaps it.  The estimator's
-        S_1, theta_1, S_2, theta_2 and W_1, W_2 are reported with the change."""
+        S_1, theta_1, S_2, theta_2 and the channels W_1, W_2 it split on are
+        reported with the change."""
         p = g.perception
         if not self.lib.spec.split_order or len(p.gaps) < 2:
             return None
         _, n_now, _ = self.route.heading_error(poses[g.leader])
-        w_l, w_r = self._footprint(g)
-        lo, hi = n_now - w_r, n_now + w_l
-        if any(q.n_lo <= lo and hi <= q.n_hi for q in p.gaps):
+        channels = p.channels(n_now, *self._footprint(g))  # [faithful] eqs. 35-36: one definition, in perception
+        if channels is None:
             return None  # the fleet's own lane is clear: scaling handles the rest
-        pairs = [(a, b) for a, b in zip(p.gaps[:-1], p.gaps[1:]) if a.n_hi < hi and b.n_lo > lo]
-        if not pairs:
-            return None
-        right_gap, left_gap = min(pairs, key=lambda ab: abs(0.5 * (ab[0].n_hi + ab[1].n_lo) - n_now))
-        w1, w2 = left_gap.width, right_gap.width
+        w1, w2 = channels[0].width, channels[1].width
         road = p.road
         hit = self.lib.split_fitting(w1, w2)
         if hit is None:
@@ -341,8 +337,6 @@ class DecisionBrain:
         factors = {"W_1": round(w1, 3), "W_2": round(w2, 3)}
         if road is not None and road.obstacle_valid:
             factors.update({"S_1": round(road.S_1, 3), "theta_1": round(road.theta_1, 4), "S_2": round(road.S_2, 3), "theta_2": round(road.theta_2, 4)})
-            if road.W_1_valid and road.W_2_valid:
-                factors.update({"estimator_W_1": round(road.W_1, 3), "estimator_W_2": round(road.W_2, 3)})
         return FormationChange(round(t, 3), "split", f.name, f"obstacle ahead, channels {w1:.1f} / {w2:.1f} m", factors)
 
     def _subfleet_scale(self, t: float, g: SubFleet, width: float) -> list[FormationChange]:

@@ -29,17 +29,14 @@ Extraction (per scan, body frame x forward, y left):
    row make the side open (S = l = k = inf: no boundary within range).
 5. Obstacle (eqs. 33-34): S_1, theta_1 is the left end (highest bearing) of
    the obstacle cluster, S_2, theta_2 the right end.
-6. Channels (eqs. 35-36): for "S sin theta" on a real road we use the
-   lateral position of the boundary *beside the obstacle*: the innermost
-   boundary point on that side with x within ``channel_x_margin_m`` of the
-   obstacle's extent; if none is seen there, the tracked l = S sin theta of
-   that side (the paper's literal form); if that side is open, the channel is
-   open (W = inf).  W_1 = y_boundary_left - l_1, W_2 = l_2 - y_boundary_right.
+The channels W_1, W_2 of eqs. 35-36 are not estimated here: the decision
+layer takes them from the free gaps beside the obstacle over the whole
+look-ahead (:mod:`fleetctl.core.corridor`, :mod:`fleetctl.core.perception`).
 
 Filtering: one filterpy ``KalmanFilter`` over all features (one filter is
 ~20 us, five would blow the leader-cycle budget), block-independent models:
 constant rate for the ranges S_l, S_r, S_1, S_2 (they shrink at the fleet's
-speed), constant value for theta_1, theta_2, W_1, W_2.  Rows without a
+speed), constant value for theta_1, theta_2.  Rows without a
 measurement get a zero row of H (exactly no information), so one update call
 serves any subset.  Each row is gated by its scalar NIS (chi-square, 1 dof)
 against ``nis_gate``; ``reinit_after_gated`` gated scans in a row re-seed that
@@ -75,7 +72,6 @@ class EstimatorSettings:
     bearing_sigma_rad: float | None = field(None, doc="noise of an end's bearing; unset = increment / sqrt(12)")
     q_range_acc: float = field(0.5, gt=0.0, doc="process noise of range rates, m^2/s^3")
     q_bearing: float = field(0.01, gt=0.0, doc="random walk of end bearings, rad^2/s")
-    q_width: float = field(0.2, gt=0.0, doc="random walk of channel widths, m^2/s")
     init_rate_sigma: float = field(3.0, gt=0.0, doc="initial sigma of a range rate, m/s")
     nis_gate: float = field(9.0, gt=0.0, doc="chi-square (1 dof) gate per reading; 9 = 3 sigma")
     reinit_after_gated: int = field(3, ge=1, doc="gated scans in a row that re-seed a feature")
@@ -91,7 +87,6 @@ class EstimatorSettings:
     boundary_min_length_m: float = field(5.0, gt=0.0, doc="x extent of a long thin cluster that is a boundary")
     obstacle_min_points: int = field(2, ge=1, doc="points an obstacle cluster needs")
     obstacle_confirm_updates: int = field(2, ge=0, doc="updates after seeding before an obstacle is reported")
-    channel_x_margin_m: float = field(2.0, ge=0.0, doc="x window around the obstacle for boundary points")
     nearest_ray_fraction: float = field(2.0 / 3.0, ge=0.0, le=1.0, doc="where a sector's nearest return lies on a surface seen at grazing incidence, from its centre (0) to its edge towards the nearer neighbour (1): 1 - 1/m for m rays per sector (the SITL's 3: 2/3)")
     var_floor: float = field(1e-10, gt=0.0, doc="eigenvalue floor of P")
     var_cap: float = field(1e6, gt=0.0, doc="eigenvalue cap of P (long dropouts)")
@@ -127,22 +122,16 @@ class RoadEstimate:
     var_theta_2: float
     l_1: float  # S_1 sin theta_1 (signed, y left)
     l_2: float
-    W_1: float  # left channel width (inf: open)
-    W_2: float
-    var_W_1: float
-    var_W_2: float
-    W_1_valid: bool
-    W_2_valid: bool
     nis: float  # joint NIS of the readings used in the last update
     nis_dim: int
     counters: Mapping[str, int] = dc_field(default_factory=dict)
 
 
 # state layout: (index, is a range with a rate after it)
-_SL, _SR, _S1, _TH1, _S2, _TH2, _W1, _W2 = 0, 2, 4, 6, 7, 9, 10, 11
-_DIM_X = 12
+_SL, _SR, _S1, _TH1, _S2, _TH2 = 0, 2, 4, 6, 7, 9
+_DIM_X = 10
 # measurement rows -> state index
-_ROW_STATE_T = (_SL, _SR, _S1, _TH1, _S2, _TH2, _W1, _W2)
+_ROW_STATE_T = (_SL, _SR, _S1, _TH1, _S2, _TH2)
 _ROW_STATE = np.array(_ROW_STATE_T)
 _DIM_Z = len(_ROW_STATE)
 _ROWS = np.arange(_DIM_Z)
@@ -151,7 +140,7 @@ _RATE_STATES = (_SL, _SR, _S1, _S2)  # followed by their rate
 # range with its rate, so P is exactly block diagonal with these 2x2 blocks
 # and 1x1 blocks for the other states
 _PAIRS = tuple((i, i + 1) for i in _RATE_STATES)
-_SINGLES = (_TH1, _TH2, _W1, _W2)
+_SINGLES = (_TH1, _TH2)
 # a 2x2 block [[a, b], [b, c]] with a, c > 0 and a c - b^2 > _DET_MARGIN a c is
 # positive definite beyond any rounding of this test (and of a Cholesky of it)
 _DET_MARGIN = 1e-12
@@ -160,8 +149,6 @@ _GROUPS = {
     "left": ((0, 1), (0,)),
     "right": ((2, 3), (1,)),
     "obstacle": ((4, 5, 6, 7, 8, 9), (2, 3, 4, 5)),
-    "w1": ((10,), (6,)),
-    "w2": ((11,), (7,)),
 }
 _COUNTERS = (
     "scans",
@@ -184,8 +171,6 @@ class _Features:
     r: np.ndarray  # (_DIM_Z,) measurement variances
     open_l: bool
     open_r: bool
-    w1_open: bool
-    w2_open: bool
     theta_l: float
     theta_r: float
 
@@ -212,7 +197,7 @@ class RoadEstimator:
         self._last = {g: -math.inf for g in _GROUPS}
         self._gated = {g: 0 for g in _GROUPS}
         self._hits = {g: 0 for g in _GROUPS}  # updates since the last (re)seed
-        self._open = {"left": 0, "right": 0, "w1": 0, "w2": 0}
+        self._open = {"left": 0, "right": 0}
         self._counters = {c: 0 for c in _COUNTERS}
         self._geom_key = None
         # F, Q per dt: stamps like 0.1 * i give a few distinct rounded differences
@@ -277,12 +262,11 @@ class RoadEstimator:
             F[i, i + 1] = dt
             Q[i : i + 2, i : i + 2] = qa
         Q[_TH1, _TH1] = Q[_TH2, _TH2] = s.q_bearing * dt
-        Q[_W1, _W1] = Q[_W2, _W2] = s.q_width * dt
         return F, Q
 
     def _correct(self, t: float, f: _Features) -> tuple[float, int]:
         s, kf, c = self.s, self.kf, self._counters
-        flags = {"left": f.open_l, "right": f.open_r, "w1": f.w1_open, "w2": f.w2_open}
+        flags = {"left": f.open_l, "right": f.open_r}
         for g, is_open in flags.items():
             self._open[g] = self._open[g] + 1 if is_open else 0
         # scalar NIS of every row, in plain floats; NaN rows (absent readings) compare False.
@@ -342,7 +326,7 @@ class RoadEstimator:
         """
         key = tuple(use)
         sel = self._sel.get(key)
-        if sel is None:  # at most 2^5 sets (groups are used whole)
+        if sel is None:  # at most 2^3 sets (groups are used whole)
             rows = [i for i in range(_DIM_Z) if use[i]]
             states = [_ROW_STATE_T[i] for i in rows]
             Hu = np.zeros((len(rows), _DIM_X))
@@ -522,14 +506,14 @@ class RoadEstimator:
         blind = m < max(s.min_returns_for_open, 1)
         if blind:
             c["blind_scans"] += 1
-        feats = _Features(z, r, False, False, False, False, bl[sec_l], bl[sec_r])
+        feats = _Features(z, r, False, False, bl[sec_l], bl[sec_r])
         if m == 0:
             return feats
         # points in scan order; a full circle repeats the first one at the end (its seam pair)
         ie = np.concatenate((idx, idx[:1])) if full and m > 1 else idx
         pts = ranges[ie] * csr[:, ie]
         pts, ids, starts, counts = self._cluster(ie, pts, m, full, scan.increment_rad, n_circle)
-        px, py, rr = pts
+        rr = pts[2]
         mn = np.minimum.reduceat(pts[:2], starts, axis=1)
         mx = np.maximum.reduceat(pts[:2], starts, axis=1)
         xmin, ymin = mn
@@ -579,35 +563,7 @@ class RoadEstimator:
                         feats.open_l = True
                     else:
                         feats.open_r = True
-        if ob >= 0:
-            self._channels(feats, px, py, np.repeat(boundary, counts), xmin[ob], mx[0, ob], blind)
         return feats
-
-    def _channels(self, f: _Features, px, py, is_boundary, x0: float, x1: float, blind: bool) -> None:
-        s = self.s
-        z, r = f.z, f.r
-        l1 = z[2] * math.sin(z[3])
-        l2 = z[4] * math.sin(z[5])
-        # var of l_1 = S_1 sin(theta_1) by first-order propagation
-        var_end = r[2] * math.sin(z[3]) ** 2 + (z[2] * math.cos(z[3])) ** 2 * r[3]
-        near = py[is_boundary & (px >= x0 - s.channel_x_margin_m) & (px <= x1 + s.channel_x_margin_m)].tolist()
-        est = self._last_estimate
-        for row, side, sign, end, tracked_ok, tracked, is_open in (
-            (6, [v for v in near if v > l1], 1.0, l1, est is not None and est.left_valid, est.l_l if est else math.nan, est is not None and est.left_open),
-            (7, [v for v in near if v < l2], -1.0, l2, est is not None and est.right_valid, -est.l_r if est else math.nan, est is not None and est.right_open),
-        ):
-            if side:
-                wall = min(side) if sign > 0 else max(side)
-                z[row] = sign * (wall - end)
-                r[row] = s.range_sigma_m**2 + var_end
-            elif is_open and not blind:
-                if row == 6:
-                    f.w1_open = True
-                else:
-                    f.w2_open = True
-            elif tracked_ok and math.isfinite(tracked):
-                z[row] = sign * (tracked - end)
-                r[row] = s.range_sigma_m**2 + var_end + 1.0  # literal l = S sin(theta): not beside the obstacle
 
     def _cluster(self, ie, pts, m: int, full: bool, inc: float, n_circle: int):
         """Breakpoint clustering of the m points (rows x, y, r; a full circle has the
@@ -655,12 +611,9 @@ class RoadEstimator:
         S_l = math.inf if left_open else x[_SL]
         S_r = math.inf if right_open else x[_SR]
         ob = valid("obstacle") and confirmed
-        w1_open, w2_open = self._open_confirmed("w1"), self._open_confirmed("w2")
         S_1, th_1, S_2, th_2 = x[_S1], x[_TH1], x[_S2], x[_TH2]
         if not ob:
             S_1 = S_2 = th_1 = th_2 = math.nan
-        W_1 = math.inf if w1_open else x[_W1]
-        W_2 = math.inf if w2_open else x[_W2]
         return _new_estimate(
             {
                 "stamp_s": t,
@@ -689,12 +642,6 @@ class RoadEstimator:
                 "var_theta_2": P[_TH2],
                 "l_1": S_1 * math.sin(th_1) if ob else math.nan,
                 "l_2": S_2 * math.sin(th_2) if ob else math.nan,
-                "W_1": W_1,
-                "W_2": W_2,
-                "var_W_1": math.inf if w1_open else P[_W1],
-                "var_W_2": math.inf if w2_open else P[_W2],
-                "W_1_valid": ob and (w1_open or valid("w1")),
-                "W_2_valid": ob and (w2_open or valid("w2")),
                 "nis": nis,
                 "nis_dim": nis_dim,
                 "counters": dict(self._counters),

@@ -5,12 +5,13 @@ Two views of the same scan, each for what it is good at:
 
 * :class:`~fleetctl.core.estimation.RoadEstimator` (filterpy, NIS gating) gives
   the paper's quantities: S_l, S_r and their projections, the obstacle ends
-  S_1, theta_1, S_2, theta_2 and the channels W_1, W_2 (eqs. 25-28, 33-36).
-  The decision layer uses it to *confirm* an obstacle ahead before it splits
-  the fleet, and reports the features as telemetry.
+  S_1, theta_1, S_2, theta_2 (eqs. 25-28, 33-34).  The pilots use it to slow
+  for an obstacle in their path (eq. 38) and to tell whether one is still
+  ahead (the merge waits until none is).
 * :func:`~fleetctl.core.corridor.free_gaps` gives the free width over the whole
-  look-ahead in the route frame, which is what "does the formation fit" and
-  "where in the road should the fleet be" need.  The bounds of the gap the
+  look-ahead in the route frame, which is what "does the formation fit",
+  "where in the road should the fleet be" and the channels W_1, W_2 beside an
+  obstacle (eqs. 35-36, :meth:`LeaderPerception.channels`) need.  The bounds of the gap the
   fleet drives in are Kalman-filtered (constant position, NIS-gated, re-seeded
   when the scene really changes, e.g. an obstacle comes into the window); the
   paper's features above go through filterpy.
@@ -118,6 +119,20 @@ class LeaderPerception:
                 self.p = [(1.0 - k[0]) * p[0], (1.0 - k[1]) * p[1]]
         self.t_last = t
         self.lane = Lane(self.x[0], self.x[1], t)
+
+    def channels(self, n: float, w_l: float, w_r: float) -> tuple[Gap, Gap] | None:
+        """(left, right): the channels W_1, W_2 of eqs. 35-36 beside whatever blocks a
+        footprint at lateral ``n`` (half-widths ``w_l``, ``w_r``, route frame), i.e. the
+        free gaps either side of the occupied stretch nearest it; None while the
+        footprint fits a gap of its own (nothing in the way: scaling handles the rest)."""
+        lo, hi = n - w_r, n + w_l
+        if len(self.gaps) < 2 or any(q.n_lo <= lo and hi <= q.n_hi for q in self.gaps):
+            return None
+        pairs = [(a, b) for a, b in zip(self.gaps[:-1], self.gaps[1:]) if a.n_hi < hi and b.n_lo > lo]
+        if not pairs:
+            return None
+        right, left = min(pairs, key=lambda ab: abs(0.5 * (ab[0].n_hi + ab[1].n_lo) - n))
+        return left, right
 
     def obstacle_ahead(self, within_m: float) -> bool:
         r = self.road

@@ -109,8 +109,8 @@ class SubFleetPilot:
             "alpha_l": out.alpha_l, "alpha_r": out.alpha_r, "beta": out.beta, "spacing": spacing,
             "lane_width": lane.width, "n": n_now, "n_target": out.n_target, "gap": gap_m,
         }
-        if road is not None:
-            self.telemetry.update({"W_1": road.W_1 if road.W_1_valid else math.nan, "W_2": road.W_2 if road.W_2_valid else math.nan})
+        channels = self.perception.channels(n_now, w_l, w_r)  # [faithful] what the split is decided on
+        self.telemetry.update({"W_1": channels[0].width if channels else math.nan, "W_2": channels[1].width if channels else math.nan})
         return v, out.w
 
     def report(self) -> SubFleetReport:

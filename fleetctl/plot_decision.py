@@ -1,10 +1,16 @@
 """decision.png: what the decision layer saw and did, in four labelled panels.
 
-1. influence factors alpha_l (solid) and alpha_r (dashed) of each (sub-)leader,
-   beta (dotted) where an obstacle slowed it, and the reshape limit alpha_m;
+1. influence factors alpha_l (solid) and alpha_r (dashed) of each (sub-)leader
+   (eqs. 25-26, the telemetry keys ``alpha_l[i]``, ``alpha_r[i]``: the values
+   eq. 31 scales the spacing by), beta (dotted) where it slowed the leader,
+   and alpha_m (eq. 32), where eq. 31 reaches the minimum spacing;
 2. speeds: each (sub-)leader's, and the band the followers' speeds span;
-3. widths: the free lane width each (sub-)leader measured against the width
-   its (sub-)fleet occupies (target slots plus a vehicle), spacing on the right;
+3. widths, what the changes are decided on: the free lane width each
+   (sub-)leader measured (``lane_width[i]``) against ``reshape_width[0]``, the
+   width below which the formation no longer fits at its minimum spacing (the
+   reshape trigger), the channels ``W_1[i]``, ``W_2[i]`` beside an obstacle in
+   the way (the split trigger), and the width the (sub-)fleet occupies (target
+   slots plus a vehicle); spacing on the right;
 4. the formation (sub-fleet names joined by +) over time.
 Every formation change is a vertical line in every panel: shape changes
 (reshape, split, merge, restore) coloured and named in the top panel, scale
@@ -19,7 +25,7 @@ SHAPE_COLOURS = {"reshape": "tab:purple", "split": "tab:red", "merge": "tab:gree
 
 
 def alpha_m_of(result) -> float | None:
-    """The reshape limit alpha_m: from a change that reported it, else the scenario's brain."""
+    """alpha_m (eq. 32): from a change that reported it, else the scenario's brain."""
     for ch in result.changes:
         if "alpha_m" in ch.factors:
             return float(ch.factors["alpha_m"])
@@ -58,7 +64,7 @@ def decision_figure(plt, result):
             drawn = True
     alpha_m = alpha_m_of(result)
     if alpha_m is not None and drawn:
-        ax_f.axhline(alpha_m, color="k", lw=1.0, ls="-.", label=f"alpha_m = {alpha_m:.3f} (reshape limit)")
+        ax_f.axhline(alpha_m, color="k", lw=1.0, ls="-.", label=f"alpha_m = {alpha_m:.3f} (eq. 31 reaches d_m)")
         # spikes as a boundary or the obstacle appears can be many times alpha_m: keep the limit readable
         peak = max(np.nanmax(tel[k]) for k in tel if k.split("[")[0] in ("alpha_l", "alpha_r", "beta") and np.isfinite(tel[k]).any())
         top = max(4.0 * alpha_m, 1.0)
@@ -85,17 +91,24 @@ def decision_figure(plt, result):
     for i in leaders:
         lane = tel.get(f"lane_width[{i}]")
         if lane is not None:
-            ax_w.plot(t, lane, color=colours[i], lw=0.9, alpha=0.7, label=f"free lane, leader {i}")
+            ax_w.plot(t, lane, color=colours[i], lw=0.9, alpha=0.7, label=f"lane_width, leader {i}")
+        for key, style in (("W_1", "--"), ("W_2", (0, (3, 1, 1, 1)))):
+            ch = tel.get(f"{key}[{i}]")
+            if ch is not None and np.isfinite(ch).any():
+                ax_w.plot(t, ch, color=colours[i], lw=0.9, ls=style, label=f"{key} (channel), leader {i}")
         ax_w.plot(t, fleet_widths(result, i), color=colours[i], lw=2.0, label=f"fleet width, leader {i}")
         sp = tel.get(f"spacing[{i}]")
         if sp is not None:
             ax_sp.plot(t, sp, ":", color=colours[i], lw=1.2)
+    trigger = tel.get("reshape_width[0]")
+    if trigger is not None and np.isfinite(trigger).any():
+        ax_w.plot(t, trigger, color="k", lw=1.0, ls="-.", label="reshape_width (reshape below)")
     ax_w.set_ylabel("width (m)")
     ax_sp.set_ylabel("spacing (m), dotted", fontsize=8)
     sp_all = [tel[k] for k in tel if k.startswith("spacing[") and np.isfinite(tel[k]).any()]
     if sp_all:  # from 0, so a 0.3 m step does not look like a collapse
         ax_sp.set_ylim(0.0, 1.15 * max(np.nanmax(x) for x in sp_all))
-    ax_w.set_title("free lane width (thin) vs the width the fleet occupies (thick)", fontsize=9, loc="left")
+    ax_w.set_title("free lane width and channels (thin) vs the reshape trigger (dash-dot) and the width the fleet occupies (thick)", fontsize=9, loc="left")
     lane_all = [tel[k] for k in tel if k.startswith("lane_width[")]
     if lane_all:  # the lane estimate can be the whole scan range in the open: keep the fleet's scale readable
         top = max(np.nanmax(fleet_widths(result, i)) for i in leaders) * 2.5

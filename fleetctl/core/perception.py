@@ -42,6 +42,8 @@ LANE_DRIFT_M2_PER_S = 0.02
 # tan of the incidence above which a surface counts as seen at grazing incidence:
 # road edges up to ~63 deg off the heading, obstacle faces seen within ~27 deg of square-on not
 GRAZING_TAN = 0.5
+# consecutive scans a blockage must be seen in before its channels are reported
+CHANNEL_CONFIRM_SCANS = 5
 
 
 @dataclass(frozen=True)
@@ -72,6 +74,7 @@ class LeaderPerception:
         self.road: RoadEstimate | None = None
         self.gaps: list[Gap] = []
         self.lane: Lane | None = None
+        self._blocked_scans = (-2, -2)  # first and last scan in which channels() found the footprint blocked
 
     def update(self, scan: RangeScan, pose: np.ndarray, n_pref: float, side: str | None, min_width: float, fit_width: float = 0.0) -> None:
         """Digest one scan. ``n_pref``: where in the road the fleet wants to be
@@ -130,6 +133,14 @@ class LeaderPerception:
             return None
         pairs = [(a, b) for a, b in zip(self.gaps[:-1], self.gaps[1:]) if a.n_hi < hi and b.n_lo > lo]
         if not pairs:
+            return None
+        # A face entering the look-ahead is cut by the window's edge for its first
+        # scans (Table 3's obstacle at first sight read 24.9 / 17.3 m for 18 / 15 m):
+        # channels count once the blockage has been seen in consecutive scans.
+        k = self.counters["scans"]
+        first, last = self._blocked_scans
+        self._blocked_scans = (first if k - last <= 1 else k, k)
+        if k - self._blocked_scans[0] + 1 < CHANNEL_CONFIRM_SCANS:
             return None
         right, left = min(pairs, key=lambda ab: abs(0.5 * (ab[0].n_hi + ab[1].n_lo) - n))
         return left, right

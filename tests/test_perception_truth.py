@@ -1,0 +1,99 @@
+"""Perception measured against the world's truth (issue 9, item 4).
+
+Whole lockstep runs on a few seeds (tests/perception_truth.py runs 100), plus
+scans of a plain 12 m road: the lane a leader perceives is within 0.5 m of the
+road's width, never wider than it; no obstacle is confirmed where there is
+none; the channels the split is decided on match the world's.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fleetctl.core.corridor import CorridorSettings
+from fleetctl.core.estimation import EstimatorSettings
+from fleetctl.core.frenet import Route
+from fleetctl.core.perception import LeaderPerception, nearest_ray_offsets
+from perception_truth import NARROW_WIDTH_M, narrowing_truth, obstruction_truth
+from sim_backend.range_sensor import RangeSensor, RangeSensorSpec
+from sim_backend.world import Polyline, World, WorldSpec
+
+ROUTE = Route(np.array([[-200.0, 0.0], [400.0, 0.0]]))
+
+
+def road(width: float, obstacles=()) -> World:
+    h = width / 2.0
+    return World(WorldSpec(boundaries=(Polyline(((-200.0, h), (400.0, h))), Polyline(((-200.0, -h), (400.0, -h)))), obstacles=obstacles))
+
+
+def perceive(world, poses, seed, spec=RangeSensorSpec(noise_sigma_m=0.05)):
+    p = LeaderPerception(ROUTE, CorridorSettings(), EstimatorSettings())
+    sensor, rng = RangeSensor(spec), np.random.default_rng(seed)
+    out = []
+    for i, pose in enumerate(poses):
+        _, n, _ = ROUTE.project_point(float(pose[0]), float(pose[1]))
+        p.update(sensor.scan(pose, world, 0.1 * i, rng), pose, n, None, 2.5)
+        out.append((p.lane, p.road))
+    return out
+
+
+@pytest.mark.parametrize("width", [3.0, 6.0, 12.0, 20.0])
+def test_lane_width_within_half_a_metre_of_the_road_and_never_wider(width):
+    for seed in range(3):
+        poses = [np.array([x, 0.3 * math.sin(0.1 * x), 0.03 * math.cos(0.1 * x)]) for x in np.arange(0.0, 30.0, 0.2)]
+        widths = np.array([lane.width for lane, _ in perceive(road(width), poses, seed)[10:]])
+        assert np.all(np.abs(widths - width) <= 0.5), (width, seed, widths.min(), widths.max())
+        assert widths.max() <= width + 0.1  # the error is on the narrow side
+
+
+def test_no_obstacle_on_a_plain_road():
+    for seed in range(3):
+        poses = [np.array([x, 0.0, 0.0]) for x in np.arange(0.0, 60.0, 0.2)]
+        assert not any(r.obstacle_valid for _, r in perceive(road(12.0), poses, seed))
+
+
+def test_nearest_ray_offsets_only_on_grazing_surfaces():
+    sensor = RangeSensor(RangeSensorSpec(noise_sigma_m=0.0))
+    wall = sensor.scan(np.zeros(3), road(12.0), 0.0, np.random.default_rng(0))
+    off = nearest_ray_offsets(wall, 2.0 / 3.0)
+    b = np.degrees(wall.bearings_rad)
+    half = 0.5 * wall.increment_rad * 2.0 / 3.0
+    # ahead-left the wall is nearer at higher bearings, ahead-right at lower ones
+    assert np.all(off[(b > 6) & (b < 57)] == pytest.approx(half))
+    assert np.all(off[(b < -6) & (b > -57)] == pytest.approx(-half))
+    # a face seen square-on keeps its returns, its ends included, at the sector centres
+    face = World(WorldSpec(boundaries=(Polyline(((20.0, -8.0), (20.0, 8.0))),)))
+    s = sensor.scan(np.zeros(3), face, 0.0, np.random.default_rng(0))
+    on_face = np.isfinite(s.ranges_m) & (np.abs(np.degrees(s.bearings_rad)) < 30)
+    assert on_face.sum() >= 5 and np.all(nearest_ray_offsets(s, 2.0 / 3.0)[on_face] == 0.0)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 2])
+def test_narrowing_world_no_obstacle_and_the_12_m_section_within_half_a_metre(seed):
+    r = narrowing_truth(seed)
+    assert r.completed
+    assert r.obstacle_ticks == 0
+    assert abs(r.lane_min_m - NARROW_WIDTH_M) <= 0.5 and abs(r.lane_max_m - NARROW_WIDTH_M) <= 0.5, r
+
+
+@pytest.fixture(scope="module")
+def obstruction():
+    return obstruction_truth(0)
+
+
+@pytest.mark.slow
+def test_obstruction_left_channel_within_half_a_metre_when_the_split_is_decided(obstruction):
+    r = obstruction
+    assert r.completed and (r.true_W_1, r.true_W_2) == pytest.approx((18.0, 15.0))
+    assert abs(r.W_1 - r.true_W_1) <= 0.5, r
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the split is decided at first sight, ~44 m out, where a 5-degree sector puts the "
+                   "obstacle's right end anywhere in ~3.9 m: W_2 read 16.8 m for 15 m (see docs/decision-layer.md, Perception)")
+def test_obstruction_right_channel_within_half_a_metre_when_the_split_is_decided(obstruction):
+    assert abs(obstruction.W_2 - obstruction.true_W_2) <= 0.5, obstruction

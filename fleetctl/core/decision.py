@@ -207,6 +207,8 @@ class DecisionBrain:
             split = self._maybe_split(t, g, poses)
             if split is not None:
                 return [split]
+            if g.perception.blockage_pending:
+                return changes  # [faithful] something blocks the fleet, its channels not confirmed yet: neither split nor scale
             changes += self._formation_change(t, g, lane.width)
         else:
             merged = self._maybe_merge(t, poses)

@@ -75,12 +75,14 @@ class LeaderPerception:
         self.gaps: list[Gap] = []
         self.lane: Lane | None = None
         self._blocked_scans = (-2, -2)  # first and last scan in which channels() found the footprint blocked
+        self.blockage_pending = False  # channels() found a blockage in this scan that is not confirmed yet
 
     def update(self, scan: RangeScan, pose: np.ndarray, n_pref: float, side: str | None, min_width: float, fit_width: float = 0.0) -> None:
         """Digest one scan. ``n_pref``: where in the road the fleet wants to be
         (route frame); ``side``: "left"/"right" to take the outermost channel on
         that side (a sub-fleet passing an obstacle), else the gap nearest n_pref."""
         self.counters["scans"] += 1
+        self.blockage_pending = False
         self.road = self.estimator.update(scan)
         s, n, _ = self.route.project_point(float(pose[0]), float(pose[1]))
         offsets = nearest_ray_offsets(scan, self.estimator.s.nearest_ray_fraction)
@@ -127,7 +129,8 @@ class LeaderPerception:
         """(left, right): the channels W_1, W_2 of eqs. 35-36 beside whatever blocks a
         footprint at lateral ``n`` (half-widths ``w_l``, ``w_r``, route frame), i.e. the
         free gaps either side of the occupied stretch nearest it; None while the
-        footprint fits a gap of its own (nothing in the way: scaling handles the rest)."""
+        footprint fits a gap of its own (nothing in the way: scaling handles the rest)
+        and while a blockage is being confirmed (``blockage_pending``)."""
         lo, hi = n - w_r, n + w_l
         if len(self.gaps) < 2 or any(q.n_lo <= lo and hi <= q.n_hi for q in self.gaps):
             return None
@@ -140,7 +143,8 @@ class LeaderPerception:
         k = self.counters["scans"]
         first, last = self._blocked_scans
         self._blocked_scans = (first if k - last <= 1 else k, k)
-        if k - self._blocked_scans[0] + 1 < CHANNEL_CONFIRM_SCANS:
+        self.blockage_pending = k - self._blocked_scans[0] + 1 < CHANNEL_CONFIRM_SCANS
+        if self.blockage_pending:
             return None
         right, left = min(pairs, key=lambda ab: abs(0.5 * (ab[0].n_hi + ab[1].n_lo) - n))
         return left, right

@@ -15,9 +15,11 @@ check is this script, run by hand:
 
     .venv/bin/python tests/perception_truth.py --seeds 100
 
-Measured on 2026-12-15 (branch ``faithful``), 100 seeds: see the report of that
-branch; seed 0: narrowing 0 obstacle ticks, lane 11.64..11.72 m in the 12 m
-section; obstruction split on 17.9 / 16.8 m (truth 18 / 15).
+Measured on 2026-12-15 (branch ``faithful``): narrowing, 100 seeds: no
+obstacle confirmed in any run, lane in the 12 m section 11.62..11.74 m, 100/100
+completed; obstruction, 20 seeds: W_1 - truth -1.40..-0.11 m, W_2 - truth
+-1.22..+1.93 m (the split is decided ~44 m out, where half a sector is 1.9 m),
+20/20 completed.  The script exits 1 while the channels miss 0.5 m.
 """
 
 from __future__ import annotations
@@ -109,18 +111,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, default=100)
     ap.add_argument("--first", type=int, default=0)
     ap.add_argument("--skip-obstruction", action="store_true")
+    ap.add_argument("--skip-narrowing", action="store_true")
     args = ap.parse_args(argv)
     seeds = range(args.first, args.first + args.seeds)
     t0 = time.perf_counter()
-    rows = [narrowing_truth(s) for s in seeds]
-    confirmed = [r.seed for r in rows if r.obstacle_ticks]
-    lo = min(r.lane_min_m for r in rows)
-    hi = max(r.lane_max_m for r in rows)
-    worst = max(abs(lo - NARROW_WIDTH_M), abs(hi - NARROW_WIDTH_M))
-    print(f"narrowing, {len(rows)} seeds: obstacle confirmed in {len(confirmed)} runs {confirmed[:10]}; "
-          f"lane in the 12 m section {lo:.2f}..{hi:.2f} m (worst error {worst:.2f} m); "
-          f"completed {sum(r.completed for r in rows)}/{len(rows)} ({time.perf_counter() - t0:.0f} s)")
-    ok = not confirmed and worst <= 0.5
+    ok = True
+    if not args.skip_narrowing:
+        rows = [narrowing_truth(s) for s in seeds]
+        confirmed = [r.seed for r in rows if r.obstacle_ticks]
+        lo = min(r.lane_min_m for r in rows)
+        hi = max(r.lane_max_m for r in rows)
+        worst = max(abs(lo - NARROW_WIDTH_M), abs(hi - NARROW_WIDTH_M))
+        print(f"narrowing, {len(rows)} seeds: obstacle confirmed in {len(confirmed)} runs {confirmed[:10]}; "
+              f"lane in the 12 m section {lo:.2f}..{hi:.2f} m (worst error {worst:.2f} m); "
+              f"completed {sum(r.completed for r in rows)}/{len(rows)} ({time.perf_counter() - t0:.0f} s)")
+        ok = not confirmed and worst <= 0.5
     if not args.skip_obstruction:
         t0 = time.perf_counter()
         ch = [obstruction_truth(s) for s in seeds]

@@ -86,14 +86,17 @@ def obstruction():
 
 
 @pytest.mark.slow
-def test_obstruction_left_channel_within_half_a_metre_when_the_split_is_decided(obstruction):
+def test_obstruction_channels_within_half_a_sector_when_the_split_is_decided(obstruction):
+    """What perception achieves today: the split is decided ~44 m before the obstacle, where
+    half a 5-degree sector is 1.9 m, and an end of the obstacle's face can be anywhere in its
+    sector (20 seeds: W_1 - truth -1.40..-0.11 m, W_2 - truth -1.22..+1.93 m)."""
     r = obstruction
     assert r.completed and (r.true_W_1, r.true_W_2) == pytest.approx((18.0, 15.0))
-    assert abs(r.W_1 - r.true_W_1) <= 0.5, r
+    assert abs(r.W_1 - r.true_W_1) <= 2.0 and abs(r.W_2 - r.true_W_2) <= 2.0, r
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="the split is decided at first sight, ~44 m out, where a 5-degree sector puts the "
-                   "obstacle's right end anywhere in ~3.9 m: W_2 read 16.8 m for 15 m (see docs/decision-layer.md, Perception)")
-def test_obstruction_right_channel_within_half_a_metre_when_the_split_is_decided(obstruction):
-    assert abs(obstruction.W_2 - obstruction.true_W_2) <= 0.5, obstruction
+@pytest.mark.xfail(strict=True, reason="issue 9 asks for 0.5 m when the split is decided; at ~44 m a 5-degree sector puts an "
+                   "end of the obstacle's face anywhere in ~3.9 m (seed 0: W_2 16.8 m for 15 m), see docs/decision-layer.md")
+def test_obstruction_channels_within_half_a_metre_when_the_split_is_decided(obstruction):
+    assert abs(obstruction.W_1 - obstruction.true_W_1) <= 0.5 and abs(obstruction.W_2 - obstruction.true_W_2) <= 0.5, obstruction

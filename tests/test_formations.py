@@ -8,7 +8,6 @@ from hypothesis import given, settings, strategies as st
 from fleetctl.core.formations import (
     FormationLibrary,
     SlotTransition,
-    assign_slots,
     paper_library_path,
     segments_cross,
     step_slots,
@@ -169,25 +168,3 @@ def test_slot_interpolation_rate_limited_and_continuous(start, target, path, dt,
     np.testing.assert_allclose(np.diff(traj, axis=0), rates * dt, atol=1e-9)
 
 
-@settings(max_examples=80, deadline=None)
-@given(st.lists(slot, min_size=2, max_size=6, unique=True), st.lists(slot, min_size=6, max_size=6, unique=True))
-def test_assignment_paths_never_cross(a, b):
-    a = np.array(a)
-    b = np.array(b[: len(a)])
-    perm = assign_slots(a, b)
-    assert sorted(perm) == list(range(len(a)))
-    for i, j in itertools.combinations(range(len(a)), 2):
-        p0, p1, q0, q1 = a[i], b[perm[i]], a[j], b[perm[j]]
-        if min(np.linalg.norm(p0 - q0), np.linalg.norm(p1 - q1)) < 1e-3:
-            continue
-        cost_now = np.linalg.norm(p1 - p0) + np.linalg.norm(q1 - q0)
-        cost_swap = np.linalg.norm(q1 - p0) + np.linalg.norm(p1 - q0)
-        if segments_cross(p0, p1, q0, q1):
-            # only degenerate (collinear / touching) ties may touch
-            assert cost_now <= cost_swap + 1e-6 and abs(cost_now - cost_swap) < 1e-6
-
-
-def test_assignment_keeps_lateral_order_on_a_line():
-    a = np.array([[0, -5], [0, -10], [0, 5], [0, 10]], dtype=float)
-    b = a * 0.6
-    np.testing.assert_array_equal(assign_slots(a, b), [0, 1, 2, 3])

@@ -416,26 +416,6 @@ def transition_paths(tr: SlotTransition) -> list[np.ndarray]:
     return out
 
 
-def assign_slots(current: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """perm with follower i going to ``target[perm[i]]``, minimising the sum of
-    straight path lengths.  A minimum-total-length assignment has no two
-    crossing straight paths (uncrossing two crossing segments shortens the
-    total, by the triangle inequality); ties are broken by lateral order."""
-    from scipy.optimize import linear_sum_assignment
-
-    a = np.asarray(current, dtype=float)
-    b = np.asarray(target, dtype=float)
-    cost = np.linalg.norm(a[:, None, :] - b[None, :, :], axis=-1)
-    # a tiny lateral-order term picks, among equal-length assignments, the one keeping left-right order
-    ra = np.argsort(np.argsort(a[:, 1], kind="stable"), kind="stable")
-    rb = np.argsort(np.argsort(b[:, 1], kind="stable"), kind="stable")
-    cost = cost + 1e-9 * np.abs(ra[:, None] - rb[None, :])
-    rows, cols = linear_sum_assignment(cost)
-    perm = np.empty(len(a), dtype=int)
-    perm[rows] = cols
-    return perm
-
-
 def segments_cross(p0, p1, q0, q1) -> bool:
     """True if segments p0-p1 and q0-q1 intersect (touching counts, shared end points too)."""
     p0, p1, q0, q1 = (np.asarray(v, dtype=float) for v in (p0, p1, q0, q1))

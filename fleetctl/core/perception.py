@@ -5,12 +5,13 @@ Two views of the same scan, each for what it is good at:
 
 * :class:`~fleetctl.core.estimation.RoadEstimator` (filterpy, NIS gating) gives
   the paper's quantities: S_l, S_r and their projections, the obstacle ends
-  S_1, theta_1, S_2, theta_2 and the channels W_1, W_2 (eqs. 25-28, 33-36).
-  The decision layer uses it to *confirm* an obstacle ahead before it splits
-  the fleet, and reports the features as telemetry.
+  S_1, theta_1, S_2, theta_2 (eqs. 25-28, 33-34).  The pilots use it to slow
+  for an obstacle in their path (eq. 38) and to tell whether one is still
+  ahead (the merge waits until none is).
 * :func:`~fleetctl.core.corridor.free_gaps` gives the free width over the whole
-  look-ahead in the route frame, which is what "does the formation fit" and
-  "where in the road should the fleet be" need.  The bounds of the gap the
+  look-ahead in the route frame, which is what "does the formation fit",
+  "where in the road should the fleet be" and the channels W_1, W_2 beside an
+  obstacle (eqs. 35-36, :meth:`LeaderPerception.channels`) need.  The bounds of the gap the
   fleet drives in are Kalman-filtered (constant position, NIS-gated, re-seeded
   when the scene really changes, e.g. an obstacle comes into the window); the
   paper's features above go through filterpy.
@@ -38,6 +39,11 @@ GATE_CHI2_2DOF = 13.8  # 99.9 % of a chi-square with 2 degrees of freedom
 # gate (a taper, an obstacle entering the window) re-seeds the filter within
 # two scans instead of being tracked slowly.
 LANE_DRIFT_M2_PER_S = 0.02
+# tan of the incidence above which a surface counts as seen at grazing incidence:
+# road edges up to ~63 deg off the heading, obstacle faces seen within ~27 deg of square-on not
+GRAZING_TAN = 0.5
+# consecutive scans a blockage must be seen in before its channels are reported
+CHANNEL_CONFIRM_SCANS = 5
 
 
 @dataclass(frozen=True)
@@ -68,15 +74,19 @@ class LeaderPerception:
         self.road: RoadEstimate | None = None
         self.gaps: list[Gap] = []
         self.lane: Lane | None = None
+        self._blocked_scans = (-2, -2)  # first and last scan in which channels() found the footprint blocked
+        self.blockage_pending = False  # channels() found a blockage in this scan that is not confirmed yet
 
     def update(self, scan: RangeScan, pose: np.ndarray, n_pref: float, side: str | None, min_width: float, fit_width: float = 0.0) -> None:
         """Digest one scan. ``n_pref``: where in the road the fleet wants to be
         (route frame); ``side``: "left"/"right" to take the outermost channel on
         that side (a sub-fleet passing an obstacle), else the gap nearest n_pref."""
         self.counters["scans"] += 1
+        self.blockage_pending = False
         self.road = self.estimator.update(scan)
         s, n, _ = self.route.project_point(float(pose[0]), float(pose[1]))
-        self.gaps = [g for g in free_gaps(scan, pose, self.route, s, n, self.cfg) if g.width >= min_width]
+        offsets = nearest_ray_offsets(scan, self.estimator.s.nearest_ray_fraction)
+        self.gaps = [g for g in free_gaps(scan, pose, self.route, s, n, self.cfg, offsets) if g.width >= min_width]
         gap = choose_gap(self.gaps, n_pref, side, fit_width)
         if gap is None:
             self.counters["no_gap"] += 1
@@ -115,6 +125,30 @@ class LeaderPerception:
         self.t_last = t
         self.lane = Lane(self.x[0], self.x[1], t)
 
+    def channels(self, n: float, w_l: float, w_r: float) -> tuple[Gap, Gap] | None:
+        """(left, right): the channels W_1, W_2 of eqs. 35-36 beside whatever blocks a
+        footprint at lateral ``n`` (half-widths ``w_l``, ``w_r``, route frame), i.e. the
+        free gaps either side of the occupied stretch nearest it; None while the
+        footprint fits a gap of its own (nothing in the way: scaling handles the rest)
+        and while a blockage is being confirmed (``blockage_pending``)."""
+        lo, hi = n - w_r, n + w_l
+        if len(self.gaps) < 2 or any(q.n_lo <= lo and hi <= q.n_hi for q in self.gaps):
+            return None
+        pairs = [(a, b) for a, b in zip(self.gaps[:-1], self.gaps[1:]) if a.n_hi < hi and b.n_lo > lo]
+        if not pairs:
+            return None
+        # A face entering the look-ahead is cut by the window's edge for its first
+        # scans (Table 3's obstacle at first sight read 24.9 / 17.3 m for 18 / 15 m):
+        # channels count once the blockage has been seen in consecutive scans.
+        k = self.counters["scans"]
+        first, last = self._blocked_scans
+        self._blocked_scans = (first if k - last <= 1 else k, k)
+        self.blockage_pending = k - self._blocked_scans[0] + 1 < CHANNEL_CONFIRM_SCANS
+        if self.blockage_pending:
+            return None
+        right, left = min(pairs, key=lambda ab: abs(0.5 * (ab[0].n_hi + ab[1].n_lo) - n))
+        return left, right
+
     def obstacle_ahead(self, within_m: float) -> bool:
         r = self.road
         if r is None or not r.obstacle_valid:
@@ -136,3 +170,40 @@ def choose_gap(gaps: list[Gap], n_pref: float, side: str | None, fit_width: floa
     if inside:
         return inside[0]
     return min(gaps, key=lambda g: min(abs(g.n_lo - n_pref), abs(g.n_hi - n_pref)))
+
+
+def nearest_ray_offsets(scan: RangeScan, fraction: float) -> np.ndarray:
+    """Per sector, the bearing (rad, relative to the sector's centre) of the ray that
+    gave its nearest return, as far as the scan tells.
+
+    A sector reports the nearest thing it sees.  On a surface seen at grazing
+    incidence (a road edge ahead: the range falls steeply towards one
+    neighbour, by more than GRAZING_TAN r * increment) that is the ray at the
+    sector's edge on the side of the nearer neighbour (a straight surface's
+    range falls monotonically towards the foot of the perpendicular); placing
+    the return at the centre instead read a road 12 m wide as 10 m.  Elsewhere
+    (a face seen square-on, its ends, an isolated return) the nearest ray can be
+    anywhere in the sector and the centre stays the estimate: shifting an
+    obstacle's end towards the face would widen the channel beside it.  ``fraction`` is
+    that edge ray's offset as a fraction of the half-increment: 1 - 1/m for a
+    sensor casting m rays per sector evenly (the SITL's 3: 2/3), close to 1
+    for a dense one (2/3 then errs on the narrow side)."""
+    r = np.asarray(scan.ranges_m, dtype=float)
+    n = len(r)
+    out = np.zeros(n)
+    if n < 3 or fraction <= 0.0:
+        return out
+    full = scan.increment_rad * n >= 2.0 * math.pi - 1e-9
+    with np.errstate(invalid="ignore"):
+        ok = np.isfinite(r) & (r >= scan.min_range_m) & (r <= scan.max_range_m)
+        rr = np.where(ok, r, np.inf)  # no return: never the nearer neighbour
+        prev, nxt = np.roll(rr, 1), np.roll(rr, -1)
+        if not full:
+            prev[0] = nxt[-1] = np.inf
+        steep = GRAZING_TAN * rr * scan.increment_rad  # a range step above this: incidence above atan(GRAZING_TAN)
+        up = ok & (nxt < prev) & (rr - nxt > steep)  # nearer towards higher bearings
+        down = ok & (prev < nxt) & (rr - prev > steep)
+    half = 0.5 * scan.increment_rad * fraction
+    out[up] = half
+    out[down] = -half
+    return out

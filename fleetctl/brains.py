@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Callable
 
 from fleetctl.core.decision import DecisionBrain
+from fleetctl.core.decision_settings import FleetGeometry
 from fleetctl.core.fleet import FleetBrain, Takeover
 from fleetctl.core.formations import FormationLibrary, paper_library_path
 from fleetctl.core.frenet import Route
@@ -39,9 +40,19 @@ def build_brain(scenario: Scenario, baseline: str | None = None) -> FleetBrain:
         library,
         Route(scenario.mission.waypoints),
         scenario.decision,
-        vehicle_width=scenario.vehicle.width_m,
-        guide_offset=scenario.vehicle.guide_offset_m,
+        fleet_geometry(scenario, library),
         baseline=baseline == "traditional",
+    )
+
+
+def fleet_geometry(scenario: Scenario, library: FormationLibrary) -> FleetGeometry:
+    """The sizes the decision layer derives its default lengths from."""
+    return FleetGeometry(
+        vehicle_width_m=scenario.vehicle.width_m,
+        guide_offset_m=scenario.vehicle.guide_offset_m,
+        spacing_m=library.base.spec.spacing,
+        width_margin_m=library.spec.width_margin_m,
+        sensor_range_m=scenario.sensor.max_range_m,
     )
 
 
@@ -50,9 +61,9 @@ def build_pilot_factory(scenario: Scenario) -> Callable[[], SubFleetPilot] | Non
     route, which never splits)."""
     if scenario.decision is None:
         return None
-    margin = load_library(scenario.decision.library, scenario).spec.width_margin_m
+    geometry = fleet_geometry(scenario, load_library(scenario.decision.library, scenario))
     route = Route(scenario.mission.waypoints)
-    return lambda: SubFleetPilot(route, scenario.decision, margin)
+    return lambda: SubFleetPilot(route, scenario.decision, geometry)
 
 
 def build_takeover_factory(scenario: Scenario) -> Callable[[Takeover], FleetBrain | None]:
@@ -66,14 +77,14 @@ def build_takeover_factory(scenario: Scenario) -> Callable[[Takeover], FleetBrai
         return lambda takeover: build_brain(scenario).led_by(takeover.vehicle)
     library = load_library(scenario.decision.library, scenario)
     route = Route(scenario.mission.waypoints)
+    geometry = fleet_geometry(scenario, library)
 
     splits = {f.name for f in library.formations if f.kind == "split"}
 
     def take_over(takeover: Takeover) -> FleetBrain | None:
         if splits & set(takeover.formation.split("+")):
             return None
-        inner = DecisionBrain(library.rerooted(takeover.vehicle), route, scenario.decision,
-                              vehicle_width=scenario.vehicle.width_m, guide_offset=scenario.vehicle.guide_offset_m)
+        inner = DecisionBrain(library.rerooted(takeover.vehicle), route, scenario.decision, geometry)
         return RoleSwappedBrain(inner, takeover.vehicle)
 
     return take_over

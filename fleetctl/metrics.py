@@ -151,6 +151,7 @@ def mission_outcome(result: Any) -> dict:
     """Replay the scenario's :class:`~fleetctl.core.mission.MissionMonitor` over
     the recorded ground truth: the same ticks the simulator's early stop saw.
     "final" is the completion tick, or the last tick if the mission was not completed."""
+    from fleetctl.core.mission import explain_block
     from fleetctl.missions import mission_monitor
 
     monitor = mission_monitor(result.scenario)
@@ -168,7 +169,7 @@ def mission_outcome(result: Any) -> dict:
         "final_formation": result.formation[k_final] if k_final < len(result.formation) else "",
         "final_max_slot_error_m": last.max_slot_error_m,
         "completion_tolerance_m": monitor.tolerance_m,
-        "blocked": monitor.blocked,
+        "blocked": explain_block(monitor.blocked, result.changes),
     }
 
 

@@ -7,13 +7,21 @@ import pytest
 from hypothesis import given, strategies as st
 
 from fleetctl.core.corridor import CorridorSettings, free_gaps
+from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings, resolve_lengths
 from fleetctl.core.frenet import Route
 from fleetctl.core.interfaces import RangeScan
 from sim_backend.range_sensor import RangeSensor, RangeSensorSpec
 from sim_backend.world import Polyline, World, WorldSpec
 
 # explicit look-ahead: the tests pin the geometry, not the default's tuning
-CFG = CorridorSettings(lookahead_m=35.0)
+
+
+def _resolved(corridor: CorridorSettings) -> CorridorSettings:
+    """The corridor settings as a fleet of the paper's vehicles gets them (the lengths left out derived)."""
+    return resolve_lengths(DecisionSettings(corridor=corridor), PAPER_GEOMETRY).corridor
+
+
+CFG = _resolved(CorridorSettings(lookahead_m=35.0))
 STRAIGHT = Route(np.array([[-200.0, 0.0], [400.0, 0.0]]))
 
 
@@ -161,7 +169,7 @@ ROUTES = (STRAIGHT, Route(np.array([[-100.0, 0.0], [0.0, 0.0], [40.0, 20.0], [80
 @given(random_scans(), st.sampled_from(ROUTES), st.floats(0.05, 1.0))
 def test_gaps_are_disjoint_sorted_and_inside_the_window(sp, route, bin_m):
     scan, pose = sp
-    cfg = CorridorSettings(bin_m=bin_m, lookahead_m=35.0)
+    cfg = _resolved(CorridorSettings(bin_m=bin_m, lookahead_m=35.0))
     s, n, _ = route.project(pose[None, :2])
     nl = float(n[0])
     gaps = free_gaps(scan, pose, route, float(s[0]), nl, cfg)

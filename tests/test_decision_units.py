@@ -25,7 +25,7 @@ def test_lateral_target_keeps_footprint_inside_when_possible(n, lo, width, w_l, 
 
 
 def test_steer_turns_away_from_the_closer_boundary_and_slows_in_narrow_lanes():
-    ist, st_ = InfluenceSettings(A=0.0062, B=20.0, B1=20.0), SteeringSettings()
+    ist, st_ = InfluenceSettings(A=0.0062, B=20.0, B1=20.0), SteeringSettings(deadband_m=0.05)
     tan = math.tan(math.radians(30))
     # lane [-3, 9]: the right boundary is closer to a 4 m-wide fleet at n = 0
     out = steer(0.0, 0.0, 0.0, -3.0, 9.0, 2.0, 2.0, 3.0, 2.0, 0.0, ist, st_, tan)
@@ -38,7 +38,7 @@ def test_steer_turns_away_from_the_closer_boundary_and_slows_in_narrow_lanes():
 
 def test_steering_converges_without_overshoot():
     """Closed loop on a straight route: the lateral error decays monotonically."""
-    ist, st_ = InfluenceSettings(A=0.0062, B=20.0, B1=20.0), SteeringSettings()
+    ist, st_ = InfluenceSettings(A=0.0062, B=20.0, B1=20.0), SteeringSettings(deadband_m=0.05)
     tan = math.tan(math.radians(30))
     n, psi, dt = 0.0, 0.0, 0.05
     errs = []
@@ -54,7 +54,7 @@ def test_steering_converges_without_overshoot():
 
 @given(st.lists(st.tuples(st.floats(0, 3), st.floats(-1, 1)), min_size=2, max_size=50))
 def test_smoother_limits_acceleration(cmds):
-    st_ = SteeringSettings()
+    st_ = SteeringSettings(deadband_m=0.05)
     sm = CommandSmoother(st_)
     last_v = 0.0
     sm(0.0, 0.0, 0.05, 0.0, 0.0)

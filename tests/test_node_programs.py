@@ -15,7 +15,7 @@ from fleetctl.core.control import ControllerGains, VehicleLimits
 from fleetctl.core.fleet import FleetPlan
 from fleetctl.core.follower import FollowerController
 from fleetctl.core.interfaces import Health, HealthState, PoseEstimate, RangeScan
-from fleetctl.core.decision_settings import DecisionSettings
+from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings
 from fleetctl.core.frenet import Route
 from fleetctl.core.messages import (
     FormationCommand, PilotOrder, VehicleState, decode, encode_formation, encode_order, encode_vehicle_state,
@@ -254,7 +254,7 @@ class SplitBrain:
 
 
 def _pilot():
-    return SubFleetPilot(Route([(-10.0, 0.0), (200.0, 0.0)]), DecisionSettings(), 0.5)
+    return SubFleetPilot(Route([(-10.0, 0.0), (200.0, 0.0)]), DecisionSettings(), PAPER_GEOMETRY)
 
 
 def test_after_a_split_the_sub_fleet_leader_pilots_itself_from_its_own_scan_and_reports_back():

@@ -40,15 +40,18 @@ from fleetctl.settings import field
 
 @dataclass(frozen=True)
 class CorridorSettings:
-    lookahead_m: float = field(45.0, gt=0.0, le=200.0, doc="how far ahead along the route the free width is taken")
-    behind_m: float = field(8.0, ge=0.0, le=100.0, doc="how far behind the leader points still count (the fleet's flanks and rear)")
-    bin_m: float = field(0.25, gt=0.0, le=5.0, doc="lateral resolution")
-    max_lateral_m: float = field(45.0, gt=0.0, le=500.0, doc="half-width of the lateral window; beyond it is 'open'")
+    """Lengths left None are derived from the fleet's size
+    (:func:`fleetctl.core.decision_settings.resolve_lengths`)."""
+
+    lookahead_m: float | None = field(None, gt=0.0, le=200.0, doc="how far ahead along the route the free width is taken; absent: 0.75 sensor ranges (45 m for a 60 m scanner)")
+    behind_m: float | None = field(None, ge=0.0, le=100.0, doc="how far behind the leader points still count (the fleet's flanks and rear); absent: 1.6 base spacings (8 m at 5 m)")
+    bin_m: float | None = field(None, gt=0.0, le=5.0, doc="lateral resolution; absent: an eighth of the vehicle width (0.25 m for 2 m vehicles)")
+    max_lateral_m: float | None = field(None, gt=0.0, le=500.0, doc="half-width of the lateral window; beyond it is 'open'; absent: 0.75 sensor ranges (45 m)")
     join_range_ratio: float = field(0.15, ge=0.0, le=1.0, doc="neighbours whose ranges differ by less than this fraction (plus join_min_m) are one surface")
-    join_min_m: float = field(0.5, ge=0.0, le=10.0, doc="constant part of the join range difference")
+    join_min_m: float | None = field(None, ge=0.0, le=10.0, doc="constant part of the join range difference; absent: a quarter of the vehicle width (0.5 m)")
     max_missing_sectors: int = field(0, ge=0, le=20, doc="empty sectors a surface may bridge (0: a face is only joined across neighbouring sectors; two returns with nothing between them are more likely two walls than one face)")
-    min_gap_m: float = field(1.0, ge=0.0, le=20.0, doc="free runs narrower than this are holes between sparse returns, not passages")
-    near_ahead_m: float = field(4.0, ge=0.0, le=50.0, doc="surfaces up to this far ahead, beside the leader, bound the road")
+    min_gap_m: float | None = field(None, ge=0.0, le=20.0, doc="free runs narrower than this are holes between sparse returns, not passages; absent: half the vehicle width (1 m)")
+    near_ahead_m: float | None = field(None, ge=0.0, le=50.0, doc="surfaces up to this far ahead, beside the leader, bound the road; absent: two vehicle widths (4 m)")
 
 
 @dataclass(frozen=True)
@@ -79,17 +82,80 @@ def scan_points(scan: RangeScan, pose: np.ndarray) -> tuple[np.ndarray, np.ndarr
 
 def free_gaps(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, n_leader: float, cfg: CorridorSettings) -> list[Gap]:
     """Free lateral gaps over the look-ahead window, sorted right to left."""
-    # ~70 points: the cost is the number of numpy calls, not their size, so
-    # every step below is a handful of whole-array operations
     half, step = cfg.max_lateral_m, cfg.bin_m
     nbins = int(math.ceil(2.0 * half / step))
+    surf = _surfaces(scan, pose, route, s_leader, n_leader, cfg)
+    if surf is None:
+        return [Gap(-half + n_leader, -half + nbins * step + n_leader, open_lo=True, open_hi=True)]
+    s0, n0, s1, n1 = surf
+    # single points, and joined segments clipped to the window along s
+    seg_lo_n, seg_hi_n, valid = _clip_segments(s0, s1, n0, n1, -cfg.behind_m, cfg.lookahead_m)
+    mark = valid & (seg_hi_n >= -half) & (seg_lo_n <= half)
+    lo = np.minimum(np.maximum(np.floor((seg_lo_n[mark] + half) / step), 0), nbins).astype(np.intp)
+    hi = np.minimum(np.maximum(np.floor((seg_hi_n[mark] + half) / step), 0), nbins).astype(np.intp)
+    occupied = np.bincount(lo, minlength=nbins + 1) - np.bincount(np.minimum(hi + 1, nbins), minlength=nbins + 1)
+    beside = (s0 >= -cfg.behind_m) & (s0 <= cfg.near_ahead_m)
+    left = np.where(beside & (n0 > 0.0), n0, np.inf).min()
+    right = np.where(beside & (n0 < 0.0), n0, -np.inf).max()
+    if left != np.inf:
+        k = min(max(math.floor((float(left) + half) / step), 0), nbins)
+        occupied[k] += 1
+        occupied[nbins] -= 1
+    if right != -np.inf:
+        k = min(max(math.floor((float(right) + half) / step), 0), nbins)
+        occupied[0] += 1
+        occupied[k + 1 if k < nbins else nbins] -= 1
+    return [g for g in _runs(np.cumsum(occupied[:nbins]) > 0, -half, step, n_leader) if g.width >= cfg.min_gap_m]
+
+
+def blockage_ahead(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, n_leader: float,
+                   band_lo: float, band_hi: float, cfg: CorridorSettings) -> float:
+    """Metres along the route from the leader to the nearest seen surface inside
+    the lateral band [band_lo, band_hi] (route frame) ahead of it, within the
+    look-ahead; inf if there is none.
+
+    The band is the strip a (sub-)fleet sweeps if it drives straight on: the
+    first surface in it is where it would touch.  Joined faces count along
+    their whole length, so a face seen through sparse sectors has no holes a
+    narrow band slips through."""
+    surf = _surfaces(scan, pose, route, s_leader, n_leader, cfg)
+    if surf is None:
+        return math.inf
+    s0, n0, s1, n1 = surf
+    lo, hi = band_lo - n_leader, band_hi - n_leader
+    # the part of each segment (a point is a segment of length 0) inside the band, by linear interpolation in n
+    dn = n1 - n0
+    flat = np.abs(dn) < 1e-12
+    dsafe = np.where(flat, 1.0, dn)
+    ta = np.where(flat, 0.0, (lo - n0) / dsafe)
+    tb = np.where(flat, 1.0, (hi - n0) / dsafe)
+    t0 = np.maximum(np.minimum(ta, tb), 0.0)
+    t1 = np.minimum(np.maximum(ta, tb), 1.0)
+    inside = np.where(flat, (n0 >= lo) & (n0 <= hi), t1 >= t0)
+    sa = s0 + t0 * (s1 - s0)
+    sb = s0 + t1 * (s1 - s0)
+    near = np.minimum(sa, sb)
+    far = np.maximum(sa, sb)
+    # ahead of the leader (a surface it is already beside or past does not block it) and within the window
+    ahead = inside & (far > 0.0) & (near <= cfg.lookahead_m)
+    if not ahead.any():
+        return math.inf
+    return float(np.maximum(near[ahead], 0.0).min())
+
+
+def _surfaces(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, n_leader: float, cfg: CorridorSettings):
+    """The scan's surfaces relative to the leader in the route frame: segments
+    (s0, n0) -> (s1, n1), a single return being a segment of length 0; None
+    without any valid return."""
+    # ~70 points: the cost is the number of numpy calls, not their size, so
+    # every step below is a handful of whole-array operations
     r = np.asarray(scan.ranges_m, dtype=float)
     n_sect = len(r)
     # NaN fails both comparisons and inf the second: no isfinite needed
     idx = np.flatnonzero((r >= scan.min_range_m) & (r <= scan.max_range_m))
     m = len(idx)
     if m == 0:
-        return [Gap(-half + n_leader, -half + nbins * step + n_leader, open_lo=True, open_hi=True)]
+        return None
     px0, py0 = float(pose[0]), float(pose[1])
     ri = r[idx]
     bearing = scan.first_bearing_rad + scan.increment_rad * idx + pose[2]
@@ -131,24 +197,7 @@ def free_gaps(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, 
         join[-1] = False
     s1 = np.where(join, s0[nxt], s0)
     n1 = np.where(join, n0[nxt], n0)
-    # single points, and joined segments clipped to the window along s
-    seg_lo_n, seg_hi_n, valid = _clip_segments(s0, s1, n0, n1, -cfg.behind_m, cfg.lookahead_m)
-    mark = valid & (seg_hi_n >= -half) & (seg_lo_n <= half)
-    lo = np.minimum(np.maximum(np.floor((seg_lo_n[mark] + half) / step), 0), nbins).astype(np.intp)
-    hi = np.minimum(np.maximum(np.floor((seg_hi_n[mark] + half) / step), 0), nbins).astype(np.intp)
-    occupied = np.bincount(lo, minlength=nbins + 1) - np.bincount(np.minimum(hi + 1, nbins), minlength=nbins + 1)
-    beside = (s0 >= -cfg.behind_m) & (s0 <= cfg.near_ahead_m)
-    left = np.where(beside & (n0 > 0.0), n0, np.inf).min()
-    right = np.where(beside & (n0 < 0.0), n0, -np.inf).max()
-    if left != np.inf:
-        k = min(max(math.floor((float(left) + half) / step), 0), nbins)
-        occupied[k] += 1
-        occupied[nbins] -= 1
-    if right != -np.inf:
-        k = min(max(math.floor((float(right) + half) / step), 0), nbins)
-        occupied[0] += 1
-        occupied[k + 1 if k < nbins else nbins] -= 1
-    return [g for g in _runs(np.cumsum(occupied[:nbins]) > 0, -half, step, n_leader) if g.width >= cfg.min_gap_m]
+    return s0, n0, s1, n1
 
 
 def _clip_segments(sa, sb, na, nb, s_min, s_max):

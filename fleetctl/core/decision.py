@@ -39,7 +39,7 @@ from typing import Mapping
 
 import numpy as np
 
-from fleetctl.core.decision_settings import DecisionSettings
+from fleetctl.core.decision_settings import DecisionSettings, FleetGeometry, resolve_lengths
 from fleetctl.core.fleet import FleetPlan, FormationChange
 from fleetctl.core.formations import FormationLibrary, SlotTransition, step_slots
 from fleetctl.core.frenet import Route
@@ -51,6 +51,7 @@ from fleetctl.core.steering import boundary_distances
 
 
 SPACING_STEP_M = 0.25  # smallest spacing change worth moving the slots for
+BLOCK_CONFIRM_S = 0.5  # nothing fits for this long before the fleet is declared blocked (one scan can be wrong)
 
 
 @dataclass
@@ -66,6 +67,9 @@ class SubFleet:
     merge_since: float | None = None
     narrowed_at: float = -math.inf
     last_scale_spacing: float | None = None
+    lane_hint: float | None = None  # route-frame n of the channel the whole fleet takes (the decision-maker's choice)
+    blocked_since: float | None = None  # nothing in the library fits any passage ahead since then
+    blocked: bool = False  # declared (reported once per episode)
 
     @property
     def perception(self):
@@ -84,15 +88,15 @@ class DecisionBrain:
         library: FormationLibrary,
         route: Route,
         settings: DecisionSettings,
-        vehicle_width: float,
-        guide_offset: float,
+        geometry: FleetGeometry,
         baseline: bool = False,
     ):
         self.lib = library
         self.route = route
-        self.s = settings
-        self.e = vehicle_width
-        self.d = guide_offset
+        self.s = settings = resolve_lengths(settings, geometry)
+        self.geometry = geometry
+        self.e = geometry.vehicle_width_m
+        self.d = geometry.guide_offset_m
         self.baseline = baseline
         n = library.spec.vehicles
         self.n = n
@@ -115,7 +119,7 @@ class DecisionBrain:
 
     def new_pilot(self) -> SubFleetPilot:
         """The perception and steering of one (sub-)fleet: its leader runs it."""
-        return SubFleetPilot(self.route, self.s, self.lib.spec.width_margin_m, self.baseline)
+        return SubFleetPilot(self.route, self.s, self.geometry, self.baseline)
 
     # ------------------------------------------------------------------ plan
     def plan(
@@ -136,7 +140,7 @@ class DecisionBrain:
             if scan is not None:
                 if math.isnan(g.n_pref):
                     g.n_pref = self.route.heading_error(poses[g.leader])[1]
-                g.pilot.sense(scan, poses[g.leader], self._footprint(g), g.side, g.n_pref)
+                g.pilot.sense(scan, poses[g.leader], self._footprint(g), g.side, g.n_pref, g.lane_hint)
         self.gaps = self._along_gaps(poses)
         if not self.baseline:
             changes += self._decide(t, poses)
@@ -157,6 +161,7 @@ class DecisionBrain:
             for key, val in g.telemetry.items():
                 telemetry[f"{key}[{g.leader}]"] = val
         telemetry["groups"] = float(len(self.groups))
+        telemetry["blocked"] = float(any(g.blocked for g in self.groups))
         name = "+".join(sorted({g.formation for g in self.groups}))
         # no copies: these arrays are replaced, never written in place, once handed out
         return FleetPlan(
@@ -203,7 +208,9 @@ class DecisionBrain:
             split = self._maybe_split(t, g, poses)
             if split is not None:
                 return [split]
-            changes += self._formation_change(t, g, lane.width)
+            width, block = self._choose_passage(t, g, poses)
+            changes += block
+            changes += self._formation_change(t, g, width)
         else:
             merged = self._maybe_merge(t, poses)
             if merged is not None:
@@ -212,6 +219,55 @@ class DecisionBrain:
                 if g.perception.lane is not None:
                     changes += self._subfleet_scale(t, g, g.perception.lane.width)
         return changes
+
+    def _choose_passage(self, t: float, g: SubFleet, poses: np.ndarray) -> tuple[float, list[FormationChange]]:
+        """Which passage the whole (unsplit) fleet takes, and the free width the
+        formation logic fits the fleet to.
+
+        The fleet's own lane (the gap it is in, or the nearest) is kept while
+        some formation of the library fits it.  Otherwise the fleet takes the
+        passage that admits the widest formation (the nearest of equals): the
+        pilot is pointed at it and steers over, reshaping on the way.  When no
+        passage admits even the narrowest formation at its smallest spacing,
+        the fleet is *blocked*: it reshapes to the narrowest formation, its
+        pilot stops it ``stop_margin_m`` before the first surface in its strip
+        (:meth:`SubFleetPilot.stop_cap`), and a ``blocked`` change says where
+        and why.  It goes on as soon as a passage fits again."""
+        p, lane = g.perception, g.perception.lane
+        gaps = p.gaps
+        if len(gaps) <= 1:
+            g.lane_hint = None
+        own = lane.width if lane is not None and gaps else 0.0
+        if self.lib.widest_fitting(own) is not None:
+            if g.lane_hint is not None and lane is not None:
+                g.lane_hint = 0.5 * (lane.n_lo + lane.n_hi)  # follow the chosen channel as the window slides
+            return self._unblock(g, own)
+        _, n_now, _ = self.route.heading_error(poses[g.leader])
+        fitting = [(self._rank(hit[0].name), abs(q.centre - n_now), q) for q in gaps if (hit := self.lib.widest_fitting(q.width)) is not None]
+        if fitting:
+            q = min(fitting, key=lambda r: (r[0], r[1]))[2]
+            g.lane_hint = q.centre
+            return self._unblock(g, q.width)
+        widest = max((q.width for q in gaps), default=0.0)
+        if g.blocked_since is None:
+            g.blocked_since = t
+        if g.blocked or t - g.blocked_since < BLOCK_CONFIRM_S:
+            return widest, []
+        g.blocked = True
+        narrowest = self.lib.get(self.lib.spec.reshape_order[-1])
+        need = narrowest.width(narrowest.min_spacing) + 2.0 * self.lib.spec.width_margin_m
+        s_now = self.route.heading_error(poses[g.leader])[0]
+        clear = g.pilot.clear_ahead_m if isinstance(g.pilot, SubFleetPilot) else math.inf
+        factors = {"s_m": round(s_now, 2), "widest_passage_m": round(widest, 3), "needs_m": round(need, 3)}
+        if math.isfinite(clear):
+            factors["clear_ahead_m"] = round(clear, 2)
+        reason = (f"no passage fits: the widest free gap ahead is {widest:.2f} m, the narrowest formation "
+                  f"'{narrowest.name}' needs {need:.2f} m; stopping {self.s.stop_margin_m:.1f} m before it")
+        return widest, [FormationChange(round(t, 3), "blocked", g.formation, reason, factors)]
+
+    def _unblock(self, g: SubFleet, width: float) -> tuple[float, list[FormationChange]]:
+        g.blocked_since, g.blocked = None, False
+        return width, []
 
     def _factors(self, g: SubFleet, f) -> tuple[float, float]:
         """alpha_l, alpha_r (eqs. 25-26) that formation ``f`` at its nominal spacing

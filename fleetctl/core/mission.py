@@ -34,7 +34,8 @@ from fleetctl.core.frenet import Route
 from fleetctl.core.geometry import relative_state
 
 SLOT_TOLERANCE_PER_M = 0.25  # 0.5 m for the paper's 2 m vehicles
-BASE_SLOT_MATCH_M = 1e-3  # target slots this close to the base slots are the base formation
+BASE_SLOT_MATCH_M = 1e-3
+STALL_DECLARE_SLACK_S = 10.0  # a block declared this soon after the fleet last moved explains the stall (it stops after declaring)  # target slots this close to the base slots are the base formation
 
 
 def slot_tolerance(vehicle_width_m: float, vehicle_length_m: float | None = None) -> float:
@@ -183,3 +184,22 @@ class MissionMonitor:
                     "where": {"x": round(x0, 3), "y": round(y0, 3), "progress": round(progress, 4)},
                     "why": f"leader {i} moved less than {self.tolerance_m:g} m in {self.stall_s:g} s before the mission was complete",
                 }
+
+
+def explain_block(blocked: dict | None, changes) -> dict | None:
+    """The stall the monitor saw (``blocked``), with the decision layer's reason
+    when it declared the fleet blocked (a ``blocked`` change, see
+    :meth:`fleetctl.core.decision.DecisionBrain._choose_passage`) before the
+    stall was confirmed: why nothing fits and where the fleet stopped."""
+    if blocked is None:
+        return None
+    until = blocked["t"] + 1e-9
+    declared = [c for c in changes if c.kind == "blocked" and c.t <= until + STALL_DECLARE_SLACK_S]
+    if not declared:
+        return blocked
+    last = declared[-1]
+    out = dict(blocked)
+    out["why"] = last.reason
+    out["declared_t"] = last.t
+    out["where"] = {**blocked["where"], **dict(last.factors)}
+    return out

@@ -20,7 +20,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fleetctl.core.decision_settings import DecisionSettings
+from fleetctl.core.corridor import blockage_ahead
+from fleetctl.core.decision_settings import DecisionSettings, FleetGeometry, resolve_lengths
 from fleetctl.core.frenet import Route
 from fleetctl.core.influence import obstacle_forward_factor
 from fleetctl.core.interfaces import RangeScan
@@ -56,21 +57,57 @@ class SubFleetReport(NamedTuple):
 
 
 class SubFleetPilot:
-    def __init__(self, route: Route, settings: DecisionSettings, width_margin_m: float, baseline: bool = False):
+    def __init__(self, route: Route, settings: DecisionSettings, geometry: FleetGeometry, baseline: bool = False):
         self.route = route
-        self.settings = settings
-        self.width_margin_m = width_margin_m
+        self.settings = settings = resolve_lengths(settings, geometry)
+        self.geometry = geometry
+        self.width_margin_m = geometry.width_margin_m
         self.baseline = baseline
         self.perception = LeaderPerception(route, settings.corridor, settings.estimator)
         self.tan_theta = math.tan(math.radians(settings.estimator.theta_deg))
         self.smoother = CommandSmoother(settings.steering)
         self.telemetry: dict[str, float] = {}
+        self.clear_ahead_m = math.inf  # along the road to the first surface in the strip the fleet sweeps
 
-    def sense(self, scan: RangeScan, pose: np.ndarray, footprint: tuple[float, float], side: str | None, n_pref: float) -> None:
-        """Digest the leader's newest scan: the free lane that fits the footprint."""
-        _, n_now, _ = self.route.heading_error(pose)
+    def sense(self, scan: RangeScan, pose: np.ndarray, footprint: tuple[float, float], side: str | None, n_pref: float,
+              lane_hint: float | None = None) -> None:
+        """Digest the leader's newest scan: the free lane that fits the footprint
+        (the gap at ``lane_hint``, route frame, when the decision-maker picked a
+        channel for the whole fleet), and how far ahead the fleet's strip is clear."""
+        s_now, n_now, _ = self.route.heading_error(pose)
         fit = footprint[0] + footprint[1] + 2.0 * self.width_margin_m
-        self.perception.update(scan, pose, n_now if side is None else n_pref, side, self.settings.lane_min_width_m, fit)
+        pref = n_pref if side is not None else n_now if lane_hint is None else lane_hint
+        self.perception.update(scan, pose, pref, side, self.settings.lane_min_width_m, fit)
+        self.clear_ahead_m = self._clear_ahead(scan, pose, s_now, n_now, footprint)
+
+    def _clear_ahead(self, scan: RangeScan, pose: np.ndarray, s_now: float, n_now: float, footprint: tuple[float, float]) -> float:
+        """Metres ahead to the first surface in the strip the fleet sweeps driving
+        straight on (its footprint plus half the margin a side); inf if clear.
+        A free gap that holds the strip over the whole look-ahead answers without
+        looking at the points again (the common case)."""
+        pad = 0.5 * self.width_margin_m
+        lo, hi = n_now - footprint[1] - pad, n_now + footprint[0] + pad
+        if any(g.n_lo <= lo and hi <= g.n_hi for g in self.perception.gaps):
+            return math.inf
+        return blockage_ahead(scan, pose, self.route, s_now, n_now, lo, hi, self.settings.corridor)
+
+    def stop_cap(self) -> float:
+        """The fastest the leader may drive and still stop ``stop_margin_m`` before
+        the first surface in its strip, braking a little gentler than the
+        command smoother allows (so the smoothed command follows the cap)."""
+        room = self.clear_ahead_m - self.settings.stop_margin_m
+        if not math.isfinite(room):
+            return math.inf
+        return math.sqrt(2.0 * 0.8 * self.settings.steering.accel_mps2 * max(room, 0.0))
+
+    def lateral_keep(self, footprint: tuple[float, float], spacing: float) -> float:
+        """d of l_0 = w + d and of the lateral equilibrium: the lateral spacing a
+        boundary squeezes.  A formation one vehicle wide (a column) has none to
+        give: a boundary matters only inside the library's margin, so a column
+        with room to spare passes at speed (the paper's slowdown is for squeezing)."""
+        if footprint[0] + footprint[1] <= self.geometry.vehicle_width_m + 1e-6:
+            return self.width_margin_m
+        return spacing
 
     def command(self, pose: np.ndarray, speed: tuple[float, float], dt: float, footprint: tuple[float, float], spacing: float, gap_m: float) -> tuple[float, float]:
         """(v, w) along the route between the perceived lane's bounds, smoothed."""
@@ -89,7 +126,7 @@ class SubFleetPilot:
             # no perception (baseline, or before the first scan): hold the lateral position
             out = steer(n_now, psi, route_w, n_now - 1e3, n_now + 1e3, 1.0, 1.0, 1.0, v0, 0.0, s.influence, s.steering, self.tan_theta)
             self.telemetry = {"n": n_now}
-            return out.v, out.w
+            return (out.v if self.baseline else min(out.v, self.stop_cap())), out.w
         w_l, w_r = footprint
         beta1 = 0.0
         road = self.perception.road
@@ -98,16 +135,18 @@ class SubFleetPilot:
             # eq. 38 while the obstacle is in this (sub-)fleet's path; once the
             # fleet is beside it, in its own channel, it no longer slows it
             beta1 = min(obstacle_forward_factor(road.S_1, road.theta_1, s.influence.K2), obstacle_forward_factor(road.S_2, road.theta_2, s.influence.K2))
-        out = steer(n_now, psi, route_w, lane.n_lo, lane.n_hi, w_l, w_r, spacing, v0, beta1, s.influence, s.steering, self.tan_theta)
+        keep = self.lateral_keep(footprint, spacing)
+        out = steer(n_now, psi, route_w, lane.n_lo, lane.n_hi, w_l, w_r, keep, v0, beta1, s.influence, s.steering, self.tan_theta)
         # split: close the along-road gap between the sub-fleets.  Scaling the
         # steering speed (not adding to it) keeps every slow-down the factors
         # ask for near a boundary or the obstacle, and bounds the speed by
         # v_0 + catch_up_mps.
         dv = min(max(s.catch_up_gain * gap_m, -s.catch_up_mps), s.catch_up_mps)
-        v = out.v * (v0 + dv) / v0
+        v = min(out.v * (v0 + dv) / v0, self.stop_cap())
         self.telemetry = {
             "alpha_l": out.alpha_l, "alpha_r": out.alpha_r, "beta": out.beta, "spacing": spacing,
             "lane_width": lane.width, "n": n_now, "n_target": out.n_target, "gap": gap_m,
+            "clear_ahead": self.clear_ahead_m if math.isfinite(self.clear_ahead_m) else math.nan,
         }
         if road is not None:
             self.telemetry.update({"W_1": road.W_1 if road.W_1_valid else math.nan, "W_2": road.W_2 if road.W_2_valid else math.nan})

@@ -37,7 +37,7 @@ class SteeringSettings:
     heading_gain: float = field(1.5, gt=0.0, le=20.0, doc="k_psi: heading loop gain (1/s)")
     max_heading_offset_deg: float = field(15.0, gt=0.0, le=60.0, doc="largest heading off the route while moving laterally")
     lookahead_s: float = field(1.0, ge=0.0, le=10.0, doc="route heading taken this far ahead (anticipates bends)")
-    deadband_m: float = field(0.05, ge=0.0, le=1.0, doc="lateral errors below this are not steered (noise)")
+    deadband_m: float | None = field(None, ge=0.0, le=1.0, doc="lateral errors below this are not steered (noise); absent: a fortieth of the vehicle width (0.05 m for 2 m vehicles)")
     accel_mps2: float = field(0.3, gt=0.0, le=10.0, doc="the fleet's speed changes at most this fast: followers with lagging actuators keep up")
     yaw_filter_s: float = field(0.5, ge=0.0, le=5.0, doc="time constant smoothing the leader's yaw rate: rear followers amplify its jitter by l_x / d")
 

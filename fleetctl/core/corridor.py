@@ -45,12 +45,13 @@ class CorridorSettings:
 
     lookahead_m: float | None = field(None, gt=0.0, le=200.0, doc="how far ahead along the route the free width is taken; absent: 0.75 sensor ranges (45 m for a 60 m scanner)")
     behind_m: float | None = field(None, ge=0.0, le=100.0, doc="how far behind the leader points still count (the fleet's flanks and rear); absent: 1.6 base spacings (8 m at 5 m)")
-    bin_m: float | None = field(None, gt=0.0, le=5.0, doc="lateral resolution; absent: an eighth of the vehicle width (0.25 m for 2 m vehicles)")
+    bin_m: float | None = field(None, gt=0.0, le=5.0, doc="lateral resolution (a gap loses up to one bin a side); absent: a sixteenth of the vehicle width (0.125 m for 2 m vehicles)")
     max_lateral_m: float | None = field(None, gt=0.0, le=500.0, doc="half-width of the lateral window; beyond it is 'open'; absent: 0.75 sensor ranges (45 m)")
     join_range_ratio: float = field(0.15, ge=0.0, le=1.0, doc="neighbours whose ranges differ by less than this fraction (plus join_min_m) are one surface")
     join_min_m: float | None = field(None, ge=0.0, le=10.0, doc="constant part of the join range difference; absent: a quarter of the vehicle width (0.5 m)")
     max_missing_sectors: int = field(0, ge=0, le=20, doc="empty sectors a surface may bridge (0: a face is only joined across neighbouring sectors; two returns with nothing between them are more likely two walls than one face)")
     min_gap_m: float | None = field(None, ge=0.0, le=20.0, doc="free runs narrower than this are holes between sparse returns, not passages; absent: half the vehicle width (1 m)")
+    edge_shift_sectors: float = field(1.0 / 3.0, ge=0.0, le=0.5, doc="a sector reports its nearest return; along a wall that is the ray at the sector's edge nearer the beam's perpendicular, so each return is placed this fraction of a sector towards that edge (1/3: the outer rays of a 3-ray sector). Without it a 4 m channel read as 2.75 m: far wall returns sat up to r * sector / 2 inside the road")
     near_ahead_m: float | None = field(None, ge=0.0, le=50.0, doc="surfaces up to this far ahead, beside the leader, bound the road; absent: two vehicle widths (4 m)")
 
 
@@ -166,9 +167,15 @@ def _surfaces(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, 
     px += px0
     np.multiply(ri, np.sin(bearing), out=py)
     py += py0
-    s, n, _ = route.project(pts)
+    s, n, seg = route.project(pts)
     s0 = s - s_leader
     n0 = n - n_leader
+    # Each return moved towards its sector's edge where the beam is steeper to
+    # the road (sign of sin 2(beam - road heading there)): where the nearest ray
+    # of a sector meets a wall along the road.  Used for wall returns (below).
+    steep = np.sign(np.sin(2.0 * (bearing - route.heading[seg])))
+    shifted = bearing + steep * (cfg.edge_shift_sectors * scan.increment_rad)
+    s_w, n_w, _ = route.project(np.column_stack([ri * np.cos(shifted) + px0, ri * np.sin(shifted) + py0]))
     # each return paired with the next one (around the circle for a full scan:
     # the last point pairs with the first)
     full = scan.increment_rad * n_sect >= 2.0 * math.pi - 1e-9
@@ -195,6 +202,16 @@ def _surfaces(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, 
     )
     if not full:
         join[-1] = False
+    # Walls (surfaces along the road: returns joined to neither neighbour, or
+    # joined along s) take the shifted position; a face across the road (an
+    # obstacle seen head-on) keeps where its sectors put it, corners included.
+    along = join & (np.abs(s0[nxt] - s0) > np.abs(n0[nxt] - n0))
+    wall = ~join | along
+    into = np.zeros(m, dtype=bool)  # joined from the previous return
+    into[nxt[join]] = True
+    wall &= ~into | (np.bincount(nxt[along], minlength=m) > 0)
+    s0 = np.where(wall, s_w - s_leader, s0)
+    n0 = np.where(wall, n_w - n_leader, n0)
     s1 = np.where(join, s0[nxt], s0)
     n1 = np.where(join, n0[nxt], n0)
     return s0, n0, s1, n1

@@ -48,7 +48,7 @@ DERIVED: dict[tuple[str, str], _Rule] = {
     ("corridor", "lookahead_m"): lambda g: 0.75 * g.sensor_range_m,
     ("corridor", "max_lateral_m"): lambda g: 0.75 * g.sensor_range_m,
     ("corridor", "behind_m"): lambda g: 1.6 * g.spacing_m,
-    ("corridor", "bin_m"): lambda g: g.vehicle_width_m / 8.0,
+    ("corridor", "bin_m"): lambda g: g.vehicle_width_m / 16.0,
     ("corridor", "join_min_m"): lambda g: g.vehicle_width_m / 4.0,
     ("corridor", "min_gap_m"): lambda g: g.vehicle_width_m / 2.0,
     ("corridor", "near_ahead_m"): lambda g: 2.0 * g.vehicle_width_m,

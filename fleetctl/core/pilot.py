@@ -136,7 +136,8 @@ class SubFleetPilot:
             # fleet is beside it, in its own channel, it no longer slows it
             beta1 = min(obstacle_forward_factor(road.S_1, road.theta_1, s.influence.K2), obstacle_forward_factor(road.S_2, road.theta_2, s.influence.K2))
         keep = self.lateral_keep(footprint, spacing)
-        out = steer(n_now, psi, route_w, lane.n_lo, lane.n_hi, w_l, w_r, keep, v0, beta1, s.influence, s.steering, self.tan_theta)
+        lo, hi = self._bounds(lane, n_now)
+        out = steer(n_now, psi, route_w, lo, hi, w_l, w_r, keep, v0, beta1, s.influence, s.steering, self.tan_theta)
         # split: close the along-road gap between the sub-fleets.  Scaling the
         # steering speed (not adding to it) keeps every slow-down the factors
         # ask for near a boundary or the obstacle, and bounds the speed by
@@ -151,6 +152,19 @@ class SubFleetPilot:
         if road is not None:
             self.telemetry.update({"W_1": road.W_1 if road.W_1_valid else math.nan, "W_2": road.W_2 if road.W_2_valid else math.nan})
         return v, out.w
+
+    def _bounds(self, lane: Lane, n_now: float) -> tuple[float, float]:
+        """The lane bounds the factors and the lateral law see: the filtered lane,
+        each bound widened to the newest scan's free gap around the leader when
+        that gap still holds the filtered lane's centre.  The filter's estimate
+        of a 4 m channel swung between 2.75 and 3.75 m (re-seeds on bin-sized
+        jumps), which read as squeezing and held a column at v_min; the raw gap
+        is never wider than what the scan shows free."""
+        mid = 0.5 * (lane.n_lo + lane.n_hi)
+        raw = next((g for g in self.perception.gaps if g.n_lo <= n_now <= g.n_hi and g.n_lo <= mid <= g.n_hi), None)
+        if raw is None:
+            return lane.n_lo, lane.n_hi
+        return min(lane.n_lo, raw.n_lo), max(lane.n_hi, raw.n_hi)
 
     def report(self) -> SubFleetReport:
         lane, tel = self.perception.lane, self.telemetry

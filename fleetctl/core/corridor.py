@@ -52,7 +52,7 @@ class CorridorSettings:
     max_missing_sectors: int = field(0, ge=0, le=20, doc="empty sectors a surface may bridge (0: a face is only joined across neighbouring sectors; two returns with nothing between them are more likely two walls than one face)")
     min_gap_m: float | None = field(None, ge=0.0, le=20.0, doc="free runs narrower than this are holes between sparse returns, not passages; absent: half the vehicle width (1 m)")
     edge_shift_sectors: float = field(1.0 / 3.0, ge=0.0, le=0.5, doc="a sector reports its nearest return; along a wall that is the ray at the sector's edge nearer the beam's perpendicular, so each return is placed this fraction of a sector towards that edge (1/3: the outer rays of a 3-ray sector). Without it a 4 m channel read as 2.75 m: far wall returns sat up to r * sector / 2 inside the road")
-    near_ahead_m: float | None = field(None, ge=0.0, le=50.0, doc="surfaces up to this far ahead, beside the leader, bound the road; absent: two vehicle widths (4 m)")
+    near_ahead_m: float | None = field(None, ge=0.0, le=50.0, doc="surfaces up to this far ahead, beside the leader, bound the road; absent: 1.25 vehicle widths (2.5 m for 2 m vehicles), less than stop_margin_m, so a fleet stopped before a face still sees the channels beside it")
 
 
 @dataclass(frozen=True)

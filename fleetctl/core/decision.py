@@ -51,6 +51,7 @@ from fleetctl.core.steering import boundary_distances
 
 
 SPACING_STEP_M = 0.25  # smallest spacing change worth moving the slots for
+SPLIT_CONFIRM_S = 1.5  # the split must fit the narrowest channels seen this long (2-3 m of approach)
 BLOCK_CONFIRM_S = 0.5  # nothing fits for this long before the fleet is declared blocked (one scan can be wrong)
 
 
@@ -70,6 +71,10 @@ class SubFleet:
     lane_hint: float | None = None  # route-frame n of the channel the whole fleet takes (the decision-maker's choice)
     blocked_since: float | None = None  # nothing in the library fits any passage ahead since then
     blocked: bool = False  # declared (reported once per episode)
+    make_room: tuple[float, float] | None = None  # half-widths of a widening waiting for the fleet to move where it fits
+    split_since: float | None = None  # an obstacle with a channel each side has been ahead since then
+    split_fits_since: float | None = None  # the library's split has fitted its channels since then
+    split_widths: tuple[float, float] = (math.nan, math.nan)  # the latest (left, right) channel widths
 
     @property
     def perception(self):
@@ -157,7 +162,8 @@ class DecisionBrain:
             if isinstance(g.pilot, RemotePilot):
                 orders[g.leader] = SubFleetOrder(g.formation, g.spacing, g.side, *footprint, g.n_pref, gap)
             else:
-                cmds[g.leader] = g.pilot.command(poses[g.leader], speeds[g.leader], dt, footprint, g.spacing, gap)
+                steer_fp = footprint if g.make_room is None else (max(footprint[0], g.make_room[0]), max(footprint[1], g.make_room[1]))
+                cmds[g.leader] = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap)
             for key, val in g.telemetry.items():
                 telemetry[f"{key}[{g.leader}]"] = val
         telemetry["groups"] = float(len(self.groups))
@@ -208,6 +214,8 @@ class DecisionBrain:
             split = self._maybe_split(t, g, poses)
             if split is not None:
                 return [split]
+            if self._split_pending(t, g):
+                return changes
             width, block = self._choose_passage(t, g, poses)
             changes += block
             changes += self._formation_change(t, g, width)
@@ -302,10 +310,14 @@ class DecisionBrain:
             widening = spacing > g.spacing
         else:
             widening = self._rank(dec.formation) < self._rank(g.formation)
+        g.make_room = None
         if widening:
             if g.widen_since is None:
                 g.widen_since = t
             if t - g.widen_since < self.s.restore_hold_s or t - g.narrowed_at < self.s.widen_dwell_s:
+                return []
+            if not self._fits_here(g, f, spacing):
+                g.make_room = f.half_widths(spacing)  # the pilot steers to where it fits first
                 return []
         else:
             g.narrowed_at = t
@@ -323,6 +335,18 @@ class DecisionBrain:
             g.last_scale_spacing = spacing if kind == "scale" else None
         self._retarget(g, dec.formation, spacing)
         return out
+
+    def _fits_here(self, g: SubFleet, f, spacing: float) -> bool:
+        """Formation ``f`` at ``spacing``, around the leader where it is now, inside
+        the lane with the library's margin: a fleet still off to one side (past
+        a channel it took) widens only once it has moved to where it fits, or its
+        outer followers are pushed into the wall."""
+        lane, n = g.perception.lane, g.telemetry.get("n", math.nan)
+        if lane is None or not math.isfinite(n):
+            return True
+        w_l, w_r = f.half_widths(spacing)
+        m = self.lib.spec.width_margin_m
+        return lane.n_lo + m <= n - w_r and n + w_l <= lane.n_hi - m
 
     def _rank(self, name: str) -> int:
         order = self.lib.spec.reshape_order
@@ -357,18 +381,17 @@ class DecisionBrain:
         _, n_now, _ = self.route.heading_error(poses[g.leader])
         w_l, w_r = self._footprint(g)
         lo, hi = n_now - w_r, n_now + w_l
-        if any(q.n_lo <= lo and hi <= q.n_hi for q in p.gaps):
-            return None  # the fleet's own lane is clear: scaling handles the rest
         pairs = [(a, b) for a, b in zip(p.gaps[:-1], p.gaps[1:]) if a.n_hi < hi and b.n_lo > lo]
-        if not pairs:
+        if not pairs or any(q.n_lo <= lo and hi <= q.n_hi for q in p.gaps):
+            g.split_since = None  # nothing in the way (or the fleet's own lane is clear: scaling handles the rest)
             return None
         right_gap, left_gap = min(pairs, key=lambda ab: abs(0.5 * (ab[0].n_hi + ab[1].n_lo) - n_now))
-        w1, w2 = left_gap.width, right_gap.width
-        road = p.road
-        hit = self.lib.split_fitting(w1, w2)
+        hit = self._split_confirmed(t, g, left_gap.width, right_gap.width)
         if hit is None:
-            return None  # the formation logic narrows the fleet into one channel instead
+            return None  # the formation logic takes the fleet into one channel instead
         f, spacing = hit
+        w1, w2 = g.split_widths
+        road = p.road
         self.leader_of = f.leader_of()
         # re-anchor every follower's slot on its new leader where it is now: no jump
         new_slots = self.slots.copy()
@@ -392,6 +415,29 @@ class DecisionBrain:
             if road.W_1_valid and road.W_2_valid:
                 factors.update({"estimator_W_1": round(road.W_1, 3), "estimator_W_2": round(road.W_2, 3)})
         return FormationChange(round(t, 3), "split", f.name, f"obstacle ahead, channels {w1:.1f} / {w2:.1f} m", factors)
+
+    def _split_confirmed(self, t: float, g: SubFleet, left: float, right: float) -> tuple | None:
+        """The library's split that fits the channels, once the channels have
+        been in view for ``SPLIT_CONFIRM_S`` and it has fitted them throughout
+        the last ``SPLIT_CONFIRM_S``.  An obstacle coming into the look-ahead
+        is seen in part at first (its far corners beyond the window): its
+        channels read metres off (10.4 m for a true 2.6 m, or for a true 18 m)."""
+        if g.split_since is None:
+            g.split_since, g.split_fits_since = t, None
+        g.split_widths = (left, right)
+        hit = self.lib.split_fitting(left, right)
+        if hit is None:
+            g.split_fits_since = None
+            return None
+        if g.split_fits_since is None:
+            g.split_fits_since = t
+        settled = t - g.split_since >= SPLIT_CONFIRM_S and t - g.split_fits_since >= SPLIT_CONFIRM_S
+        return hit if settled else None
+
+    def _split_pending(self, t: float, g: SubFleet) -> bool:
+        """Channels ahead still being confirmed: no reshape meanwhile (it would be
+        judged on the first, partial view of the obstacle)."""
+        return g.split_since is not None and (t - g.split_since < SPLIT_CONFIRM_S or g.split_fits_since is not None)
 
     def _subfleet_scale(self, t: float, g: SubFleet, width: float) -> list[FormationChange]:
         f = self.lib.get(g.formation)

@@ -51,7 +51,7 @@ DERIVED: dict[tuple[str, str], _Rule] = {
     ("corridor", "bin_m"): lambda g: g.vehicle_width_m / 16.0,
     ("corridor", "join_min_m"): lambda g: g.vehicle_width_m / 4.0,
     ("corridor", "min_gap_m"): lambda g: g.vehicle_width_m / 2.0,
-    ("corridor", "near_ahead_m"): lambda g: 2.0 * g.vehicle_width_m,
+    ("corridor", "near_ahead_m"): lambda g: 1.25 * g.vehicle_width_m,
     ("steering", "deadband_m"): lambda g: g.vehicle_width_m / 40.0,
 }
 

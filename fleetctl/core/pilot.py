@@ -15,6 +15,7 @@ sub-fleet and to decide the merge.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import NamedTuple
 
@@ -26,7 +27,10 @@ from fleetctl.core.frenet import Route
 from fleetctl.core.influence import obstacle_forward_factor
 from fleetctl.core.interfaces import RangeScan
 from fleetctl.core.perception import Lane, LeaderPerception
-from fleetctl.core.steering import CommandSmoother, steer
+from fleetctl.core.steering import CommandSmoother, SteeringSettings, steer
+
+
+MAX_STEEP_HEADING_DEG = 45.0  # the steepest a (sub-)leader heads off the route to reach its lane before a surface
 
 
 class SubFleetOrder(NamedTuple):
@@ -68,6 +72,7 @@ class SubFleetPilot:
         self.smoother = CommandSmoother(settings.steering)
         self.telemetry: dict[str, float] = {}
         self.clear_ahead_m = math.inf  # along the road to the first surface in the strip the fleet sweeps
+        self.home_n: float | None = None  # a split sub-fleet's lateral place in the formation (route frame)
 
     def sense(self, scan: RangeScan, pose: np.ndarray, footprint: tuple[float, float], side: str | None, n_pref: float,
               lane_hint: float | None = None) -> None:
@@ -77,6 +82,7 @@ class SubFleetPilot:
         s_now, n_now, _ = self.route.heading_error(pose)
         fit = footprint[0] + footprint[1] + 2.0 * self.width_margin_m
         pref = n_pref if side is not None else n_now if lane_hint is None else lane_hint
+        self.home_n = n_pref if side is not None and math.isfinite(n_pref) else None
         self.perception.update(scan, pose, pref, side, self.settings.lane_min_width_m, fit)
         self.clear_ahead_m = self._clear_ahead(scan, pose, s_now, n_now, footprint)
 
@@ -99,6 +105,21 @@ class SubFleetPilot:
         if not math.isfinite(room):
             return math.inf
         return math.sqrt(2.0 * 0.8 * self.settings.steering.accel_mps2 * max(room, 0.0))
+
+    def _steeper_turn(self, lateral_err: float) -> SteeringSettings | None:
+        """Steering settings with a larger heading offset when the lateral move
+        the lane asks for does not fit in the clear road ahead at the usual
+        one (a sub-fleet heading for the channel of a wide block): the offset
+        that covers the move before the stop point, with a third to spare, up
+        to ``MAX_STEEP_HEADING_DEG``.  None: the usual settings do."""
+        st = self.settings.steering
+        room = self.clear_ahead_m - self.settings.stop_margin_m
+        if not math.isfinite(room) or abs(lateral_err) <= 4.0 * st.deadband_m:
+            return None
+        need = math.degrees(math.atan2(1.3 * abs(lateral_err), max(room, 1.0)))
+        if need <= st.max_heading_offset_deg:
+            return None
+        return dataclasses.replace(st, max_heading_offset_deg=min(need, MAX_STEEP_HEADING_DEG))
 
     def lateral_keep(self, footprint: tuple[float, float], spacing: float) -> float:
         """d of l_0 = w + d and of the lateral equilibrium: the lateral spacing a
@@ -137,7 +158,13 @@ class SubFleetPilot:
             beta1 = min(obstacle_forward_factor(road.S_1, road.theta_1, s.influence.K2), obstacle_forward_factor(road.S_2, road.theta_2, s.influence.K2))
         keep = self.lateral_keep(footprint, spacing)
         lo, hi = self._bounds(lane, n_now)
-        out = steer(n_now, psi, route_w, lo, hi, w_l, w_r, keep, v0, beta1, s.influence, s.steering, self.tan_theta)
+        # a split sub-fleet goes back to its place in the formation where its lane
+        # allows (past a wide block it would otherwise hold a place tens of metres
+        # off, beyond the other sub-fleet's sight, and never merge)
+        out = steer(n_now, psi, route_w, lo, hi, w_l, w_r, keep, v0, beta1, s.influence, s.steering, self.tan_theta, self.home_n)
+        steep = self._steeper_turn(out.n_target - n_now)
+        if steep is not None:
+            out = steer(n_now, psi, route_w, lo, hi, w_l, w_r, keep, v0, beta1, s.influence, steep, self.tan_theta, self.home_n)
         # split: close the along-road gap between the sub-fleets.  Scaling the
         # steering speed (not adding to it) keeps every slow-down the factors
         # ask for near a boundary or the obstacle, and bounds the speed by

@@ -113,9 +113,12 @@ def steer(
     ist: influence.InfluenceSettings,
     st: SteeringSettings,
     tan_theta: float,
+    n_pref: float | None = None,
 ) -> SteeringOutput:
     """(v, w) of a leader at lateral ``n`` with heading error ``heading_err`` (rad,
-    relative to the route) in lane [n_lo, n_hi]."""
+    relative to the route) in lane [n_lo, n_hi].  ``n_pref``: the lateral
+    place it returns to where the lane allows (a split sub-fleet's place in the
+    formation); None: it holds its lateral position."""
     l_l, l_r, l0 = boundary_distances(n, n_lo, n_hi, w_l, w_r, spacing)
     # A fleet still moving into its lane (a sub-fleet heading for its channel)
     # can have a bound on the wrong side of its centre: that is a manoeuvre, not
@@ -128,7 +131,7 @@ def steer(
     b_l = influence.forward_factor(l_l / tan_theta, l_l, l0, ist.K2)
     b_r = influence.forward_factor(l_r / tan_theta, l_r, l0, ist.K2)
     v = min(max(v0 + ist.B * (b_l + b_r) + ist.B1 * beta_extra, ist.v_min), ist.v_max)
-    target = lateral_target(n, n_lo, n_hi, w_l, w_r, spacing)
+    target = lateral_target(n if n_pref is None else n_pref, n_lo, n_hi, w_l, w_r, spacing)
     err = target - n
     if abs(err) < st.deadband_m:
         err = 0.0

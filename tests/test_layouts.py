@@ -20,6 +20,7 @@ import pytest
 
 from fleetctl.core.formations import FormationLibrary, segments_cross, step_slots, transition_paths
 from fleetctl.metrics import compute_metrics
+from fleetctl.missions import mission_monitor
 from fleetctl.runner import run_once, simulate
 from fleetctl.scenario import load_scenario
 from fleetctl.settings import load_toml
@@ -28,20 +29,22 @@ REPO = Path(__file__).resolve().parents[1]
 LAYOUTS = REPO / "tests" / "data" / "layouts"
 LINE7 = REPO / "fleetctl" / "formations" / "line7.toml"
 NARROWINGS = ["asymmetric-narrowing", "curved-road", "seven-vehicle-narrowing"]
-OBSTACLES = ["off-centre-obstacle"]
+OBSTACLES = ["off-centre-obstacle", "wide-block"]
 SHAPE_CHANGES = ("reshape", "restore", "split", "merge")
+OWN_RUNS = ["one-channel-fits", "none-fits", "column-only", "small-robots"]  # layouts whose tests read the trajectories
 
 
 @functools.cache
 def _run(name: str, baseline: str | None = None):
     """(SimResult, metrics) of one seed-0 run, as fleetctl.runner.run_once makes them."""
-    result = simulate(load_scenario(str(LAYOUTS / f"{name}.toml")), 0, baseline)
+    sc = load_scenario(str(LAYOUTS / f"{name}.toml"))
+    result = simulate(sc, 0, baseline, until=mission_monitor(sc))  # stops at completion, as run_once does
     return result, compute_metrics(result)
 
 
 @functools.cache
 def _metrics(name: str, baseline: str | None = None) -> dict:
-    if name in OBSTACLES and baseline is None:
+    if name in OBSTACLES + OWN_RUNS and baseline is None:
         return _run(name)[1]  # the side test needs the trajectories: one run serves both
     return run_once(load_scenario(str(LAYOUTS / f"{name}.toml")), 0, None, plots=False, baseline=baseline)
 
@@ -174,3 +177,67 @@ def test_line7_narrowed_to_column_keeps_min_spacing():
     for s_a, s_b in SPACINGS:
         for tr in (lib.transition("narrowed", s_a, "column", s_b), lib.transition("column", s_b, "narrowed", s_a)):
             assert _closest_approach(tr) >= lib.spec.min_spacing_m - 1e-6, (s_a, s_b)
+
+
+# ------------------------------------------- the rules of any layout / size
+def _obstacle_x(result) -> tuple[float, float]:
+    xs = np.concatenate([np.asarray(o.points, dtype=float)[:, 0] for o in result.scenario.world.obstacles])
+    return float(xs.min()), float(xs.max())
+
+
+@pytest.mark.slow
+def test_one_channel_fits_the_whole_fleet_takes_it_without_splitting():
+    """The left channel (2.6 m) admits nothing: no split; the fleet reshapes and
+    takes the right one (14 m) whole, then restores."""
+    result, m = _run("one-channel-fits")
+    kinds = _kinds(m)
+    assert "split" not in kinds and "reshape" in kinds and "restore" in kinds, _summary(m)
+    assert m["passed"] and m["collisions"] == 0, _summary(m)
+    assert m["final_formation"] == "line_abreast" and m["final_max_slot_error_m"] <= 0.5, _summary(m)
+    x0, x1 = _obstacle_x(result)
+    abeam = (result.pose[:, :, 0] > x0) & (result.pose[:, :, 0] < x1)
+    assert abeam.any() and (result.pose[:, :, 1][abeam] < 14.0).all(), "a vehicle passed the block on the left"
+
+
+@pytest.mark.slow
+def test_none_fits_the_fleet_stops_before_the_block_and_says_why():
+    result, m = _run("none-fits")
+    assert not m["mission_completed"] and m["collisions"] == 0, _summary(m)
+    blocked = m["blocked"]
+    assert blocked is not None and "no passage fits" in blocked["why"], _summary(m)
+    assert blocked["where"]["widest_passage_m"] < blocked["where"]["needs_m"], blocked
+    x0, _ = _obstacle_x(result)
+    front = result.pose[:, :, 0].max() + result.scenario.vehicle.bounding_radius_m
+    assert front < x0 - 1.0, f"the fleet's front reached x = {front:.2f}, the block starts at {x0}"
+    assert "blocked" in _kinds(m)
+
+
+@pytest.mark.slow
+def test_column_only_channel_passes_at_speed_without_weaving():
+    """A 4 m channel (a column with 1 m a side) for 80 m: the paper's slowdown
+    is for squeezing, so the column keeps at least half its cruise speed and
+    a steady heading."""
+    result, m = _run("column-only")
+    assert m["passed"] and m["collisions"] == 0 and m["final_formation"] == "line_abreast", _summary(m)
+    assert m["final_max_slot_error_m"] <= 0.5, _summary(m)
+    inside = (result.pose[:, 0, 0] > 115.0) & (result.pose[:, 0, 0] < 185.0)
+    assert inside.any() and set(np.asarray(result.formation)[inside]) == {"column"}
+    cruise = result.scenario.decision.cruise_speed_mps
+    assert result.v[inside, 0].min() >= 0.5 * cruise, f"min speed in the channel {result.v[inside, 0].min():.2f} m/s"
+    heading = result.pose[inside, 0, 2]
+    assert heading.std() < 0.02 and np.abs(heading).max() < 0.05, f"weaving: heading std {heading.std():.4f} rad"
+
+
+@pytest.mark.slow
+def test_small_robots_pass_a_1_m_doorway_with_derived_lengths():
+    """0.6 m robots, a 1.1-1.5 m spacing library, a 1 m doorway; the scenario
+    names no [decision.*] sub-table, so every length is derived."""
+    table = load_toml(LAYOUTS / "small-robots.toml")
+    assert set(table["decision"]) <= {"cruise_speed_mps", "library"}
+    result, m = _run("small-robots")
+    assert m["passed"] and m["collisions"] == 0, _summary(m)
+    assert m["final_formation"] == "line_abreast" and m["final_max_slot_error_m"] <= 0.5, _summary(m)
+    assert "reshape" in _kinds(m) and "restore" in _kinds(m)
+    x0, x1 = _obstacle_x(result)
+    through = (result.pose[:, :, 0] > x0) & (result.pose[:, :, 0] < x1)
+    assert through[:, 1:].any(axis=0).all(), "every follower went through the doorway"

@@ -40,8 +40,7 @@ from fleetctl.settings import field
 
 @dataclass(frozen=True)
 class CorridorSettings:
-    """Lengths left None are derived from the fleet's size
-    (:func:`fleetctl.core.decision_settings.resolve_lengths`)."""
+    """Lengths left out are derived from the fleet's size (vehicle width, base spacing, sensor range)."""
 
     lookahead_m: float | None = field(None, gt=0.0, le=200.0, doc="how far ahead along the route the free width is taken; absent: 0.75 sensor ranges (45 m for a 60 m scanner)")
     behind_m: float | None = field(None, ge=0.0, le=100.0, doc="how far behind the leader points still count (the fleet's flanks and rear); absent: 1.6 base spacings (8 m at 5 m)")
@@ -51,7 +50,7 @@ class CorridorSettings:
     join_min_m: float | None = field(None, ge=0.0, le=10.0, doc="constant part of the join range difference; absent: a quarter of the vehicle width (0.5 m)")
     max_missing_sectors: int = field(0, ge=0, le=20, doc="empty sectors a surface may bridge (0: a face is only joined across neighbouring sectors; two returns with nothing between them are more likely two walls than one face)")
     min_gap_m: float | None = field(None, ge=0.0, le=20.0, doc="free runs narrower than this are holes between sparse returns, not passages; absent: half the vehicle width (1 m)")
-    edge_shift_sectors: float = field(1.0 / 3.0, ge=0.0, le=0.5, doc="a sector reports its nearest return; along a wall that is the ray at the sector's edge nearer the beam's perpendicular, so each return is placed this fraction of a sector towards that edge (1/3: the outer rays of a 3-ray sector). Without it a 4 m channel read as 2.75 m: far wall returns sat up to r * sector / 2 inside the road")
+    edge_shift_sectors: float = field(1.0 / 3.0, ge=0.0, le=0.5, doc="a sector reports its nearest return; along a wall that is the ray at the sector's edge nearer the beam's perpendicular, so each return is placed this fraction of a sector towards that edge (1/3: the outer rays of a 3-ray sector). Placed at the sector centre, far wall returns sat up to r * sector / 2 inside the road: a 4 m channel read 3.5 m and its filtered lane as little as 2.75 m")
     near_ahead_m: float | None = field(None, ge=0.0, le=50.0, doc="surfaces up to this far ahead, beside the leader, bound the road; absent: 1.25 vehicle widths (2.5 m for 2 m vehicles), less than stop_margin_m, so a fleet stopped before a face still sees the channels beside it")
 
 

@@ -8,8 +8,12 @@ Each tick, for every (sub-)fleet:
    promoted sub-fleet leader runs its pilot in its own vehicle program and
    this brain reads its :class:`~fleetctl.core.pilot.SubFleetReport`;
 2. the library's change logic (:meth:`FormationLibrary.next_change`) decides
-   keep / scale / reshape / restore from the lane's width, and split when an
-   obstacle confirmed ahead leaves two channels wide enough for sub-fleets;
+   keep / scale / reshape / restore from the width of the passage the fleet
+   takes (:meth:`DecisionBrain._choose_passage`: its own lane while something
+   fits it, else the free gap that admits the widest formation; none: the
+   fleet is *blocked* and its pilot stops it before the obstacle), and split
+   when an obstacle ahead leaves two channels that have fitted the library's
+   split for ``SPLIT_CONFIRM_S``;
    eq. 31 bounds the spacing too (whichever is smaller wins: the factor is the
    paper's early warning, the measured width is the hard limit).  Widening
    waits until it has been possible for ``restore_hold_s``;

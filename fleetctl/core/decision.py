@@ -56,6 +56,7 @@ from fleetctl.core.steering import boundary_distances
 
 SPACING_STEP_M = 0.25  # smallest spacing change worth moving the slots for
 SPLIT_CONFIRM_S = 1.5  # the split must fit the narrowest channels seen this long (2-3 m of approach)
+BLOCK_REPORT_GAP_S = 30.0  # a block declared again this soon after the last report is the same one
 BLOCK_CONFIRM_S = 0.5  # nothing fits for this long before the fleet is declared blocked (one scan can be wrong)
 
 
@@ -75,6 +76,7 @@ class SubFleet:
     lane_hint: float | None = None  # route-frame n of the channel the whole fleet takes (the decision-maker's choice)
     blocked_since: float | None = None  # nothing in the library fits any passage ahead since then
     blocked: bool = False  # declared (reported once per episode)
+    blocked_reported_at: float = -math.inf
     make_room: tuple[float, float] | None = None  # half-widths of a widening waiting for the fleet to move where it fits
     split_since: float | None = None  # an obstacle with a channel each side has been ahead since then
     split_fits_since: float | None = None  # the library's split has fitted its channels since then
@@ -222,7 +224,8 @@ class DecisionBrain:
                 return changes
             width, block = self._choose_passage(t, g, poses)
             changes += block
-            changes += self._formation_change(t, g, width)
+            if width is not None:
+                changes += self._formation_change(t, g, width)
         else:
             merged = self._maybe_merge(t, poses)
             if merged is not None:
@@ -232,7 +235,7 @@ class DecisionBrain:
                     changes += self._subfleet_scale(t, g, g.perception.lane.width)
         return changes
 
-    def _choose_passage(self, t: float, g: SubFleet, poses: np.ndarray) -> tuple[float, list[FormationChange]]:
+    def _choose_passage(self, t: float, g: SubFleet, poses: np.ndarray) -> tuple[float | None, list[FormationChange]]:
         """Which passage the whole (unsplit) fleet takes, and the free width the
         formation logic fits the fleet to.
 
@@ -241,10 +244,12 @@ class DecisionBrain:
         passage that admits the widest formation (the nearest of equals): the
         pilot is pointed at it and steers over, reshaping on the way.  When no
         passage admits even the narrowest formation at its smallest spacing,
-        the fleet is *blocked*: it reshapes to the narrowest formation, its
-        pilot stops it ``stop_margin_m`` before the first surface in its strip
-        (:meth:`SubFleetPilot.stop_cap`), and a ``blocked`` change says where
-        and why.  It goes on as soon as a passage fits again."""
+        the fleet is *blocked*: it reshapes to the narrowest formation while
+        there is room to finish before the stop point, else keeps its formation
+        (width None: no change; reshaping while the leader brakes made followers
+        of a 9-vehicle fleet collide), its pilot stops it ``stop_margin_m`` before the first surface
+        in its strip (:meth:`SubFleetPilot.stop_cap`), and a ``blocked`` change
+        says where and why.  It goes on as soon as a passage fits again."""
         p, lane = g.perception, g.perception.lane
         gaps = p.gaps
         if len(gaps) <= 1:
@@ -261,21 +266,36 @@ class DecisionBrain:
             g.lane_hint = q.centre
             return self._unblock(g, q.width)
         widest = max((q.width for q in gaps), default=0.0)
+        # reshape to the narrowest formation while there is room to finish before the stop point, never close to it
+        width = widest if self._room_to_reshape(g) else None
         if g.blocked_since is None:
             g.blocked_since = t
         if g.blocked or t - g.blocked_since < BLOCK_CONFIRM_S:
-            return widest, []
+            return width, []
         g.blocked = True
+        if t - g.blocked_reported_at < BLOCK_REPORT_GAP_S:
+            return width, []  # the same block seen again after a glimpse of a passage: reported already
+        g.blocked_reported_at = t
         narrowest = self.lib.get(self.lib.spec.reshape_order[-1])
         need = narrowest.width(narrowest.min_spacing) + 2.0 * self.lib.spec.width_margin_m
         s_now = self.route.heading_error(poses[g.leader])[0]
         clear = g.pilot.clear_ahead_m if isinstance(g.pilot, SubFleetPilot) else math.inf
-        factors = {"s_m": round(s_now, 2), "widest_passage_m": round(widest, 3), "needs_m": round(need, 3)}
+        factors = {"declared_s_m": round(s_now, 2), "widest_passage_m": round(widest, 3), "needs_m": round(need, 3)}
         if math.isfinite(clear):
-            factors["clear_ahead_m"] = round(clear, 2)
-        reason = (f"no passage fits: the widest free gap ahead is {widest:.2f} m, the narrowest formation "
-                  f"'{narrowest.name}' needs {need:.2f} m; stopping {self.s.stop_margin_m:.1f} m before it")
-        return widest, [FormationChange(round(t, 3), "blocked", g.formation, reason, factors)]
+            factors["declared_clear_ahead_m"] = round(clear, 2)
+        widest_txt = f"the widest free gap ahead is {widest:.2f} m" if gaps else f"no free gap of {self.s.lane_min_width_m:.2f} m (lane_min_width_m) or more ahead"
+        reason = (f"no passage fits: {widest_txt}, the narrowest formation '{narrowest.name}' needs {need:.2f} m; "
+                  f"stopping {self.s.stop_margin_m:.1f} m before it")
+        return width, [FormationChange(round(t, 3), "blocked", g.formation, reason, factors)]
+
+    def _room_to_reshape(self, g: SubFleet) -> bool:
+        """The strip ahead is clear for the stop margin, twice the braking
+        distance from cruise and the narrowest formation's depth."""
+        clear = g.pilot.clear_ahead_m if isinstance(g.pilot, SubFleetPilot) else math.inf
+        narrowest = self.lib.get(self.lib.spec.reshape_order[-1])
+        depth = -min(min(narrowest.spec.lx, default=0.0), 0.0) * narrowest.min_spacing / narrowest.spec.spacing
+        v0 = self.s.cruise_speed_mps
+        return clear > self.s.stop_margin_m + v0 * v0 / self.s.steering.accel_mps2 + depth
 
     def _unblock(self, g: SubFleet, width: float) -> tuple[float, list[FormationChange]]:
         g.blocked_since, g.blocked = None, False

@@ -78,6 +78,7 @@ class SubFleet:
     blocked: bool = False  # declared (reported once per episode)
     blocked_reported_at: float = -math.inf
     make_room: tuple[float, float] | None = None  # half-widths of a widening waiting for the fleet to move where it fits
+    gaps_since: float | None = None  # more than one free gap ahead since then
     split_since: float | None = None  # an obstacle with a channel each side has been ahead since then
     split_fits_since: float | None = None  # the library's split has fitted its channels since then
     split_widths: tuple[float, float] = (math.nan, math.nan)  # the latest (left, right) channel widths
@@ -217,6 +218,10 @@ class DecisionBrain:
             lane = g.perception.lane
             if lane is None:
                 return changes
+            if len(g.perception.gaps) <= 1:
+                g.gaps_since = None
+            elif g.gaps_since is None:
+                g.gaps_since = t
             split = self._maybe_split(t, g, poses)
             if split is not None:
                 return [split]
@@ -461,6 +466,8 @@ class DecisionBrain:
     def _split_pending(self, t: float, g: SubFleet) -> bool:
         """Channels ahead still being confirmed: no reshape meanwhile (it would be
         judged on the first, partial view of the obstacle)."""
+        if g.gaps_since is not None and t - g.gaps_since < SPLIT_CONFIRM_S:
+            return True  # something just came into view between free gaps
         return g.split_since is not None and (t - g.split_since < SPLIT_CONFIRM_S or g.split_fits_since is not None)
 
     def _subfleet_scale(self, t: float, g: SubFleet, width: float) -> list[FormationChange]:

@@ -31,6 +31,10 @@ from fleetctl.core.steering import CommandSmoother, SteeringSettings, steer
 
 
 MAX_STEEP_HEADING_DEG = 45.0  # the steepest a (sub-)leader heads off the route to reach its lane before a surface
+# beta of a boundary at the 1 mm floor is -2e6, beyond what a PilotReport may carry; far
+# short of it the speed is at v_min already (v_0 + B beta), so reports saturate here
+BETA_REPORT_FLOOR = -1.0e3
+STEEP_TURN_SLACK_MPS = 0.5  # in a steep turn no follower drives more than this faster or slower than its leader for the turn
 
 
 class SubFleetOrder(NamedTuple):
@@ -165,6 +169,10 @@ class SubFleetPilot:
         steep = self._steeper_turn(out.n_target - n_now)
         if steep is not None:
             out = steer(n_now, psi, route_w, lo, hi, w_l, w_r, keep, v0, beta1, s.influence, steep, self.tan_theta, self.home_n)
+            # turning, a follower l metres to the side drives l * w faster or slower than its
+            # leader: the steep turn keeps that within STEEP_TURN_SLACK_MPS
+            w_fleet = STEEP_TURN_SLACK_MPS / max(w_l, w_r)
+            out = dataclasses.replace(out, w=min(max(out.w, route_w - w_fleet), route_w + w_fleet))
         # split: close the along-road gap between the sub-fleets.  Scaling the
         # steering speed (not adding to it) keeps every slow-down the factors
         # ask for near a boundary or the obstacle, and bounds the speed by
@@ -172,7 +180,7 @@ class SubFleetPilot:
         dv = min(max(s.catch_up_gain * gap_m, -s.catch_up_mps), s.catch_up_mps)
         v = min(out.v * (v0 + dv) / v0, self.stop_cap())
         self.telemetry = {
-            "alpha_l": out.alpha_l, "alpha_r": out.alpha_r, "beta": out.beta, "spacing": spacing,
+            "alpha_l": out.alpha_l, "alpha_r": out.alpha_r, "beta": max(out.beta, BETA_REPORT_FLOOR), "spacing": spacing,
             "lane_width": lane.width, "n": n_now, "n_target": out.n_target, "gap": gap_m,
             "clear_ahead": self.clear_ahead_m if math.isfinite(self.clear_ahead_m) else math.nan,
         }

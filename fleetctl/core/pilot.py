@@ -34,6 +34,7 @@ MAX_STEEP_HEADING_DEG = 45.0  # the steepest a (sub-)leader heads off the route 
 # beta of a boundary at the 1 mm floor is -2e6, beyond what a PilotReport may carry; far
 # short of it the speed is at v_min already (v_0 + B beta), so reports saturate here
 BETA_REPORT_FLOOR = -1.0e3
+LANE_STALE_S = 0.5  # a lane not confirmed by a scan for this long is not steered by
 STEEP_TURN_SLACK_MPS = 0.5  # in a steep turn no follower drives more than this faster or slower than its leader for the turn
 
 
@@ -77,6 +78,7 @@ class SubFleetPilot:
         self.telemetry: dict[str, float] = {}
         self.clear_ahead_m = math.inf  # along the road to the first surface in the strip the fleet sweeps
         self.home_n: float | None = None  # a split sub-fleet's lateral place in the formation (route frame)
+        self.scan_stamp_s = -math.inf  # of the newest scan sensed
 
     def sense(self, scan: RangeScan, pose: np.ndarray, footprint: tuple[float, float], side: str | None, n_pref: float,
               lane_hint: float | None = None) -> None:
@@ -88,6 +90,7 @@ class SubFleetPilot:
         pref = n_pref if side is not None else n_now if lane_hint is None else lane_hint
         self.home_n = n_pref if side is not None and math.isfinite(n_pref) else None
         self.perception.update(scan, pose, pref, side, self.settings.lane_min_width_m, fit)
+        self.scan_stamp_s = scan.stamp_s
         self.clear_ahead_m = self._clear_ahead(scan, pose, s_now, n_now, footprint)
 
     def _clear_ahead(self, scan: RangeScan, pose: np.ndarray, s_now: float, n_now: float, footprint: tuple[float, float]) -> float:
@@ -147,8 +150,10 @@ class SubFleetPilot:
         turn = (ahead - self.route.heading_at(s_now) + math.pi) % (2 * math.pi) - math.pi
         route_w = turn / max(s.steering.lookahead_s, 1e-3)
         lane = self.perception.lane
+        if lane is not None and self.scan_stamp_s - lane.stamp_s > LANE_STALE_S:
+            lane = None  # no free gap seen for a while: a lane from before (an obstacle's first, partial view) leads astray
         if self.baseline or lane is None:
-            # no perception (baseline, or before the first scan): hold the lateral position
+            # no perception (baseline, before the first scan, or no lane lately): hold the lateral position
             out = steer(n_now, psi, route_w, n_now - 1e3, n_now + 1e3, 1.0, 1.0, 1.0, v0, 0.0, s.influence, s.steering, self.tan_theta)
             self.telemetry = {"n": n_now}
             return (out.v if self.baseline else min(out.v, self.stop_cap())), out.w

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from fleetctl.core.corridor import CorridorSettings
+from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings, resolve_lengths
 from fleetctl.core.estimation import EstimatorSettings
 from fleetctl.core.frenet import Route
 from fleetctl.core.perception import LeaderPerception, nearest_ray_offsets
@@ -30,7 +30,8 @@ def road(width: float, obstacles=()) -> World:
 
 
 def perceive(world, poses, seed, spec=RangeSensorSpec(noise_sigma_m=0.05)):
-    p = LeaderPerception(ROUTE, CorridorSettings(), EstimatorSettings())
+    corridor = resolve_lengths(DecisionSettings(), PAPER_GEOMETRY).corridor  # the paper's vehicles' derived lengths
+    p = LeaderPerception(ROUTE, corridor, EstimatorSettings())
     sensor, rng = RangeSensor(spec), np.random.default_rng(seed)
     out = []
     for i, pose in enumerate(poses):

@@ -40,15 +40,18 @@ from fleetctl.settings import field
 
 @dataclass(frozen=True)
 class CorridorSettings:
-    lookahead_m: float = field(45.0, gt=0.0, le=200.0, doc="how far ahead along the route the free width is taken")
-    behind_m: float = field(8.0, ge=0.0, le=100.0, doc="how far behind the leader points still count (the fleet's flanks and rear)")
-    bin_m: float = field(0.25, gt=0.0, le=5.0, doc="lateral resolution")
-    max_lateral_m: float = field(45.0, gt=0.0, le=500.0, doc="half-width of the lateral window; beyond it is 'open'")
+    """Lengths left out are derived from the fleet's size (vehicle width, base spacing, sensor range)."""
+
+    lookahead_m: float | None = field(None, gt=0.0, le=200.0, doc="how far ahead along the route the free width is taken; absent: 0.75 sensor ranges (45 m for a 60 m scanner)")
+    behind_m: float | None = field(None, ge=0.0, le=100.0, doc="how far behind the leader points still count (the fleet's flanks and rear); absent: 1.6 base spacings (8 m at 5 m)")
+    bin_m: float | None = field(None, gt=0.0, le=5.0, doc="lateral resolution (a gap loses up to one bin a side); absent: a sixteenth of the vehicle width (0.125 m for 2 m vehicles)")
+    max_lateral_m: float | None = field(None, gt=0.0, le=500.0, doc="half-width of the lateral window; beyond it is 'open'; absent: 0.75 sensor ranges (45 m)")
     join_range_ratio: float = field(0.15, ge=0.0, le=1.0, doc="neighbours whose ranges differ by less than this fraction (plus join_min_m) are one surface")
-    join_min_m: float = field(0.5, ge=0.0, le=10.0, doc="constant part of the join range difference")
+    join_min_m: float | None = field(None, ge=0.0, le=10.0, doc="constant part of the join range difference; absent: a quarter of the vehicle width (0.5 m)")
     max_missing_sectors: int = field(0, ge=0, le=20, doc="empty sectors a surface may bridge (0: a face is only joined across neighbouring sectors; two returns with nothing between them are more likely two walls than one face)")
-    min_gap_m: float = field(1.0, ge=0.0, le=20.0, doc="free runs narrower than this are holes between sparse returns, not passages")
-    near_ahead_m: float = field(4.0, ge=0.0, le=50.0, doc="surfaces up to this far ahead, beside the leader, bound the road")
+    min_gap_m: float | None = field(None, ge=0.0, le=20.0, doc="free runs narrower than this are holes between sparse returns, not passages; absent: half the vehicle width (1 m)")
+    edge_shift_sectors: float = field(1.0 / 3.0, ge=0.0, le=0.5, doc="a sector reports its nearest return; along a wall that is the ray at the sector's edge nearer the beam's perpendicular, so each return is placed this fraction of a sector towards that edge (1/3: the outer rays of a 3-ray sector). Placed at the sector centre, far wall returns sat up to r * sector / 2 inside the road: a 4 m channel read 3.5 m and its filtered lane as little as 2.75 m")
+    near_ahead_m: float | None = field(None, ge=0.0, le=50.0, doc="surfaces up to this far ahead, beside the leader, bound the road; absent: 1.25 vehicle widths (2.5 m for 2 m vehicles), less than stop_margin_m, so a fleet stopped before a face still sees the channels beside it")
 
 
 @dataclass(frozen=True)
@@ -85,22 +88,91 @@ def free_gaps(
 
     ``bearing_offsets`` (per sector, rad) place each return where in its sector
     its nearest ray lies (:func:`fleetctl.core.perception.nearest_ray_offsets`);
-    None: at the sector centres."""
-    # ~70 points: the cost is the number of numpy calls, not their size, so
-    # every step below is a handful of whole-array operations
+    None: wall returns at their sector's steeper edge (:func:`_surfaces`)."""
     half, step = cfg.max_lateral_m, cfg.bin_m
     nbins = int(math.ceil(2.0 * half / step))
+    surf = _surfaces(scan, pose, route, s_leader, n_leader, cfg, bearing_offsets)
+    if surf is None:
+        return [Gap(-half + n_leader, -half + nbins * step + n_leader, open_lo=True, open_hi=True)]
+    s0, n0, s1, n1 = surf
+    # single points, and joined segments clipped to the window along s
+    seg_lo_n, seg_hi_n, valid = _clip_segments(s0, s1, n0, n1, -cfg.behind_m, cfg.lookahead_m)
+    mark = valid & (seg_hi_n >= -half) & (seg_lo_n <= half)
+    lo = np.minimum(np.maximum(np.floor((seg_lo_n[mark] + half) / step), 0), nbins).astype(np.intp)
+    hi = np.minimum(np.maximum(np.floor((seg_hi_n[mark] + half) / step), 0), nbins).astype(np.intp)
+    occupied = np.bincount(lo, minlength=nbins + 1) - np.bincount(np.minimum(hi + 1, nbins), minlength=nbins + 1)
+    beside = (s0 >= -cfg.behind_m) & (s0 <= cfg.near_ahead_m)
+    left = np.where(beside & (n0 > 0.0), n0, np.inf).min()
+    right = np.where(beside & (n0 < 0.0), n0, -np.inf).max()
+    if left != np.inf:
+        k = min(max(math.floor((float(left) + half) / step), 0), nbins)
+        occupied[k] += 1
+        occupied[nbins] -= 1
+    if right != -np.inf:
+        k = min(max(math.floor((float(right) + half) / step), 0), nbins)
+        occupied[0] += 1
+        occupied[k + 1 if k < nbins else nbins] -= 1
+    gaps = _runs(np.cumsum(occupied[:nbins]) > 0, -half, step, n_leader)
+    # a bound is the surface itself, not the edge of its bin: the bins only say which
+    # surfaces are adjacent to the free run (up to bin_m per side otherwise: 12 m read as 11.5 m)
+    gaps = _exact_bounds(gaps, seg_lo_n[mark], seg_hi_n[mark], lo, hi, left, right, half, step, nbins, n_leader)
+    return [g for g in gaps if g.width >= cfg.min_gap_m]
+
+
+def blockage_ahead(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, n_leader: float,
+                   band_lo: float, band_hi: float, cfg: CorridorSettings) -> float:
+    """Metres along the route from the leader to the nearest seen surface inside
+    the lateral band [band_lo, band_hi] (route frame) ahead of it, within the
+    look-ahead; inf if there is none.
+
+    The band is the strip a (sub-)fleet sweeps if it drives straight on: the
+    first surface in it is where it would touch.  Joined faces count along
+    their whole length, so a face seen through sparse sectors has no holes a
+    narrow band slips through."""
+    surf = _surfaces(scan, pose, route, s_leader, n_leader, cfg)
+    if surf is None:
+        return math.inf
+    s0, n0, s1, n1 = surf
+    lo, hi = band_lo - n_leader, band_hi - n_leader
+    # the part of each segment (a point is a segment of length 0) inside the band, by linear interpolation in n
+    dn = n1 - n0
+    flat = np.abs(dn) < 1e-12
+    dsafe = np.where(flat, 1.0, dn)
+    ta = np.where(flat, 0.0, (lo - n0) / dsafe)
+    tb = np.where(flat, 1.0, (hi - n0) / dsafe)
+    t0 = np.maximum(np.minimum(ta, tb), 0.0)
+    t1 = np.minimum(np.maximum(ta, tb), 1.0)
+    inside = np.where(flat, (n0 >= lo) & (n0 <= hi), t1 >= t0)
+    sa = s0 + t0 * (s1 - s0)
+    sb = s0 + t1 * (s1 - s0)
+    near = np.minimum(sa, sb)
+    far = np.maximum(sa, sb)
+    # ahead of the leader (a surface it is already beside or past does not block it) and within the window
+    ahead = inside & (far > 0.0) & (near <= cfg.lookahead_m)
+    if not ahead.any():
+        return math.inf
+    return float(np.maximum(near[ahead], 0.0).min())
+
+
+def _surfaces(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, n_leader: float, cfg: CorridorSettings,
+              bearing_offsets: np.ndarray | None = None):
+    """The scan's surfaces relative to the leader in the route frame: segments
+    (s0, n0) -> (s1, n1), a single return being a segment of length 0; None
+    without any valid return.  With ``bearing_offsets`` every return is placed
+    at its sector's nearest ray; without, wall returns at the sector's steeper edge."""
+    # ~70 points: the cost is the number of numpy calls, not their size, so
+    # every step below is a handful of whole-array operations
     r = np.asarray(scan.ranges_m, dtype=float)
     n_sect = len(r)
     # NaN fails both comparisons and inf the second: no isfinite needed
     idx = np.flatnonzero((r >= scan.min_range_m) & (r <= scan.max_range_m))
     m = len(idx)
     if m == 0:
-        return [Gap(-half + n_leader, -half + nbins * step + n_leader, open_lo=True, open_hi=True)]
+        return None
     px0, py0 = float(pose[0]), float(pose[1])
     ri = r[idx]
     bearing = scan.first_bearing_rad + scan.increment_rad * idx + pose[2]
-    if bearing_offsets is not None:  # [faithful] where in its sector each nearest return lies
+    if bearing_offsets is not None:  # where in its sector each nearest return lies
         bearing = bearing + bearing_offsets[idx]
     pts = np.empty((m, 2))
     px = pts[:, 0]
@@ -109,9 +181,16 @@ def free_gaps(
     px += px0
     np.multiply(ri, np.sin(bearing), out=py)
     py += py0
-    s, n, _ = route.project(pts)
+    s, n, seg = route.project(pts)
     s0 = s - s_leader
     n0 = n - n_leader
+    # Each return moved towards its sector's edge where the beam is steeper to
+    # the road (sign of sin 2(beam - road heading there)): where the nearest ray
+    # of a sector meets a wall along the road.  Used for wall returns (below).
+    steep = np.sign(np.sin(2.0 * (bearing - route.heading[seg])))
+    shift = 0.0 if bearing_offsets is not None else cfg.edge_shift_sectors * scan.increment_rad  # placed already
+    shifted = bearing + steep * shift
+    s_w, n_w, _ = route.project(np.column_stack([ri * np.cos(shifted) + px0, ri * np.sin(shifted) + py0]))
     # each return paired with the next one (around the circle for a full scan:
     # the last point pairs with the first)
     full = scan.increment_rad * n_sect >= 2.0 * math.pi - 1e-9
@@ -138,30 +217,19 @@ def free_gaps(
     )
     if not full:
         join[-1] = False
+    # Walls (surfaces along the road: returns joined to neither neighbour, or
+    # joined along s) take the shifted position; a face across the road (an
+    # obstacle seen head-on) keeps where its sectors put it, corners included.
+    along = join & (np.abs(s0[nxt] - s0) > np.abs(n0[nxt] - n0))
+    wall = ~join | along
+    into = np.zeros(m, dtype=bool)  # joined from the previous return
+    into[nxt[join]] = True
+    wall &= ~into | (np.bincount(nxt[along], minlength=m) > 0)
+    s0 = np.where(wall, s_w - s_leader, s0)
+    n0 = np.where(wall, n_w - n_leader, n0)
     s1 = np.where(join, s0[nxt], s0)
     n1 = np.where(join, n0[nxt], n0)
-    # single points, and joined segments clipped to the window along s
-    seg_lo_n, seg_hi_n, valid = _clip_segments(s0, s1, n0, n1, -cfg.behind_m, cfg.lookahead_m)
-    mark = valid & (seg_hi_n >= -half) & (seg_lo_n <= half)
-    lo = np.minimum(np.maximum(np.floor((seg_lo_n[mark] + half) / step), 0), nbins).astype(np.intp)
-    hi = np.minimum(np.maximum(np.floor((seg_hi_n[mark] + half) / step), 0), nbins).astype(np.intp)
-    occupied = np.bincount(lo, minlength=nbins + 1) - np.bincount(np.minimum(hi + 1, nbins), minlength=nbins + 1)
-    beside = (s0 >= -cfg.behind_m) & (s0 <= cfg.near_ahead_m)
-    left = np.where(beside & (n0 > 0.0), n0, np.inf).min()
-    right = np.where(beside & (n0 < 0.0), n0, -np.inf).max()
-    if left != np.inf:
-        k = min(max(math.floor((float(left) + half) / step), 0), nbins)
-        occupied[k] += 1
-        occupied[nbins] -= 1
-    if right != -np.inf:
-        k = min(max(math.floor((float(right) + half) / step), 0), nbins)
-        occupied[0] += 1
-        occupied[k + 1 if k < nbins else nbins] -= 1
-    gaps = _runs(np.cumsum(occupied[:nbins]) > 0, -half, step, n_leader)
-    # [faithful] a bound is the surface itself, not the edge of its bin: the bins only say which
-    # surfaces are adjacent to the free run (up to bin_m per side otherwise: 12 m read as 11.5 m)
-    gaps = _exact_bounds(gaps, seg_lo_n[mark], seg_hi_n[mark], lo, hi, left, right, half, step, nbins, n_leader)
-    return [g for g in gaps if g.width >= cfg.min_gap_m]
+    return s0, n0, s1, n1
 
 
 def _exact_bounds(gaps, seg_lo, seg_hi, lo_bin, hi_bin, left, right, half, step, nbins, n_leader) -> list[Gap]:

@@ -8,8 +8,12 @@ Each tick, for every (sub-)fleet:
    promoted sub-fleet leader runs its pilot in its own vehicle program and
    this brain reads its :class:`~fleetctl.core.pilot.SubFleetReport`;
 2. the library's change logic (:meth:`FormationLibrary.next_change`) decides
-   keep / scale / reshape / restore from the lane's width, and split when an
-   obstacle confirmed ahead leaves two channels wide enough for sub-fleets;
+   keep / scale / reshape / restore from the width of the passage the fleet
+   takes (:meth:`DecisionBrain._choose_passage`: its own lane while something
+   fits it, else the free gap that admits the widest formation; none: the
+   fleet is *blocked* and its pilot stops it before the obstacle), and split
+   when an obstacle ahead leaves two channels that have fitted the library's
+   split for ``SPLIT_CONFIRM_S``;
    eq. 31 bounds the spacing too (whichever is smaller wins: the factor is the
    paper's early warning, the measured width is the hard limit).  Widening
    waits until it has been possible for ``restore_hold_s``;
@@ -39,7 +43,7 @@ from typing import Mapping
 
 import numpy as np
 
-from fleetctl.core.decision_settings import DecisionSettings
+from fleetctl.core.decision_settings import DecisionSettings, FleetGeometry, resolve_lengths
 from fleetctl.core.fleet import FleetPlan, FormationChange
 from fleetctl.core.formations import FormationLibrary, SlotTransition, step_slots
 from fleetctl.core.frenet import Route
@@ -50,6 +54,9 @@ from fleetctl.core.pilot import RemotePilot, SubFleetOrder, SubFleetPilot, SubFl
 
 
 SPACING_STEP_M = 0.25  # smallest spacing change worth moving the slots for
+SPLIT_CONFIRM_S = 1.5  # the split must fit the narrowest channels seen this long (2-3 m of approach)
+BLOCK_REPORT_GAP_S = 30.0  # a block declared again this soon after the last report is the same one
+BLOCK_CONFIRM_S = 0.5  # nothing fits for this long before the fleet is declared blocked (one scan can be wrong)
 
 
 @dataclass
@@ -65,6 +72,15 @@ class SubFleet:
     merge_since: float | None = None
     narrowed_at: float = -math.inf
     last_scale_spacing: float | None = None
+    lane_hint: float | None = None  # route-frame n of the channel the whole fleet takes (the decision-maker's choice)
+    blocked_since: float | None = None  # nothing in the library fits any passage ahead since then
+    blocked: bool = False  # declared (reported once per episode)
+    blocked_reported_at: float = -math.inf
+    make_room: tuple[float, float] | None = None  # half-widths of a widening waiting for the fleet to move where it fits
+    gaps_since: float | None = None  # more than one free gap ahead since then
+    split_since: float | None = None  # an obstacle with a channel each side has been ahead since then
+    split_fits_since: float | None = None  # the library's split has fitted its channels since then
+    split_widths: tuple[float, float] = (math.nan, math.nan)  # the latest (left, right) channel widths
 
     @property
     def perception(self):
@@ -83,15 +99,15 @@ class DecisionBrain:
         library: FormationLibrary,
         route: Route,
         settings: DecisionSettings,
-        vehicle_width: float,
-        guide_offset: float,
+        geometry: FleetGeometry,
         baseline: bool = False,
     ):
         self.lib = library
         self.route = route
-        self.s = settings
-        self.e = vehicle_width
-        self.d = guide_offset
+        self.s = settings = resolve_lengths(settings, geometry)
+        self.geometry = geometry
+        self.e = geometry.vehicle_width_m
+        self.d = geometry.guide_offset_m
         self.baseline = baseline
         n = library.spec.vehicles
         self.n = n
@@ -117,7 +133,7 @@ class DecisionBrain:
 
     def new_pilot(self) -> SubFleetPilot:
         """The perception and steering of one (sub-)fleet: its leader runs it."""
-        return SubFleetPilot(self.route, self.s, self.lib.spec.width_margin_m, self.baseline)
+        return SubFleetPilot(self.route, self.s, self.geometry, self.baseline)
 
     # ------------------------------------------------------------------ plan
     def plan(
@@ -138,7 +154,7 @@ class DecisionBrain:
             if scan is not None:
                 if math.isnan(g.n_pref):
                     g.n_pref = self.route.heading_error(poses[g.leader])[1]
-                g.pilot.sense(scan, poses[g.leader], self._footprint(g), g.side, g.n_pref)
+                g.pilot.sense(scan, poses[g.leader], self._footprint(g), g.side, g.n_pref, g.lane_hint)
         self.gaps = self._along_gaps(poses)
         if not self.baseline:
             changes += self._decide(t, poses)
@@ -155,11 +171,13 @@ class DecisionBrain:
             if isinstance(g.pilot, RemotePilot):
                 orders[g.leader] = SubFleetOrder(g.formation, g.spacing, g.side, *footprint, g.n_pref, gap)
             else:
-                cmds[g.leader] = g.pilot.command(poses[g.leader], speeds[g.leader], dt, footprint, g.spacing, gap)
+                steer_fp = footprint if g.make_room is None else (max(footprint[0], g.make_room[0]), max(footprint[1], g.make_room[1]))
+                cmds[g.leader] = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap)
             for key, val in g.telemetry.items():
                 telemetry[f"{key}[{g.leader}]"] = val
         telemetry["groups"] = float(len(self.groups))
-        if len(self.groups) == 1 and not self.baseline:  # [faithful] what the reshape is decided on
+        telemetry["blocked"] = float(any(g.blocked for g in self.groups))
+        if len(self.groups) == 1 and not self.baseline:  # what the reshape is decided on
             telemetry["reshape_width[0]"] = self.reshape_width(self.groups[0])
         name = "+".join(sorted({g.formation for g in self.groups}))
         # no copies: these arrays are replaced, never written in place, once handed out
@@ -204,12 +222,19 @@ class DecisionBrain:
             lane = g.perception.lane
             if lane is None:
                 return changes
+            if len(g.perception.gaps) <= 1:
+                g.gaps_since = None
+            elif g.gaps_since is None:
+                g.gaps_since = t
             split = self._maybe_split(t, g, poses)
             if split is not None:
                 return [split]
-            if g.perception.blockage_pending:
-                return changes  # [faithful] something blocks the fleet, its channels not confirmed yet: neither split nor scale
-            changes += self._formation_change(t, g, lane.width)
+            if g.perception.blockage_pending or self._split_pending(t, g):
+                return changes  # channels ahead not confirmed yet: neither split nor scale
+            width, block = self._choose_passage(t, g, poses)
+            changes += block
+            if width is not None:
+                changes += self._formation_change(t, g, width)
         else:
             merged = self._maybe_merge(t, poses)
             if merged is not None:
@@ -218,6 +243,72 @@ class DecisionBrain:
                 if g.perception.lane is not None:
                     changes += self._subfleet_scale(t, g, g.perception.lane.width)
         return changes
+
+    def _choose_passage(self, t: float, g: SubFleet, poses: np.ndarray) -> tuple[float | None, list[FormationChange]]:
+        """Which passage the whole (unsplit) fleet takes, and the free width the
+        formation logic fits the fleet to.
+
+        The fleet's own lane (the gap it is in, or the nearest) is kept while
+        some formation of the library fits it.  Otherwise the fleet takes the
+        passage that admits the widest formation (the nearest of equals): the
+        pilot is pointed at it and steers over, reshaping on the way.  When no
+        passage admits even the narrowest formation at its smallest spacing,
+        the fleet is *blocked*: it reshapes to the narrowest formation while
+        there is room to finish before the stop point, else keeps its formation
+        (width None: no change; reshaping while the leader brakes made followers
+        of a 9-vehicle fleet collide), its pilot stops it ``stop_margin_m`` before the first surface
+        in its strip (:meth:`SubFleetPilot.stop_cap`), and a ``blocked`` change
+        says where and why.  It goes on as soon as a passage fits again."""
+        p, lane = g.perception, g.perception.lane
+        gaps = p.gaps
+        if len(gaps) <= 1:
+            g.lane_hint = None
+        own = lane.width if lane is not None and gaps else 0.0
+        if self.lib.widest_fitting(own) is not None:
+            if g.lane_hint is not None and lane is not None:
+                g.lane_hint = 0.5 * (lane.n_lo + lane.n_hi)  # follow the chosen channel as the window slides
+            return self._unblock(g, own)
+        _, n_now, _ = self.route.heading_error(poses[g.leader])
+        fitting = [(self._rank(hit[0].name), abs(q.centre - n_now), q) for q in gaps if (hit := self.lib.widest_fitting(q.width)) is not None]
+        if fitting:
+            q = min(fitting, key=lambda r: (r[0], r[1]))[2]
+            g.lane_hint = q.centre
+            return self._unblock(g, q.width)
+        widest = max((q.width for q in gaps), default=0.0)
+        # reshape to the narrowest formation while there is room to finish before the stop point, never close to it
+        width = widest if self._room_to_reshape(g) else None
+        if g.blocked_since is None:
+            g.blocked_since = t
+        if g.blocked or t - g.blocked_since < BLOCK_CONFIRM_S:
+            return width, []
+        g.blocked = True
+        if t - g.blocked_reported_at < BLOCK_REPORT_GAP_S:
+            return width, []  # the same block seen again after a glimpse of a passage: reported already
+        g.blocked_reported_at = t
+        narrowest = self.lib.get(self.lib.spec.reshape_order[-1])
+        need = narrowest.width(narrowest.min_spacing) + 2.0 * self.lib.spec.width_margin_m
+        s_now = self.route.heading_error(poses[g.leader])[0]
+        clear = g.pilot.clear_ahead_m if isinstance(g.pilot, SubFleetPilot) else math.inf
+        factors = {"declared_s_m": round(s_now, 2), "widest_passage_m": round(widest, 3), "needs_m": round(need, 3)}
+        if math.isfinite(clear):
+            factors["declared_clear_ahead_m"] = round(clear, 2)
+        widest_txt = f"the widest free gap ahead is {widest:.2f} m" if gaps else f"no free gap of {self.s.lane_min_width_m:.2f} m (lane_min_width_m) or more ahead"
+        reason = (f"no passage fits: {widest_txt}, the narrowest formation '{narrowest.name}' needs {need:.2f} m; "
+                  f"stopping {self.s.stop_margin_m:.1f} m before it")
+        return width, [FormationChange(round(t, 3), "blocked", g.formation, reason, factors)]
+
+    def _room_to_reshape(self, g: SubFleet) -> bool:
+        """The strip ahead is clear for the stop margin, twice the braking
+        distance from cruise and the narrowest formation's depth."""
+        clear = g.pilot.clear_ahead_m if isinstance(g.pilot, SubFleetPilot) else math.inf
+        narrowest = self.lib.get(self.lib.spec.reshape_order[-1])
+        depth = -min(min(narrowest.spec.lx, default=0.0), 0.0) * narrowest.min_spacing / narrowest.spec.spacing
+        v0 = self.s.cruise_speed_mps
+        return clear > self.s.stop_margin_m + v0 * v0 / self.s.steering.accel_mps2 + depth
+
+    def _unblock(self, g: SubFleet, width: float) -> tuple[float, list[FormationChange]]:
+        g.blocked_since, g.blocked = None, False
+        return width, []
 
     def _factors(self, g: SubFleet) -> tuple[float, float]:
         """[faithful] alpha_l, alpha_r (eqs. 25-26) as the (sub-)fleet's pilot evaluated
@@ -253,10 +344,14 @@ class DecisionBrain:
             widening = spacing > g.spacing
         else:
             widening = self._rank(dec.formation) < self._rank(g.formation)
+        g.make_room = None
         if widening:
             if g.widen_since is None:
                 g.widen_since = t
             if t - g.widen_since < self.s.restore_hold_s or t - g.narrowed_at < self.s.widen_dwell_s:
+                return []
+            if not self._fits_here(g, f, spacing):
+                g.make_room = f.half_widths(spacing)  # the pilot steers to where it fits first
                 return []
         else:
             g.narrowed_at = t
@@ -277,6 +372,18 @@ class DecisionBrain:
             g.last_scale_spacing = spacing if kind == "scale" else None
         self._retarget(g, dec.formation, spacing)
         return out
+
+    def _fits_here(self, g: SubFleet, f, spacing: float) -> bool:
+        """Formation ``f`` at ``spacing``, around the leader where it is now, inside
+        the lane with the library's margin: a fleet still off to one side (past
+        a channel it took) widens only once it has moved to where it fits, or its
+        outer followers are pushed into the wall."""
+        lane, n = g.perception.lane, g.telemetry.get("n", math.nan)
+        if lane is None or not math.isfinite(n):
+            return True
+        w_l, w_r = f.half_widths(spacing)
+        m = self.lib.spec.width_margin_m
+        return lane.n_lo + m <= n - w_r and n + w_l <= lane.n_hi - m
 
     def _rank(self, name: str) -> int:
         order = self.lib.spec.reshape_order
@@ -310,15 +417,17 @@ class DecisionBrain:
         if not self.lib.spec.split_order or len(p.gaps) < 2:
             return None
         _, n_now, _ = self.route.heading_error(poses[g.leader])
-        channels = p.channels(n_now, *self._footprint(g))  # [faithful] eqs. 35-36: one definition, in perception
+        channels = p.channels(n_now, *self._footprint(g))  # eqs. 35-36: one definition, in perception
         if channels is None:
-            return None  # the fleet's own lane is clear: scaling handles the rest
-        w1, w2 = channels[0].width, channels[1].width
-        road = p.road
-        hit = self.lib.split_fitting(w1, w2)
+            g.split_since = None  # nothing in the way (or the fleet's own lane is clear: scaling handles the rest)
+            return None
+        left_gap, right_gap = channels
+        hit = self._split_confirmed(t, g, left_gap.width, right_gap.width)
         if hit is None:
-            return None  # the formation logic narrows the fleet into one channel instead
+            return None  # the formation logic takes the fleet into one channel instead
         f, spacing = hit
+        w1, w2 = g.split_widths
+        road = p.road
         self.leader_of = f.leader_of()
         # re-anchor every follower's slot on its new leader where it is now: no jump
         new_slots = self.slots.copy()
@@ -340,6 +449,31 @@ class DecisionBrain:
         if road is not None and road.obstacle_valid:
             factors.update({"S_1": round(road.S_1, 3), "theta_1": round(road.theta_1, 4), "S_2": round(road.S_2, 3), "theta_2": round(road.theta_2, 4)})
         return FormationChange(round(t, 3), "split", f.name, f"obstacle ahead, channels {w1:.1f} / {w2:.1f} m", factors)
+
+    def _split_confirmed(self, t: float, g: SubFleet, left: float, right: float) -> tuple | None:
+        """The library's split that fits the channels, once the channels have
+        been in view for ``SPLIT_CONFIRM_S`` and it has fitted them throughout
+        the last ``SPLIT_CONFIRM_S``.  An obstacle coming into the look-ahead
+        is seen in part at first (its far corners beyond the window): its
+        channels read metres off (10.4 m for a true 2.6 m, or for a true 18 m)."""
+        if g.split_since is None:
+            g.split_since, g.split_fits_since = t, None
+        g.split_widths = (left, right)
+        hit = self.lib.split_fitting(left, right)
+        if hit is None:
+            g.split_fits_since = None
+            return None
+        if g.split_fits_since is None:
+            g.split_fits_since = t
+        settled = t - g.split_since >= SPLIT_CONFIRM_S and t - g.split_fits_since >= SPLIT_CONFIRM_S
+        return hit if settled else None
+
+    def _split_pending(self, t: float, g: SubFleet) -> bool:
+        """Channels ahead still being confirmed: no reshape meanwhile (it would be
+        judged on the first, partial view of the obstacle)."""
+        if g.gaps_since is not None and t - g.gaps_since < SPLIT_CONFIRM_S:
+            return True  # something just came into view between free gaps
+        return g.split_since is not None and (t - g.split_since < SPLIT_CONFIRM_S or g.split_fits_since is not None)
 
     def _subfleet_scale(self, t: float, g: SubFleet, width: float) -> list[FormationChange]:
         f = self.lib.get(g.formation)

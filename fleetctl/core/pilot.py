@@ -15,17 +15,27 @@ sub-fleet and to decide the merge.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import NamedTuple
 
 import numpy as np
 
-from fleetctl.core.decision_settings import DecisionSettings
+from fleetctl.core.corridor import blockage_ahead
+from fleetctl.core.decision_settings import DecisionSettings, FleetGeometry, resolve_lengths
 from fleetctl.core.frenet import Route
 from fleetctl.core.influence import obstacle_forward_factor
 from fleetctl.core.interfaces import RangeScan
 from fleetctl.core.perception import Lane, LeaderPerception
-from fleetctl.core.steering import CommandSmoother, steer
+from fleetctl.core.steering import CommandSmoother, SteeringSettings, steer
+
+
+MAX_STEEP_HEADING_DEG = 45.0  # the steepest a (sub-)leader heads off the route to reach its lane before a surface
+# beta of a boundary at the 1 mm floor is -2e6, beyond what a PilotReport may carry; far
+# short of it the speed is at v_min already (v_0 + B beta), so reports saturate here
+BETA_REPORT_FLOOR = -1.0e3
+LANE_STALE_S = 0.5  # a lane not confirmed by a scan for this long is not steered by
+STEEP_TURN_SLACK_MPS = 0.5  # in a steep turn no follower drives more than this faster or slower than its leader for the turn
 
 
 class SubFleetOrder(NamedTuple):
@@ -56,21 +66,76 @@ class SubFleetReport(NamedTuple):
 
 
 class SubFleetPilot:
-    def __init__(self, route: Route, settings: DecisionSettings, width_margin_m: float, baseline: bool = False):
+    def __init__(self, route: Route, settings: DecisionSettings, geometry: FleetGeometry, baseline: bool = False):
         self.route = route
-        self.settings = settings
-        self.width_margin_m = width_margin_m
+        self.settings = settings = resolve_lengths(settings, geometry)
+        self.geometry = geometry
+        self.width_margin_m = geometry.width_margin_m
         self.baseline = baseline
         self.perception = LeaderPerception(route, settings.corridor, settings.estimator)
         self.tan_theta = math.tan(math.radians(settings.estimator.theta_deg))
         self.smoother = CommandSmoother(settings.steering)
         self.telemetry: dict[str, float] = {}
+        self.clear_ahead_m = math.inf  # along the road to the first surface in the strip the fleet sweeps
+        self.home_n: float | None = None  # a split sub-fleet's lateral place in the formation (route frame)
+        self.scan_stamp_s = -math.inf  # of the newest scan sensed
 
-    def sense(self, scan: RangeScan, pose: np.ndarray, footprint: tuple[float, float], side: str | None, n_pref: float) -> None:
-        """Digest the leader's newest scan: the free lane that fits the footprint."""
-        _, n_now, _ = self.route.heading_error(pose)
+    def sense(self, scan: RangeScan, pose: np.ndarray, footprint: tuple[float, float], side: str | None, n_pref: float,
+              lane_hint: float | None = None) -> None:
+        """Digest the leader's newest scan: the free lane that fits the footprint
+        (the gap at ``lane_hint``, route frame, when the decision-maker picked a
+        channel for the whole fleet), and how far ahead the fleet's strip is clear."""
+        s_now, n_now, _ = self.route.heading_error(pose)
         fit = footprint[0] + footprint[1] + 2.0 * self.width_margin_m
-        self.perception.update(scan, pose, n_now if side is None else n_pref, side, self.settings.lane_min_width_m, fit)
+        pref = n_pref if side is not None else n_now if lane_hint is None else lane_hint
+        self.home_n = n_pref if side is not None and math.isfinite(n_pref) else None
+        self.perception.update(scan, pose, pref, side, self.settings.lane_min_width_m, fit)
+        self.scan_stamp_s = scan.stamp_s
+        self.clear_ahead_m = self._clear_ahead(scan, pose, s_now, n_now, footprint)
+
+    def _clear_ahead(self, scan: RangeScan, pose: np.ndarray, s_now: float, n_now: float, footprint: tuple[float, float]) -> float:
+        """Metres ahead to the first surface in the strip the fleet sweeps driving
+        straight on (its footprint plus half the margin a side); inf if clear.
+        A free gap that holds the strip over the whole look-ahead answers without
+        looking at the points again (the common case)."""
+        pad = 0.5 * self.width_margin_m
+        lo, hi = n_now - footprint[1] - pad, n_now + footprint[0] + pad
+        if any(g.n_lo <= lo and hi <= g.n_hi for g in self.perception.gaps):
+            return math.inf
+        return blockage_ahead(scan, pose, self.route, s_now, n_now, lo, hi, self.settings.corridor)
+
+    def stop_cap(self) -> float:
+        """The fastest the leader may drive and still stop ``stop_margin_m`` before
+        the first surface in its strip, braking a little gentler than the
+        command smoother allows (so the smoothed command follows the cap)."""
+        room = self.clear_ahead_m - self.settings.stop_margin_m
+        if not math.isfinite(room):
+            return math.inf
+        return math.sqrt(2.0 * 0.8 * self.settings.steering.accel_mps2 * max(room, 0.0))
+
+    def _steeper_turn(self, lateral_err: float) -> SteeringSettings | None:
+        """Steering settings with a larger heading offset when the lateral move
+        the lane asks for does not fit in the clear road ahead at the usual
+        one (a sub-fleet heading for the channel of a wide block): the offset
+        that covers the move before the stop point, with a third to spare, up
+        to ``MAX_STEEP_HEADING_DEG``.  None: the usual settings do."""
+        st = self.settings.steering
+        room = self.clear_ahead_m - self.settings.stop_margin_m
+        if not math.isfinite(room) or abs(lateral_err) <= 4.0 * st.deadband_m:
+            return None
+        need = math.degrees(math.atan2(1.3 * abs(lateral_err), max(room, 1.0)))
+        if need <= st.max_heading_offset_deg:
+            return None
+        return dataclasses.replace(st, max_heading_offset_deg=min(need, MAX_STEEP_HEADING_DEG))
+
+    def lateral_keep(self, footprint: tuple[float, float], spacing: float) -> float:
+        """d of l_0 = w + d and of the lateral equilibrium: the lateral spacing a
+        boundary squeezes.  A formation one vehicle wide (a column) has none to
+        give: a boundary matters only inside the library's margin, so a column
+        with room to spare passes at speed (the paper's slowdown is for squeezing)."""
+        if footprint[0] + footprint[1] <= self.geometry.vehicle_width_m + 1e-6:
+            return self.width_margin_m
+        return spacing
 
     def command(self, pose: np.ndarray, speed: tuple[float, float], dt: float, footprint: tuple[float, float], spacing: float, gap_m: float) -> tuple[float, float]:
         """(v, w) along the route between the perceived lane's bounds, smoothed."""
@@ -85,11 +150,13 @@ class SubFleetPilot:
         turn = (ahead - self.route.heading_at(s_now) + math.pi) % (2 * math.pi) - math.pi
         route_w = turn / max(s.steering.lookahead_s, 1e-3)
         lane = self.perception.lane
+        if lane is not None and self.scan_stamp_s - lane.stamp_s > LANE_STALE_S:
+            lane = None  # no free gap seen for a while: a lane from before (an obstacle's first, partial view) leads astray
         if self.baseline or lane is None:
-            # no perception (baseline, or before the first scan): hold the lateral position
+            # no perception (baseline, before the first scan, or no lane lately): hold the lateral position
             out = steer(n_now, psi, route_w, n_now - 1e3, n_now + 1e3, 1.0, 1.0, 1.0, v0, 0.0, s.influence, s.steering, self.tan_theta)
             self.telemetry = {"n": n_now}
-            return out.v, out.w
+            return (out.v if self.baseline else min(out.v, self.stop_cap())), out.w
         w_l, w_r = footprint
         beta1 = 0.0
         road = self.perception.road
@@ -98,20 +165,46 @@ class SubFleetPilot:
             # eq. 38 while the obstacle is in this (sub-)fleet's path; once the
             # fleet is beside it, in its own channel, it no longer slows it
             beta1 = min(obstacle_forward_factor(road.S_1, road.theta_1, s.influence.K2), obstacle_forward_factor(road.S_2, road.theta_2, s.influence.K2))
-        out = steer(n_now, psi, route_w, lane.n_lo, lane.n_hi, w_l, w_r, spacing, v0, beta1, s.influence, s.steering, self.tan_theta)
+        keep = self.lateral_keep(footprint, spacing)
+        lo, hi = self._bounds(lane, n_now)
+        # a split sub-fleet goes back to its place in the formation where its lane
+        # allows (past a wide block it would otherwise hold a place tens of metres
+        # off, beyond the other sub-fleet's sight, and never merge)
+        out = steer(n_now, psi, route_w, lo, hi, w_l, w_r, keep, v0, beta1, s.influence, s.steering, self.tan_theta, self.home_n)
+        steep = self._steeper_turn(out.n_target - n_now)
+        if steep is not None:
+            out = steer(n_now, psi, route_w, lo, hi, w_l, w_r, keep, v0, beta1, s.influence, steep, self.tan_theta, self.home_n)
+            # turning, a follower l metres to the side drives l * w faster or slower than its
+            # leader: the steep turn keeps that within STEEP_TURN_SLACK_MPS
+            w_fleet = STEEP_TURN_SLACK_MPS / max(w_l, w_r)
+            out = dataclasses.replace(out, w=min(max(out.w, route_w - w_fleet), route_w + w_fleet))
         # split: close the along-road gap between the sub-fleets.  Scaling the
         # steering speed (not adding to it) keeps every slow-down the factors
         # ask for near a boundary or the obstacle, and bounds the speed by
         # v_0 + catch_up_mps.
         dv = min(max(s.catch_up_gain * gap_m, -s.catch_up_mps), s.catch_up_mps)
-        v = out.v * (v0 + dv) / v0
+        v = min(out.v * (v0 + dv) / v0, self.stop_cap())
         self.telemetry = {
-            "alpha_l": out.alpha_l, "alpha_r": out.alpha_r, "beta": out.beta, "spacing": spacing,
+            "alpha_l": out.alpha_l, "alpha_r": out.alpha_r, "beta": max(out.beta, BETA_REPORT_FLOOR), "spacing": spacing,
             "lane_width": lane.width, "n": n_now, "n_target": out.n_target, "gap": gap_m,
+            "clear_ahead": self.clear_ahead_m if math.isfinite(self.clear_ahead_m) else math.nan,
         }
         channels = self.perception.channels(n_now, w_l, w_r)  # [faithful] what the split is decided on
         self.telemetry.update({"W_1": channels[0].width if channels else math.nan, "W_2": channels[1].width if channels else math.nan})
         return v, out.w
+
+    def _bounds(self, lane: Lane, n_now: float) -> tuple[float, float]:
+        """The lane bounds the factors and the lateral law see: the filtered lane,
+        each bound widened to the newest scan's free gap around the leader when
+        that gap still holds the filtered lane's centre.  The filter's estimate
+        of a 4 m channel swung between 2.75 and 3.75 m (re-seeds on bin-sized
+        jumps), which read as squeezing and held a column at v_min; the raw gap
+        is never wider than what the scan shows free."""
+        mid = 0.5 * (lane.n_lo + lane.n_hi)
+        raw = next((g for g in self.perception.gaps if g.n_lo <= n_now <= g.n_hi and g.n_lo <= mid <= g.n_hi), None)
+        if raw is None:
+            return lane.n_lo, lane.n_hi
+        return min(lane.n_lo, raw.n_lo), max(lane.n_hi, raw.n_hi)
 
     def report(self) -> SubFleetReport:
         lane, tel = self.perception.lane, self.telemetry

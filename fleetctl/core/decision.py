@@ -124,7 +124,7 @@ class DecisionBrain:
         self.groups = [SubFleet(0, list(range(1, n)), base.name, base.spec.spacing, None, self.new_pilot(), math.nan)]
         self.tan_theta = math.tan(math.radians(settings.estimator.theta_deg))
         ist = settings.influence
-        # [faithful] eq. 32 with the one l_0 = w + d (steering.boundary_distances): at the
+        # eq. 32 with the one l_0 = w + d (steering.boundary_distances): at the
         # minimum spacing the base formation's half-width is w_min and l_0 = w_min + d_m
         d_m = library.spec.min_spacing_m
         w_min = base.half_widths(d_m)[0]
@@ -311,13 +311,13 @@ class DecisionBrain:
         return width, []
 
     def _factors(self, g: SubFleet) -> tuple[float, float]:
-        """[faithful] alpha_l, alpha_r (eqs. 25-26) as the (sub-)fleet's pilot evaluated
+        """alpha_l, alpha_r (eqs. 25-26) as the (sub-)fleet's pilot evaluated
         them on its last command (:func:`steer`): the one alpha, the one telemetered."""
         a_l, a_r = g.telemetry.get("alpha_l", 0.0), g.telemetry.get("alpha_r", 0.0)
         return (a_l if math.isfinite(a_l) else 0.0), (a_r if math.isfinite(a_r) else 0.0)
 
     def reshape_width(self, g: SubFleet) -> float:
-        """[faithful] The free width below which ``g``'s formation no longer fits at its
+        """The free width below which ``g``'s formation no longer fits at its
         minimum spacing (with margins): the reshape trigger, eq. 32's event in metres."""
         f = self.lib.get(g.formation)
         return f.width(f.min_spacing) + 2.0 * self.lib.spec.width_margin_m
@@ -327,7 +327,7 @@ class DecisionBrain:
         f = self.lib.get(dec.formation)
         a_l, a_r = self._factors(g)
         spacing = dec.spacing
-        if self.s.use_eq31 and dec.formation == g.formation:  # [faithful] eq. 31 scales the current formation
+        if self.s.use_eq31 and dec.formation == g.formation:  # eq. 31 scales the current formation
             spacing = min(spacing, dynamic_spacing(f.max_spacing, a_l, a_r, self.C, f.min_spacing, self.s.influence.spacing_rule))
         spacing = f.clamp_spacing(spacing)
         if dec.formation == g.formation:

@@ -189,7 +189,7 @@ class SubFleetPilot:
             "lane_width": lane.width, "n": n_now, "n_target": out.n_target, "gap": gap_m,
             "clear_ahead": self.clear_ahead_m if math.isfinite(self.clear_ahead_m) else math.nan,
         }
-        channels = self.perception.channels(n_now, w_l, w_r)  # [faithful] what the split is decided on
+        channels = self.perception.channels(n_now, w_l, w_r)  # what the split is decided on
         self.telemetry.update({"W_1": channels[0].width if channels else math.nan, "W_2": channels[1].width if channels else math.nan})
         return v, out.w
 

@@ -78,8 +78,7 @@ class RunJudge:
         self.rejected_lines = 0  # parsed, but not a valid log line
         self.late_lines = 0  # valid plan lines read after the ticks they belong to were judged
         self.vehicle_events: list[dict] = []  # {"now", "kind", "vehicle", "detail"}
-        self.lost = np.zeros(self.n, dtype=bool)  # vehicles whose program is dead (:meth:`mark_lost`)
-        self._lost_from: dict[int, int] = {}  # vehicle -> first tick index it is lost at
+        self._lost_from: dict[int, int] = {}  # vehicle -> first tick index it is lost at (:meth:`mark_lost`)
 
     @property
     def bad_lines(self) -> int:
@@ -87,21 +86,17 @@ class RunJudge:
 
     @property
     def decision_maker(self) -> int | None:
-        """The vehicle whose plan the fleet follows now (the newest line of the highest epoch)."""
-        for p in reversed(self.plans):
-            if p["epoch"] >= self._top_epoch():
-                return p["vehicle"]
-        return None
-
-    def _top_epoch(self) -> int:
-        return max((p["epoch"] for p in self.plans), default=-1)
+        """The vehicle whose plan the fleet follows now: the one that opened the highest epoch logged."""
+        if not self.plans:
+            return None
+        top = max(p["epoch"] for p in self.plans)
+        return next(p["vehicle"] for p in self.plans if p["epoch"] == top)  # plans are in time order
 
     def route_time(self, now: float) -> float | None:
         return None if self.route_start_now is None else now - self.route_start_now
 
     def mark_lost(self, vehicle: int, route_t: float) -> None:
         """``vehicle``'s program was killed at ``route_t``: from then on it follows nothing."""
-        self.lost[vehicle] = True
         self._lost_from.setdefault(vehicle, max(0, math.ceil(route_t / self.tc - 1e-9)))
 
     @property

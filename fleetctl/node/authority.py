@@ -81,11 +81,10 @@ class Authority:
 
     def has_quorum(self, now: float) -> bool:
         """This vehicle and those it heard within the lease (not the decision-maker) are a majority of the fleet."""
-        with self._lock:
-            heard = sum(1 for i, s in self._others_s.items() if i != self.decision_maker and now - s <= self.lease_s)
-        return 2 * (1 + heard) > self.fleet_size
+        return 2 * (1 + self.heard_count(now)) > self.fleet_size
 
     def heard_count(self, now: float) -> int:
+        """The vehicles (not the decision-maker) whose states reached this one within the lease."""
         with self._lock:
             return sum(1 for i, s in self._others_s.items() if i != self.decision_maker and now - s <= self.lease_s)
 

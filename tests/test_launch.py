@@ -26,6 +26,7 @@ from fleetctl.launch import LaunchPlan, free_base_port, secure_zenoh, signing_ke
 from drivers.mavlink.config import read_signing_key
 from fleetctl.launch_result import RunJudge
 from test_recording import check_foxglove_channels
+from zenoh_sessions import wait_until
 from fleetctl.runner import run_once
 from fleetctl.scenario import load_scenario
 from fleetctl.settings import load_toml
@@ -84,14 +85,6 @@ def _route_time(out) -> float:
 def _launch(*argv: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "fleetctl.cli", "launch", *argv], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-
-
-def _wait_for(pred, timeout_s: float, what: str) -> None:
-    end = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > end:
-            pytest.fail(f"timed out waiting for {what}")
-        time.sleep(0.1)
 
 
 # --- fast: the generated configs and the judge
@@ -257,7 +250,7 @@ def test_launch_runs_the_lockstep_mission_and_leaves_no_process(tmp_path):
     out = tmp_path / "launch"
     proc = _launch(str(path), "--out", str(out), "--driver", "mavlink", "--live", "--live-port", "0")
     live_port = int(proc.stdout.readline().rsplit(":", 1)[1])  # "fleetctl launch: Foxglove WebSocket on ws://127.0.0.1:PORT"
-    _wait_for(lambda: _route_time(out) >= 0.0 or proc.poll() is not None, 60.0, "the route to start")
+    wait_until(lambda: _route_time(out) >= 0.0 or proc.poll() is not None, "the route to start", 60.0, poll_s=0.1)
     live_topics = _live_topics(live_port, ("/tf", "/world", "/vehicle/0/pose"))
     status = subprocess.Popen([sys.executable, "-m", "fleetctl.cli", "status", "--once", "--json", "--fleet", "launch", "--wait", "4",
                                "--zenoh-config", str(out / "zenoh" / "vehicle-1.json5")], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -331,7 +324,7 @@ def test_a_crashed_vehicle_or_ctrl_c_stops_every_process(tmp_path, how):
     out = tmp_path / "launch"
     proc = _launch(str(path), "--out", str(out))
     try:
-        _wait_for(lambda: _route_time(out) >= 1.0, 40.0, "the route to run a second")
+        wait_until(lambda: _route_time(out) >= 1.0, "the route to run a second", 40.0, poll_s=0.1)
         pids = _pids(out)
         if how == "crash":
             victim = json.loads((out / "launch.json").read_text())["processes"][2]
@@ -351,7 +344,7 @@ def test_a_crashed_vehicle_or_ctrl_c_stops_every_process(tmp_path, how):
         assert proc.returncode == 130, stderr[-2000:]
         m = json.loads((out / "metrics.json").read_text())
         assert not m["mission_completed"] and not m["passed"]  # the part that ran, reported as unfinished
-    _wait_for(lambda: not any(_alive(pid) for pid in pids), 5.0, "every launched process to be gone")
+    wait_until(lambda: not any(_alive(pid) for pid in pids), "every launched process to be gone", 5.0, poll_s=0.1)
 
 
 @pytest.mark.slow

@@ -50,6 +50,7 @@ from fleetctl.transport.keys import FleetKeys
 from fleetctl.transport.zenoh_bus import ZenohBus
 from sim_backend.odrive_emulator import CanVehicleEmulator, WheelParams, fleet_node_ids
 from test_mavlink_sitl import _free_base_port  # tests/ is on sys.path (pytest rootdir conftest)
+from zenoh_sessions import wait_until
 
 pytestmark = pytest.mark.slow
 
@@ -105,14 +106,6 @@ class TruthRecorder:
         pass
 
 
-def _wait(pred, timeout_s: float, what: str) -> None:
-    end = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > end:
-            pytest.fail(f"timed out waiting for {what}")
-        time.sleep(0.05)
-
-
 def test_followers_keep_their_slots_through_both_drivers_over_zenoh():
     sc = _scenario()
     n = sc.vehicle_count
@@ -164,8 +157,8 @@ def test_followers_keep_their_slots_through_both_drivers_over_zenoh():
                                   name=f"follower-{i}").start())
         loops.append(RateLoop(leader.tick, CONTROL_HZ, on_error=leader.stop_motion, on_exit=leader.stop_motion,
                               name="leader").start())
-        _wait(lambda: leader.route_start_s is not None, 15.0, "the leader's autopilot to accept control")
-        _wait(lambda: time.monotonic() - leader.route_start_s >= ROUTE_S, ROUTE_S + 5.0, "the route")
+        wait_until(lambda: leader.route_start_s is not None, "the leader's autopilot to accept control", 15.0, poll_s=0.05)
+        wait_until(lambda: time.monotonic() - leader.route_start_s >= ROUTE_S, "the route", ROUTE_S + 5.0, poll_s=0.05)
         health = {i: drv.health() for i, drv in drivers.items()}
     finally:
         for loop in loops:

@@ -17,12 +17,12 @@ def free_endpoint(proto: str = "tcp") -> str:
         return f"{proto}/127.0.0.1:{s.getsockname()[1]}"
 
 
-def wait_until(pred, what: str, timeout_s: float = 10.0) -> None:
+def wait_until(pred, what: str, timeout_s: float = 10.0, poll_s: float = 0.02) -> None:
     end = time.monotonic() + timeout_s
     while not pred():
         if time.monotonic() > end:
             pytest.fail(f"timed out waiting for {what}")
-        time.sleep(0.02)
+        time.sleep(poll_s)
 
 
 # A misbehaving vehicle as its own process (as it would be on the field, and so

@@ -15,7 +15,7 @@ import zenoh
 
 from fleetctl.core.messages import FormationCommand, VehicleState, encode_formation, encode_vehicle_state
 from fleetctl.transport.keys import FleetKeys
-from fleetctl.transport.security import ROUTER_RATE_HZ, access_control, flood_limits, generate
+from fleetctl.transport.security import RECONNECT, ROUTER_RATE_HZ, access_control, flood_limits, generate
 from fleetctl.transport.zenoh_bus import (MAX_PAYLOAD_BYTES, ZenohBus, ZenohConfigError, check_config,
                                           config_from_file, session_config)
 from zenoh_sessions import Flood, free_endpoint, wait_until
@@ -332,6 +332,7 @@ def test_shipped_configs_are_secure_and_work_once_filled_in(tmp_path):
     vehicles = {}
     for i in (0, 1):
         cfg = zenoh.Config.from_file(str(DEPLOY / "vehicle.json5"))
+        assert json.loads(cfg.get_json("connect/retry")) == RECONNECT  # the shipped file retries as generated ones do
         cfg.insert_json5("connect/endpoints", json.dumps([ep]))
         cfg.insert_json5("transport/auth/usrpwd", json.dumps({"user": made.usernames[i], "password": _password(made.vehicles[i])}))
         cfg.insert_json5("transport/link/tls", json.dumps(_tls_of(made.vehicles[i])))

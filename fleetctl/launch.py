@@ -79,7 +79,7 @@ class LaunchPlan:
 
     @property
     def router_endpoint(self) -> str:
-        return f"tls/127.0.0.1:{self.router_port}"  # mutual TLS + usrpwd + deny-by-default ACL (docs/security.md)
+        return tls_endpoint(self.router_port)  # mutual TLS + usrpwd + deny-by-default ACL (docs/security.md)
 
     def run_log(self, i: int) -> Path:
         return self.out / f"run-{i}.jsonl"
@@ -103,6 +103,11 @@ class LaunchPlan:
         return [i for i in range(self.vehicles) if self.driver_of(i) == "odrive-can"]
 
 
+def tls_endpoint(port: int) -> str:
+    """A launch's Zenoh endpoint on this machine: the router's, or a relay in front of it."""
+    return f"tls/127.0.0.1:{port}"
+
+
 def zenoh_table(plan: LaunchPlan, process: str) -> dict:
     """The Zenoh settings of one process (``router`` or ``vehicle-I``): the
     config :func:`secure_zenoh` generated for it."""
@@ -114,7 +119,7 @@ def secure_zenoh(plan: LaunchPlan, links: dict[int, int] | None = None) -> Fleet
     ``DIR/zenoh``: only this launch's vehicles may read or write the fleet's
     keys; every vehicle may lead (a successor takes over when the leader dies).
     ``links``: vehicle -> port of the relay it reaches the router through."""
-    endpoints = {i: f"tls/127.0.0.1:{port}" for i, port in (links or {}).items()}
+    endpoints = {i: tls_endpoint(port) for i, port in (links or {}).items()}
     made = generate(plan.zenoh_dir, FLEET, range(plan.vehicles), plan.router_endpoint, leaders=range(plan.vehicles),
                     vehicle_endpoints=endpoints)
     assert made.router == plan.zenoh_dir / "router.json5" and all(made.vehicles[i] == plan.zenoh_dir / f"vehicle-{i}.json5" for i in made.vehicles)
@@ -317,7 +322,7 @@ class Launch:
                                  "ports": {str(i): p.can_port + i for i in p.can_vehicles}}} if p.can_vehicles else {})},
             "truth_log": "truth.jsonl", "run_logs": {str(i): p.run_log(i).name for i in range(p.vehicles)},
             "faults": [f.label for f in p.faults],
-            "link_relays": {str(i): f"tls/127.0.0.1:{r.port}" for i, r in self.relays.items()},
+            "link_relays": {str(i): tls_endpoint(r.port) for i, r in self.relays.items()},
             "processes": [c.describe() for c in self.children],
         }
         tmp = p.out / "launch.json.tmp"

@@ -184,13 +184,6 @@ def _surfaces(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, 
     s, n, seg = route.project(pts)
     s0 = s - s_leader
     n0 = n - n_leader
-    # Each return moved towards its sector's edge where the beam is steeper to
-    # the road (sign of sin 2(beam - road heading there)): where the nearest ray
-    # of a sector meets a wall along the road.  Used for wall returns (below).
-    steep = np.sign(np.sin(2.0 * (bearing - route.heading[seg])))
-    shift = 0.0 if bearing_offsets is not None else cfg.edge_shift_sectors * scan.increment_rad  # placed already
-    shifted = bearing + steep * shift
-    s_w, n_w, _ = route.project(np.column_stack([ri * np.cos(shifted) + px0, ri * np.sin(shifted) + py0]))
     # each return paired with the next one (around the circle for a full scan:
     # the last point pairs with the first)
     full = scan.increment_rad * n_sect >= 2.0 * math.pi - 1e-9
@@ -217,16 +210,23 @@ def _surfaces(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, 
     )
     if not full:
         join[-1] = False
-    # Walls (surfaces along the road: returns joined to neither neighbour, or
-    # joined along s) take the shifted position; a face across the road (an
-    # obstacle seen head-on) keeps where its sectors put it, corners included.
-    along = join & (np.abs(s0[nxt] - s0) > np.abs(n0[nxt] - n0))
-    wall = ~join | along
-    into = np.zeros(m, dtype=bool)  # joined from the previous return
-    into[nxt[join]] = True
-    wall &= ~into | (np.bincount(nxt[along], minlength=m) > 0)
-    s0 = np.where(wall, s_w - s_leader, s0)
-    n0 = np.where(wall, n_w - n_leader, n0)
+    if bearing_offsets is None:  # (with offsets every return is at its nearest ray already)
+        # Each wall return moved towards its sector's edge where the beam is
+        # steeper to the road (sign of sin 2(beam - road heading there)): where
+        # the nearest ray of a sector meets a wall along the road.  Walls
+        # (surfaces along the road: returns joined to neither neighbour, or
+        # joined along s) take the shifted position; a face across the road (an
+        # obstacle seen head-on) keeps where its sectors put it, corners included.
+        steep = np.sign(np.sin(2.0 * (bearing - route.heading[seg])))
+        shifted = bearing + steep * (cfg.edge_shift_sectors * scan.increment_rad)
+        s_w, n_w, _ = route.project(np.column_stack([ri * np.cos(shifted) + px0, ri * np.sin(shifted) + py0]))
+        along = join & (np.abs(s0[nxt] - s0) > np.abs(n0[nxt] - n0))
+        wall = ~join | along
+        into = np.zeros(m, dtype=bool)  # joined from the previous return
+        into[nxt[join]] = True
+        wall &= ~into | (np.bincount(nxt[along], minlength=m) > 0)
+        s0 = np.where(wall, s_w - s_leader, s0)
+        n0 = np.where(wall, n_w - n_leader, n0)
     s1 = np.where(join, s0[nxt], s0)
     n1 = np.where(join, n0[nxt], n0)
     return s0, n0, s1, n1

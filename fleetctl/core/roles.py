@@ -55,8 +55,8 @@ class RolePermutedBrain:
         self._cache: dict[str, tuple[object, np.ndarray]] = {}  # inner array -> translated one, while it is the same object
 
     def plan(self, t: float, poses: np.ndarray, speeds: np.ndarray, scans: Mapping[int, RangeScan], reports: Mapping | None = None) -> FleetPlan:
-        by_role, role, vehicle = self.vehicle_of_role, self.role_of_vehicle, self.vehicle_of_role
-        p = self.inner.plan(t, poses[by_role], speeds[by_role], {int(role[i]): s for i, s in scans.items()},
+        vehicle, role = self.vehicle_of_role, self.role_of_vehicle  # role -> vehicle, vehicle -> role
+        p = self.inner.plan(t, poses[vehicle], speeds[vehicle], {int(role[i]): s for i, s in scans.items()},
                             {int(role[i]): r for i, r in (reports or {}).items()})
         return FleetPlan(
             leader_of=self._translated("leader_of", p.leader_of, lambda a: np.where(a[role] < 0, -1, vehicle[np.maximum(a[role], 0)])),

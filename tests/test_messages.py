@@ -18,7 +18,8 @@ fin = st.floats(-1e5, 1e5, allow_nan=False)
 ids = st.integers(0, MAX_VEHICLES - 1)
 seqs = st.integers(0, 2**32 - 1)
 stamps = st.floats(0, 1e9)
-names = st.text(st.characters(blacklist_characters="\0"), max_size=5)  # names are NUL-padded on the wire
+# names are NUL-padded on the wire; lone surrogates have no UTF-8 (refused: test below)
+names = st.text(st.characters(blacklist_characters="\0", blacklist_categories=("Cs",)), max_size=5)
 HEADER = 22  # magic 2, version 1, type 1, sender 2, epoch 4, seq 4, stamp 8
 
 
@@ -50,6 +51,12 @@ pos = st.floats(0, 1e3)
 def test_order_round_trip(sender, stamp, vehicle, name, spacing, side, w_l, w_r, n_pref, gap):
     m = PilotOrder(sender, 3, stamp, vehicle, SubFleetOrder(name, spacing, side, w_l, w_r, n_pref, gap), 7)
     assert decode(encode_order(m)) == m
+
+
+def test_a_name_with_no_utf8_is_refused_naming_the_field():
+    order = PilotOrder(0, 3, 1.0, 1, SubFleetOrder("\ud800", 1.0, None, 1.0, 1.0, 0.0, 0.0), 7)
+    with pytest.raises(MessageError, match="formation"):
+        encode_order(order)
 
 
 @given(ids, stamps, st.lists(fin, min_size=9, max_size=9), st.booleans())

@@ -182,7 +182,10 @@ def encode_vehicle_state(m: VehicleState) -> bytes:
 
 def _name(message: str, text: str) -> bytes:
     """A formation name for the wire: UTF-8, NUL-padded, so no NUL of its own."""
-    name = text.encode("utf-8")
+    try:
+        name = text.encode("utf-8")
+    except UnicodeEncodeError:  # a lone surrogate: no UTF-8 for it
+        raise MessageError(message, "formation", "name is not valid UTF-8 text") from None
     if len(name) > MAX_NAME_BYTES:
         raise MessageError(message, "formation", f"name longer than {MAX_NAME_BYTES} bytes")
     if b"\0" in name:

@@ -72,27 +72,29 @@ def build_takeover_factory(scenario: Scenario) -> Callable[[Takeover], FleetBrai
     at the takeover; the lost leader's place stays free).  The decision layer
     runs on the library rerooted around the successor, in role space, after
     every earlier takeover of the mission (:func:`~fleetctl.core.roles.succession`),
-    without split formations (they name the lost leader): a fleet lost while
-    split is not taken over, nor by a vehicle that missed an epoch (None: it
-    stays stopped on its watchdogs, which is safe)."""
+    and resumes in the formation the fleet was last told, a split too (the
+    lost leader's sub-fleet gets a survivor as its leader).  None (the fleet
+    stays stopped on its watchdogs, which is safe) for a vehicle that missed
+    an epoch (it does not know who plays which role) or a formation the
+    rerooted library has not (a split the successor had no sub-fleet of)."""
     if scenario.decision is None:
         return lambda takeover: build_brain(scenario).led_by(takeover.vehicle)
     library = load_library(scenario.decision.library, scenario)
     route = Route(scenario.mission.waypoints)
     geometry = fleet_geometry(scenario, library)
 
-    splits = {f.name for f in library.formations if f.kind == "split"}
-
     def take_over(takeover: Takeover) -> FleetBrain | None:
-        if splits & set(takeover.formation.split("+")):
-            return None
         if not takeover.leaders or takeover.leaders[-1] != takeover.previous:
-            return None  # this vehicle missed an epoch: it does not know who plays which role
+            return None
         try:
             rerooted, vehicle_of_role = succession(library, (*takeover.leaders, takeover.vehicle))
         except ValueError:  # a chain this library cannot follow (a decision-maker other than vehicle 0 at first)
             return None
-        return RolePermutedBrain(DecisionBrain(rerooted, route, scenario.decision, geometry), vehicle_of_role)
+        formation = takeover.formation or rerooted.spec.base  # told nothing yet: the mission starts in the base
+        if formation not in rerooted.names:
+            return None
+        brain = DecisionBrain(rerooted, route, scenario.decision, geometry, resume_in=formation, pilot=takeover.pilot)
+        return RolePermutedBrain(brain, vehicle_of_role)
 
     return take_over
 

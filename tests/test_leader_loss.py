@@ -196,11 +196,72 @@ def test_fault_on_a_vehicle_outside_the_fleet_exits_2(tmp_path, capsys):
     assert Fault("kill", None, 1.0).label == "kill:leader@1"
 
 
-def test_a_fleet_that_loses_its_leader_while_split_stays_stopped():
-    """A split names its sub-fleet leaders: no successor takes that over; every vehicle stops."""
-    sc = load_scenario("obstruction")
-    sc = dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, duration_s=80.0))
-    res, m = _run(sc, "kill-leader@70")  # split at ~50 s
-    assert m["collisions"] == 0 and not m["mission_completed"] and not _events(res, "leader-elected")
-    assert "no takeover in formation" in _events(res, "leader-lost")[0]["detail"]
-    assert np.abs(res.v[-1]).max() < 0.05
+def _obstruction(duration=200.0):
+    sc = load_scenario("obstruction")  # splits at ~52 s, merges at ~119 s
+    return dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, duration_s=duration))
+
+
+def _first(res, kind, vehicle, after):
+    return next(e["t"] for e in res.events if e["kind"] == kind and e["vehicle"] == vehicle and e["t"] >= after)
+
+
+@pytest.mark.parametrize("fault", ["kill:1@60", "drop-link:1@60+2"])
+def test_a_sub_fleet_leader_lost_while_split_is_replaced_and_the_mission_completes(fault):
+    """Sub-fleet B's leader (vehicle 1) falls silent past the obstacle: its follower stops
+    within 300 ms, the decision-maker makes it B's leader within 1 s, B goes on past the
+    obstacle and merges; a leader that comes back rejoins as a follower."""
+    res, m = _run(_obstruction(), fault)
+    _completed(m)
+    assert m["min_clearance_m"] >= 0.5 and m["final_formation"] == "line_abreast"
+    assert _first(res, "watchdog-stop", 2, 60.0) - 60.0 <= 0.3
+    assert _first(res, "leader-elected", 2, 60.0) - 60.0 <= 1.0
+    assert [e["vehicle"] for e in _events(res, "leader-lost")] == [1]
+    assert [c["kind"] for c in m["formation_changes"]][:3] == ["split", "promote", "merge"]
+    assert res.leader_of[-1].tolist() == [-1, 0, 0, 0, 0]
+    if fault.startswith("drop-link"):  # back in touch: a follower in its slot (it is not lost, so it is judged)
+        assert not res.lost[-1, 1] and m["final_max_slot_error_m"] <= 0.5
+
+
+@pytest.mark.parametrize("faults", [("kill-leader@70",), ("kill:1@60", "kill-leader@70")])
+def test_a_decision_maker_lost_while_split_is_succeeded_by_a_sub_fleet_leader(faults):
+    """The decision-maker names a sub-fleet leader its successor while split: the successor
+    resumes the split in role space (its own sub-fleet, and the lost leader's led by a
+    survivor), merges past the obstacle and finishes; so does a fleet that lost a
+    sub-fleet leader first (the survivor leading its sub-fleet succeeds)."""
+    res, m = _run(_obstruction(), *faults)
+    _completed(m)
+    assert m["min_clearance_m"] >= 0.5 and m["final_formation"] == "line_abreast"
+    successor = 1 if len(faults) == 1 else 2
+    assert _first(res, "leader-elected", successor, 70.0) - 70.0 <= 1.0
+    assert _first(res, "leader-elected", 3, 70.0) - 70.0 <= 1.0  # sub-fleet A (vehicles 0, 3, 4) led by 3
+    assert all(_first(res, "watchdog-stop", v, 70.0) - 70.0 <= 0.3 for v in (3, 4))
+    assert (res.leader_of[-1] >= 0).sum() == 4 and res.leader_of[-1][successor] == -1
+
+
+def _split_places(library, vehicle_of_role, name):
+    """Every vehicle's place in split ``name`` (each sub-leader where the whole fleet's slots put it,
+    each member at its sub-fleet slot from its sub-leader), in vehicle order, relative to vehicle 0."""
+    f = library.get(name)
+    full = np.vstack([np.zeros((1, 2)), np.stack([f.spec.lx, f.spec.ly], axis=1)])
+    places = np.full_like(full, np.nan)
+    for sf in f.spec.subfleet:
+        places[sf.leader] = full[sf.leader]
+        for m, lx, ly in zip(sf.members, sf.lx, sf.ly):
+            places[m] = full[sf.leader] + (lx, ly)
+    by_vehicle = places[np.argsort(vehicle_of_role)]
+    return by_vehicle - by_vehicle[0]
+
+
+@pytest.mark.parametrize("chain", [(0, 1), (0, 2), (0, 3), (0, 1, 2), (0, 3, 1, 4)])
+def test_a_takeover_keeps_every_vehicle_where_it_is_in_a_split(chain):
+    """Rerooted around a sub-fleet leader or a member, a split keeps every vehicle's place
+    (a member that leads now leads its sub-fleet from where it is), and the new leader leads
+    one sub-fleet (the library's rule for splits)."""
+    from fleetctl.brains import load_library
+    from fleetctl.core.roles import succession
+
+    library = load_library("paper", load_scenario("obstruction"))
+    before = _split_places(*succession(library, chain[:-1]), "split_3_2")
+    rerooted, vehicle_of_role = succession(library, chain)
+    assert np.allclose(_split_places(rerooted, vehicle_of_role, "split_3_2"), before)
+    assert any(sf.leader == 0 for sf in rerooted.get("split_3_2").spec.subfleet)

@@ -30,6 +30,10 @@ perceives and steers itself from its own sensor; while split, the lagging sub-fl
 up (bounded) and the leading one eases off to close the gap along the road.
 They merge back into the base formation once both leaders see one common lane
 that fits it, past the obstacle, with the sub-leaders close along the road.
+A sub-leader that falls silent (no state for the fleet-state timeout) is
+replaced by a survivor of its sub-fleet (:meth:`DecisionBrain._replace_silent_leaders`);
+a successor that took over the fleet resumes in the formation it was last
+told (:meth:`DecisionBrain._resume`), a split too.
 
 ``baseline=True`` is the paper's "traditional" fleet: the same leader on the
 same route at the cruise speed, no influence factor, no formation change.
@@ -56,6 +60,7 @@ from fleetctl.core.pilot import RemotePilot, SubFleetOrder, SubFleetPilot, SubFl
 SPACING_STEP_M = 0.25  # smallest spacing change worth moving the slots for
 SPLIT_CONFIRM_S = 1.5  # the split must fit the narrowest channels seen this long (2-3 m of approach)
 BLOCK_REPORT_GAP_S = 30.0  # a block declared again this soon after the last report is the same one
+VEHICLE_FACTORS = ("silent_leader", "new_leader")  # the factors of a "promote" change that name vehicles (a role, in role space)
 BLOCK_CONFIRM_S = 0.5  # nothing fits for this long before the fleet is declared blocked (one scan can be wrong)
 
 
@@ -68,6 +73,7 @@ class SubFleet:
     side: str | None
     pilot: SubFleetPilot | RemotePilot  # the decision-maker's own, or a promoted leader's seen through its reports
     n_pref: float
+    spec_leader: int = -1  # who leads this sub-fleet in the library (-1: ``leader``; another once a survivor replaced it)
     widen_since: float | None = None
     merge_since: float | None = None
     narrowed_at: float = -math.inf
@@ -81,6 +87,10 @@ class SubFleet:
     split_since: float | None = None  # an obstacle with a channel each side has been ahead since then
     split_fits_since: float | None = None  # the library's split has fitted its channels since then
     split_widths: tuple[float, float] = (math.nan, math.nan)  # the latest (left, right) channel widths
+
+    def __post_init__(self) -> None:
+        if self.spec_leader < 0:
+            self.spec_leader = self.leader
 
     @property
     def perception(self):
@@ -101,7 +111,12 @@ class DecisionBrain:
         settings: DecisionSettings,
         geometry: FleetGeometry,
         baseline: bool = False,
+        resume_in: str | None = None,
+        pilot: SubFleetPilot | None = None,
     ):
+        """``resume_in``: start mid-mission in that formation of the library (a
+        successor's takeover: see :meth:`_resume`), piloting with ``pilot``
+        (the successor's own, already warm, if it led a sub-fleet)."""
         self.lib = library
         self.route = route
         self.s = settings = resolve_lengths(settings, geometry)
@@ -121,7 +136,8 @@ class DecisionBrain:
         self.gaps: dict[int, float] = {}
         self.tr: SlotTransition | None = None
         self.t_last: float | None = None
-        self.groups = [SubFleet(0, list(range(1, n)), base.name, base.spec.spacing, None, self.new_pilot(), math.nan)]
+        self.groups = [SubFleet(0, list(range(1, n)), base.name, base.spec.spacing, None, pilot or self.new_pilot(), math.nan)]
+        self._resume_in = resume_in
         self.tan_theta = math.tan(math.radians(settings.estimator.theta_deg))
         ist = settings.influence
         # eq. 32 with the one l_0 = w + d (steering.boundary_distances): at the
@@ -144,6 +160,11 @@ class DecisionBrain:
         dt = 0.0 if self.t_last is None else t - self.t_last
         self.t_last = t
         changes: list[FormationChange] = []
+        if self._resume_in is not None:
+            self._resume(self._resume_in, poses)
+            self._resume_in = None
+        if len(self.groups) > 1:
+            changes += self._replace_silent_leaders(t, poses)
         for g in self.groups:
             if isinstance(g.pilot, RemotePilot):
                 report = (reports or {}).get(g.leader)
@@ -210,8 +231,9 @@ class DecisionBrain:
         if len(self.groups) < 2:
             return {}
         s_0 = self.route.heading_error(poses[0])[0]
-        gaps = {g.leader: s_0 + self.base_lx[g.leader] - self.route.heading_error(poses[g.leader])[0] for g in self.groups if g.leader != 0}
-        gaps[0] = -max(gaps.values())
+        gaps = {g.leader: s_0 + self.base_lx[g.leader] - self.route.heading_error(poses[g.leader])[0]
+                for g in self.groups if g.leader != 0 and np.isfinite(poses[g.leader]).all()}  # a silent leader: no gap known
+        gaps[0] = -max(gaps.values(), default=0.0)
         return gaps
 
     # -------------------------------------------------------------- decisions
@@ -431,9 +453,10 @@ class DecisionBrain:
         self.leader_of = f.leader_of()
         # re-anchor every follower's slot on its new leader where it is now: no jump
         new_slots = self.slots.copy()
+        known = np.isfinite(poses).all(axis=1)
         for i in range(1, self.n):
             lead = self.leader_of[i]
-            if lead > 0:
+            if lead > 0 and known[i] and known[lead]:
                 lx, ly, _ = relative_state(poses[i], poses[lead], self.d)
                 new_slots[i] = (float(lx), float(ly))
         new_slots[self.leader_of < 0] = 0.0
@@ -477,7 +500,7 @@ class DecisionBrain:
 
     def _subfleet_scale(self, t: float, g: SubFleet, width: float) -> list[FormationChange]:
         f = self.lib.get(g.formation)
-        sf = next(s for s in f.spec.subfleet if s.leader == g.leader)
+        sf = next(s for s in f.spec.subfleet if s.leader == g.spec_leader)
         ly = np.asarray(sf.ly) / f.spec.spacing
         span = float(ly.max(initial=0.0) - ly.min(initial=0.0))
         if span <= 0.0:
@@ -499,8 +522,10 @@ class DecisionBrain:
             g.widen_since = None
             spacing = grow
         k = spacing / f.spec.spacing
+        # the library's places, relative to whoever leads the sub-fleet now (a survivor may have replaced its leader)
+        places = dict(zip((sf.leader, *sf.members), np.vstack([[0.0, 0.0], np.stack([sf.lx, sf.ly], axis=1).reshape(-1, 2)])))
         target = self.target.copy()  # handed out in plans: replaced, never written in place
-        target[list(sf.members)] = np.stack([sf.lx, sf.ly], axis=1) * k
+        target[g.members] = np.stack([places[m] - places[g.leader] for m in g.members]) * k
         self.target = target
         self.tr = SlotTransition(start=self.slots.copy(), target=target, stages=(), path="straight")
         out = []
@@ -536,13 +561,15 @@ class DecisionBrain:
             return None
         f, spacing = best
         self.leader_of = f.leader_of()
-        cur = self.slots.copy()
+        self.target = f.vehicle_slots(spacing)
+        cur = self.target.copy()  # where a vehicle is not heard (a lost one), its place in the base
+        known = np.isfinite(poses).all(axis=1)
         for i in range(1, self.n):
-            lx, ly, _ = relative_state(poses[i], poses[0], self.d)
-            cur[i] = (float(lx), float(ly))
+            if known[i]:
+                lx, ly, _ = relative_state(poses[i], poses[0], self.d)
+                cur[i] = (float(lx), float(ly))
         cur[0] = 0.0
         self.slots = cur
-        self.target = f.vehicle_slots(spacing)
         self.tr = SlotTransition(start=cur.copy(), target=self.target.copy(), stages=(), path="straight")
         self.groups = [SubFleet(0, list(range(1, self.n)), f.name, spacing, None, main.pilot, math.nan)]
         return FormationChange(round(t, 3), "merge", f.name, f"one lane of {lane.width:.1f} m again", {"lane_width_m": round(lane.width, 3), "spacing_m": round(spacing, 3)})
@@ -550,3 +577,76 @@ class DecisionBrain:
     def _hold(self, g: SubFleet) -> None:
         g.merge_since = None
         return None
+
+    # ------------------------------------------------------------ leader loss
+    def _resume(self, name: str, poses: np.ndarray) -> None:
+        """Start mid-mission in formation ``name`` (a successor took over the
+        fleet): roles as the library gives them, every follower's slot
+        re-anchored where it is now (nobody moves at the takeover), the target
+        that formation at the spacing the fleet holds (a least-squares fit of
+        the places it is in; the scaling logic moves it on from there).  A
+        sub-fleet led by the lost decision-maker gets a survivor as leader on
+        this same tick (:meth:`_replace_silent_leaders`)."""
+        f = self.lib.get(name)
+        leader_of = f.leader_of()
+        known = np.isfinite(poses).all(axis=1)
+        nominal = f.vehicle_slots()
+        held = nominal.copy()
+        placed = []
+        for i in np.flatnonzero(leader_of >= 0).tolist():
+            lead = int(leader_of[i])
+            if known[i] and known[lead]:
+                lx, ly, _ = relative_state(poses[i], poses[lead], self.d)
+                held[i] = (float(lx), float(ly))
+                placed.append(i)
+        norm = float((nominal[placed] ** 2).sum())
+        scale = float((held[placed] * nominal[placed]).sum()) / norm if norm > 0.0 else 1.0
+        spacing = f.clamp_spacing(scale * f.spec.spacing)
+        target = f.vehicle_slots(spacing)
+        lost = [i for i in np.flatnonzero(leader_of >= 0).tolist() if i not in placed]
+        held[lost] = target[lost]  # a vehicle (or leader) not heard: its place as the library has it
+        self.leader_of, self.slots, self.target = leader_of, held, target
+        self.tr = SlotTransition(start=held.copy(), target=target, stages=(), path="straight")
+        own = self.groups[0].pilot
+        if f.kind != "split":
+            self.groups = [SubFleet(0, list(range(1, self.n)), f.name, spacing, None, own, math.nan)]
+            return
+        self.groups = []
+        for sf in f.spec.subfleet:
+            n_sf = self.route.heading_error(poses[sf.leader])[1] if known[sf.leader] else math.nan
+            self.groups.append(SubFleet(sf.leader, list(sf.members), f.name, spacing, sf.side, own if sf.leader == 0 else RemotePilot(), n_sf))
+
+    def _replace_silent_leaders(self, t: float, poses: np.ndarray) -> list[FormationChange]:
+        """While split: a sub-fleet whose leader has sent no state for the fleet
+        state timeout (its lease) is led from now on by its lowest-numbered
+        member still heard, from where everyone is: each member's slot is held,
+        shifted to the new leader, the silent leader's among them (back in
+        touch, it rejoins as a follower; a returning leader is never a second
+        one, since this brain names one leader per sub-fleet).  A sub-fleet
+        with no member left is kept as it is: the fleet never merges, the
+        mission does not complete (nobody is left to tell where it is)."""
+        out = []
+        known = np.isfinite(poses).all(axis=1)
+        for g in list(self.groups):
+            if g.leader == 0 or known[g.leader]:
+                continue
+            heard = [m for m in sorted(g.members) if known[m]]
+            if not heard:
+                continue
+            new, silent = heard[0], g.leader
+            members = sorted([m for m in g.members if m != new] + [silent])
+            leader_of = self.leader_of.copy()
+            leader_of[new], leader_of[members] = -1, new
+            slots, target = self.slots.copy(), self.target.copy()  # handed out in plans: replaced, never written in place
+            for places in (slots, target):
+                places[members] -= places[new]  # the silent leader's row is zero: it is held where it was
+                places[new] = 0.0
+            self.leader_of, self.slots, self.target = leader_of, slots, target
+            if self.tr is not None:
+                self.tr = SlotTransition(start=slots.copy(), target=target, stages=(), path="straight")
+            g.leader, g.members, g.pilot = new, members, RemotePilot()
+            g.n_pref = self.route.heading_error(poses[new])[1]
+            g.merge_since = g.widen_since = None
+            out.append(FormationChange(round(t, 3), "promote", g.formation, "a sub-fleet leader fell silent: its lowest-numbered member still heard leads it",
+                                       {VEHICLE_FACTORS[0]: silent, VEHICLE_FACTORS[1]: new}))
+        return out

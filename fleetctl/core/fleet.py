@@ -16,13 +16,13 @@ from typing import Mapping, Protocol
 import numpy as np
 
 from fleetctl.core.interfaces import RangeScan
-from fleetctl.core.pilot import SubFleetOrder, SubFleetReport
+from fleetctl.core.pilot import SubFleetOrder, SubFleetPilot, SubFleetReport
 
 
 @dataclass(frozen=True)
 class FormationChange:
     t: float
-    kind: str  # scale | reshape | split | merge | restore
+    kind: str  # scale | reshape | restore | split | merge | blocked | promote (a survivor leads a silent leader's sub-fleet)
     formation: str
     reason: str
     factors: Mapping[str, float] = field(default_factory=dict)
@@ -53,8 +53,9 @@ class Takeover:
     vehicle: int
     previous: int
     mission_t_s: float
-    formation: str = ""  # the formation the fleet was last told (a split cannot be taken over)
+    formation: str = ""  # the formation the fleet was last told: the successor resumes in it
     leaders: tuple[int, ...] = ()  # the decision-maker of each epoch so far (epoch 0 first, ``previous`` last); () if one was missed
+    pilot: SubFleetPilot | None = None  # the successor's own, while it led a sub-fleet: it goes on seeing what it saw
 
 
 class FleetBrain(Protocol):

@@ -233,21 +233,26 @@ class FormationLibrary:
         in role space: role 0 is ``leader``, role ``leader`` the lost old
         leader, every other vehicle keeps its role.  Each formation keeps its
         shape, held around the new leader (slots shifted by the new leader's
-        own), so nobody moves at the takeover.  Split formations are dropped:
-        a split names its sub-fleet leaders, the lost one among them."""
+        own), so nobody moves at the takeover.  A split keeps its sub-fleets:
+        the new leader leads its own (a member until now, it leads it from
+        its place, the others' places held relative to it), the old leader's
+        is led by role ``leader`` until a survivor replaces it (see
+        :meth:`~fleetctl.core.decision.DecisionBrain._replace_silent_leaders`)."""
         if not 0 < leader < self.spec.vehicles:
             raise ValueError(f"leader {leader}: not a follower of this {self.spec.vehicles}-vehicle library")
+
+        def role(v: int) -> int:  # role 0 <-> role `leader`
+            return leader if v == 0 else 0 if v == leader else v
+
         formations = []
         for f in self.formations:
-            if f.kind == "split":
-                continue
             full = np.vstack([np.zeros((1, 2)), np.stack([np.asarray(f.spec.lx), np.asarray(f.spec.ly)], axis=1)])
             held = full - full[leader]
-            held[[0, leader]] = held[[leader, 0]]  # role 0 <-> role `leader`: the stages keep their numbers
-            spec = dataclasses.replace(f.spec, lx=tuple(held[1:, 0].tolist()), ly=tuple(held[1:, 1].tolist()))
+            held[[0, leader]] = held[[leader, 0]]  # the stages keep their numbers
+            subfleets = tuple(_led_by(sf, leader, role) for sf in f.spec.subfleet)
+            spec = dataclasses.replace(f.spec, lx=tuple(held[1:, 0].tolist()), ly=tuple(held[1:, 1].tolist()), subfleet=subfleets)
             formations.append(Formation(spec, f.vehicle_width))
-        lib_spec = dataclasses.replace(self.spec, split_order=(), reshape_order=tuple(n for n in self.spec.reshape_order if self.get(n).kind != "split"))
-        return FormationLibrary(lib_spec, tuple(formations))
+        return FormationLibrary(self.spec, tuple(formations))
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -467,6 +472,20 @@ def _advance(p: np.ndarray, legs: list[np.ndarray], dist: float) -> np.ndarray:
         if dist <= 0.0:
             break
     return out
+
+
+def _led_by(sf: SubFleetSpec, leader: int, role) -> SubFleetSpec:
+    """Sub-fleet ``sf`` in the role space of a library rerooted around
+    ``leader`` (``role`` maps old roles to new): a sub-fleet with ``leader``
+    among its members is led by it from its place (the others' places, and
+    the old sub-leader's, held relative to it)."""
+    if leader in sf.members:
+        places = dict(zip((sf.leader, *sf.members), [(0.0, 0.0), *zip(sf.lx, sf.ly)]))
+        ox, oy = places[leader]
+        members = [v for v in (sf.leader, *sf.members) if v != leader]
+        sf = dataclasses.replace(sf, leader=leader, members=tuple(members),
+                                 lx=tuple(places[v][0] - ox for v in members), ly=tuple(places[v][1] - oy for v in members))
+    return dataclasses.replace(sf, leader=role(sf.leader), members=tuple(role(m) for m in sf.members))
 
 
 def _check_formation(fs: FormationSpec, lib: LibrarySpec) -> str:

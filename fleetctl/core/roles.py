@@ -6,7 +6,7 @@ runs an inner brain (on a library :meth:`~fleetctl.core.formations.FormationLibr
 around the successor's role) in which role 0 is played by the successor and
 the successor's old role by the lost leader, and translates everything that
 crosses it: poses, speeds, scans and reports in, roles, slots, commands,
-orders and telemetry out.  :func:`succession` folds every takeover of the
+orders, the vehicles a change names and telemetry out.  :func:`succession` folds every takeover of the
 mission into one library and one role map, so a second or third takeover
 holds the formation as it is too (rerooting the first library again sent a
 deposed leader back to a place it had left, through its neighbours).
@@ -14,12 +14,14 @@ deposed leader back to a place it had left, through its neighbours).
 
 from __future__ import annotations
 
+import dataclasses
 import re
 from typing import Mapping, Sequence
 
 import numpy as np
 
-from fleetctl.core.fleet import FleetBrain, FleetPlan
+from fleetctl.core.decision import VEHICLE_FACTORS
+from fleetctl.core.fleet import FleetBrain, FleetPlan, FormationChange
 from fleetctl.core.formations import FormationLibrary
 from fleetctl.core.interfaces import RangeScan
 
@@ -67,7 +69,7 @@ class RolePermutedBrain:
             orders={int(vehicle[r]): o for r, o in p.orders.items()},
             formation=p.formation,
             in_transition=p.in_transition,
-            changes=p.changes,
+            changes=tuple(self._change(c) for c in p.changes),
             telemetry={self._key(k): v for k, v in p.telemetry.items()},
         )
 
@@ -77,6 +79,13 @@ class RolePermutedBrain:
         if cached is None or cached[0] is not inner:
             cached = self._cache[name] = (inner, translate(np.asarray(inner)))
         return cached[1]
+
+    def _change(self, change: FormationChange) -> FormationChange:
+        named = [k for k in VEHICLE_FACTORS if k in change.factors]
+        if not named:
+            return change
+        factors = {**change.factors, **{k: int(self.vehicle_of_role[int(change.factors[k])]) for k in named}}
+        return dataclasses.replace(change, factors=factors)
 
     def _key(self, key: str) -> str:
         m = _INDEXED.match(key)

@@ -10,7 +10,7 @@ refused and counted, so a fleet never obeys two leaders.
 Loss is detected by the successor alone: the decision-maker's VehicleState is
 its heartbeat, and no state for ``lease_s`` (0.5 s; the followers' 300 ms
 watchdog has stopped them by then) means it is gone.  The rule that picks the
-successor is the decision-maker's (the lowest-id vehicle it hears, or the
+successor is the decision-maker's (the lowest-id vehicle it hears, a sub-fleet leader while split, or the
 lowest id but its own), sent in every FormationCommand, so every vehicle
 agrees on it before anything fails.
 

@@ -55,7 +55,8 @@ from typing import Callable
 import numpy as np
 
 from fleetctl.core.control import VehicleLimits
-from fleetctl.core.fleet import FleetBrain, FleetPlan, Takeover
+from fleetctl.core.decision import VEHICLE_FACTORS
+from fleetctl.core.fleet import FleetBrain, FleetPlan, FormationChange, Takeover
 from fleetctl.core.follower import FollowerCommand, FollowerController
 from fleetctl.core.interfaces import HealthState, MotionDriver, PoseEstimate, PoseSource, RangeScan, RangeSource
 from fleetctl.core.messages import (
@@ -360,6 +361,7 @@ class VehicleNode:
         msg = self._decode(payload, VehicleState, "watch")
         if msg is not None:
             self.authority.heard(msg.sender, msg.epoch, msg.stamp_s)
+            self._keep_newest(msg, self._states, "state")  # a successor knows where everyone is the moment it takes over
 
     def _withhold_takeover(self, now: float) -> None:
         """The decision-maker is silent, but so is most of the fleet: this vehicle is the one cut off."""
@@ -377,7 +379,8 @@ class VehicleNode:
         with self._lock:
             clock, formation = self._mission_clock, self._formation_name
         mission_t = clock[0] + (now - clock[1]) if clock is not None else 0.0
-        brain = self.brain_factory(Takeover(self.vehicle_id, self.decision_maker, mission_t, formation, self.authority.leaders()))
+        pilot = self.pilot if self.leads else None  # a sub-fleet leader's own view of its channel goes on
+        brain = self.brain_factory(Takeover(self.vehicle_id, self.decision_maker, mission_t, formation, self.authority.leaders(), pilot))
         if brain is None:
             if not self.counters["takeover_impossible"]:
                 self._event(now, "leader-lost", f"vehicle {self.decision_maker} silent; no takeover in formation {formation!r}",
@@ -405,13 +408,17 @@ class VehicleNode:
         self._event(now, "stepped-down", f"vehicle {self.decision_maker} leads epoch {self.authority.epoch}")
 
     def _successor(self, now: float) -> int:
-        """The lowest-id vehicle heard within the lease (any but the lost ones, for a brain that hears none)."""
+        """The lowest-id vehicle heard within the lease, a sub-fleet leader while
+        split (it has a sub-fleet to resume the split from; any but the lost
+        ones, for a brain that hears none)."""
         me = self.vehicle_id
         if self._dm_subs and getattr(self.brain, "needs_fleet_state", True):
             horizon = now - self.timings.leader_lease_s
             with self._lock:
                 heard = sorted(i for i, st in self._states.items() if st.stamp_s >= horizon and i != me)
-            return heard[0] if heard else me
+            plan = self.last_plan
+            leading = [i for i in heard if plan is not None and plan.leader_of[i] < 0]
+            return (leading or heard or [me])[0]
         return next((i for i in range(self.fleet_size) if i != me and i not in self._lost), me)
 
     def _event(self, now: float, kind: str, detail: str, vehicle: int | None = None) -> None:
@@ -452,6 +459,9 @@ class VehicleNode:
         epoch = self.last_plan_epoch = self.authority.epoch  # read once: a successor's command may raise it meanwhile
         poses, speeds, scans, reports = self._fleet_view(now)
         plan = self.last_plan = self.brain.plan(t, poses, speeds, scans, reports)
+        for change in plan.changes:
+            if change.kind == "promote":
+                self._promotion_events(now, change)
         pose = self._pose
         if self.route_start_s is None:
             v, w = self._stop("waiting_driver")
@@ -468,6 +478,17 @@ class VehicleNode:
             self.bus.publish(self.keys.order(i), payload)
         self._publish_formation(plan, now, t, epoch)
         return v, w
+
+    def _promotion_events(self, now: float, change: FormationChange) -> None:
+        """A survivor leads a silent sub-fleet leader's sub-fleet: who was lost (unless
+        it was the decision-maker this vehicle took over from: told already), who leads."""
+        silent, new = (int(change.factors[k]) for k in VEHICLE_FACTORS)
+        if silent not in self._lost:
+            with self._lock:
+                last = self._states.get(silent)
+            quiet = f"{now - last.stamp_s:.2f} s" if last is not None else "since this vehicle listens"
+            self._event(now, "leader-lost", f"sub-fleet leader {silent} silent for {quiet}", vehicle=silent)
+        self._event(now, "leader-elected", f"leads the sub-fleet of silent leader {silent} (epoch {self.authority.epoch})", vehicle=new)
 
     def _fleet_view(self, now: float) -> tuple[np.ndarray, np.ndarray, dict[int, RangeScan], dict]:
         poses = self._unknown_poses.copy()  # a copy of a NaN template: np.full costs four times as much, every tick

@@ -13,7 +13,7 @@
    slots plus a vehicle); spacing on the right;
 4. the formation (sub-fleet names joined by +) over time.
 Every formation change is a vertical line in every panel: shape changes
-(reshape, split, merge, restore) coloured and named in the top panel, scale
+(reshape, split, merge, restore, promote, blocked) coloured and named in the top panel, scale
 changes thin and grey.
 """
 
@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-SHAPE_COLOURS = {"reshape": "tab:purple", "split": "tab:red", "merge": "tab:green", "restore": "tab:blue"}
+SHAPE_COLOURS = {"reshape": "tab:purple", "split": "tab:red", "merge": "tab:green", "restore": "tab:blue", "promote": "tab:orange", "blocked": "black"}
 
 
 def alpha_m_of(result) -> float | None:

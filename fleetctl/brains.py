@@ -13,6 +13,7 @@ from fleetctl.core.frenet import Route
 from fleetctl.core.pilot import SubFleetPilot
 from fleetctl.core.roles import RolePermutedBrain, succession
 from fleetctl.core.route import ScriptedRoute
+from fleetctl.core.wrecks import DEFAULT_DECEL_MPS2, WreckGuard
 from fleetctl.scenario import Scenario
 from fleetctl.settings import MissingFileError, SettingsError, load_toml
 
@@ -97,6 +98,12 @@ def build_takeover_factory(scenario: Scenario) -> Callable[[Takeover], FleetBrai
         return RolePermutedBrain(brain, vehicle_of_role)
 
     return take_over
+
+
+def wreck_guard(scenario: Scenario) -> WreckGuard:
+    """The decision-maker's guard against silent fleet mates, sized from the scenario's vehicle."""
+    accel = scenario.vehicle.actuator.accel_max_mps2
+    return WreckGuard(scenario.vehicle.bounding_radius_m, accel if accel is not None else DEFAULT_DECEL_MPS2)
 
 
 def library_path(name: str, scenario: Scenario) -> Path:

@@ -23,7 +23,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from fleetctl.brains import build_brain, build_pilot_factory, build_takeover_factory
+from fleetctl.brains import build_brain, build_pilot_factory, build_takeover_factory, wreck_guard
 from fleetctl.faults import Fault, FaultSchedule
 from fleetctl.core.fleet import FleetBrain, FleetPlan, FormationChange
 from fleetctl.core.follower import FollowerController
@@ -114,6 +114,7 @@ def build_nodes(scenario: Scenario, world: LockstepWorld, bus: InProcBus, brain,
     pilots = build_pilot_factory(scenario)
     successors = build_takeover_factory(scenario)
     decoder = DecodeOnce()  # the bus hands a leader's state to each of its followers: decoded once, for all
+    guard = wreck_guard(scenario)
     nodes = []
     for i, driver in enumerate(world.drivers):
         controller = FollowerController(scenario.controller, limits, compensate_latency=scenario.sim.latency_compensation,
@@ -122,6 +123,7 @@ def build_nodes(scenario: Scenario, world: LockstepWorld, bus: InProcBus, brain,
             i, world.n, driver, driver, bus.link(f"vehicle-{i}"), keys, controller, limits,
             brain=brain if i == DECISION_MAKER else None, ranges=driver if scenario.sensor is not None else None,
             decision_maker=DECISION_MAKER, pilot_factory=pilots, brain_factory=successors, clock=clock, decoder=decoder,
+            wreck_guard=guard,
         )
         nodes.append(node.start())
     return nodes

@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 from fleetctl import registry
-from fleetctl.brains import build_brain, build_pilot_factory, build_takeover_factory
+from fleetctl.brains import build_brain, build_pilot_factory, build_takeover_factory, wreck_guard
 from fleetctl.clock_offset import ClockWatch
 from fleetctl.commands import recording_options
 from fleetctl.commands.options import run_until_signalled, zenoh_bus
@@ -76,7 +76,7 @@ def build_node(cfg: VehicleConfig, scenario, bus, driver, clock) -> VehicleNode:
         cfg.vehicle_id, scenario.vehicle_count, driver, driver, bus, FleetKeys(cfg.fleet), controller, limits,
         brain=build_brain(scenario) if leads else None, ranges=driver if hasattr(driver, "scan") else None,
         decision_maker=cfg.decision_maker, pilot_factory=build_pilot_factory(scenario),
-        brain_factory=build_takeover_factory(scenario), clock=clock, timings=timings,
+        brain_factory=build_takeover_factory(scenario), clock=clock, timings=timings, wreck_guard=wreck_guard(scenario),
     )
 
 

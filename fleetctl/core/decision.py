@@ -606,7 +606,8 @@ class DecisionBrain:
         lost = [i for i in np.flatnonzero(leader_of >= 0).tolist() if i not in placed]
         held[lost] = target[lost]  # a vehicle (or leader) not heard: its place as the library has it
         self.leader_of, self.slots, self.target = leader_of, held, target
-        self.tr = SlotTransition(start=held.copy(), target=target, stages=(), path="straight")
+        stages, path = self._resume_staging(f, held, spacing)
+        self.tr = SlotTransition(start=held.copy(), target=target, stages=stages, path=path)
         own = self.groups[0].pilot
         if f.kind != "split":
             self.groups = [SubFleet(0, list(range(1, self.n)), f.name, spacing, None, own, math.nan)]
@@ -615,6 +616,23 @@ class DecisionBrain:
         for sf in f.spec.subfleet:
             n_sf = self.route.heading_error(poses[sf.leader])[1] if known[sf.leader] else math.nan
             self.groups.append(SubFleet(sf.leader, list(sf.members), f.name, spacing, sf.side, own if sf.leader == 0 else RemotePilot(), n_sf))
+
+    def _resume_staging(self, f, held: np.ndarray, spacing: float) -> tuple[tuple, str]:
+        """How the followers finish a change into ``f`` that the takeover may
+        have interrupted, staged as the library stages it (moving straight,
+        two followers crossed mid-restore): into a narrower formation by its
+        own order; back to the base by retracing the narrower formation the
+        fleet's places are nearest to (the one it came from)."""
+        if f.kind == "split":
+            return (), "straight"
+        if f.name != self.lib.spec.base:
+            return f.spec.order, f.spec.path
+        others = [self.lib.get(n) for n in self.lib.spec.reshape_order if n != f.name]
+        if not others:
+            return (), "straight"
+        src = min(others, key=lambda g: float(((g.vehicle_slots(g.clamp_spacing(spacing)) - held) ** 2).sum()))
+        tr = self.lib.transition(src.name, src.clamp_spacing(spacing), f.name, spacing)
+        return tuple(tuple(r + 1 for r in st) for st in tr.stages), tr.path
 
     def _replace_silent_leaders(self, t: float, poses: np.ndarray) -> list[FormationChange]:
         """While split: a sub-fleet whose leader has sent no state for the fleet

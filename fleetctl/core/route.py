@@ -8,8 +8,10 @@ its speed either, and a step would be an artefact the followers chase.
 
 from __future__ import annotations
 
-import math
+import bisect
 import copy
+import itertools
+import math
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -23,8 +25,9 @@ class ScriptedRoute:
 
     def __init__(self, segments: Sequence[tuple[float, float, float]], blend_s: float, v0: float, slots: np.ndarray):
         """``segments``: (duration_s, v, w); ``v0``: the leader's speed at t=0."""
-        self.starts = np.cumsum([0.0] + [s[0] for s in segments])[:-1] if segments else np.zeros(0)
-        self.values = np.array([(s[1], s[2]) for s in segments], dtype=float).reshape(-1, 2)
+        # plain floats, not arrays: command() runs every control tick on one scalar t
+        self.starts = tuple(itertools.accumulate([0.0] + [float(s[0]) for s in segments[:-1]])) if segments else ()
+        self.values = tuple((float(s[1]), float(s[2])) for s in segments)
         self.blend_s = blend_s
         self.v0 = v0
         n = len(slots) + 1
@@ -51,17 +54,16 @@ class ScriptedRoute:
     def command(self, t: float) -> tuple[float, float]:
         if len(self.values) == 0:
             return self.v0, 0.0
-        i = int(np.searchsorted(self.starts, t, side="right")) - 1
+        i = bisect.bisect_right(self.starts, t) - 1
         if i < 0:
             return self.v0, 0.0
-        prev = np.array([self.v0, 0.0]) if i == 0 else self.values[i - 1]
+        prev = (self.v0, 0.0) if i == 0 else self.values[i - 1]
         cur = self.values[i]
         since = t - self.starts[i]
         if self.blend_s > 0.0 and since < self.blend_s:
-            a = 0.5 - 0.5 * np.cos(np.pi * since / self.blend_s)
-            v, w = prev + (cur - prev) * a
-            return float(v), float(w)
-        return float(cur[0]), float(cur[1])
+            a = 0.5 - 0.5 * math.cos(math.pi * since / self.blend_s)
+            return float(prev[0] + (cur[0] - prev[0]) * a), float(prev[1] + (cur[1] - prev[1]) * a)
+        return cur
 
     def plan(self, t: float, poses: np.ndarray, speeds: np.ndarray, scans: Mapping[int, RangeScan], reports: Mapping | None = None) -> FleetPlan:
         return FleetPlan(

@@ -59,8 +59,9 @@ class LockstepWorld:
 
     def sense(self, t: float) -> None:
         """Drivers read their poses at ``t``; scanners scan when their period is up."""
-        for d in self.drivers:
-            d.tick(t)
+        ph = self.physics
+        for d, pose, v, w in zip(self.drivers, ph.pose.tolist(), ph.v.tolist(), ph.w.tolist()):
+            d.tick(t, (*pose, v, w))
         if self.sensor is not None and t + 1e-9 >= self._next_scan_s:
             self._next_scan_s = t + self.sensor.spec.period_s
             for d, scan in zip(self.drivers, self.sensor.scan_many(self.physics.pose, self.world, t, self._sensor_rng)):

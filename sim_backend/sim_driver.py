@@ -107,9 +107,10 @@ class SimDriver:
             self.counters["dropped"] += 1
             return
         self.counters["commands"] += 1
-        vc = min(max(v, -self.cfg.max_speed_mps), self.cfg.max_speed_mps)
-        wc = min(max(w, -self.cfg.max_yaw_rate_radps), self.cfg.max_yaw_rate_radps)
-        if (vc, wc) != (v, w):
+        cfg = self.cfg
+        vc = min(max(v, -cfg.max_speed_mps), cfg.max_speed_mps)
+        wc = min(max(w, -cfg.max_yaw_rate_radps), cfg.max_yaw_rate_radps)
+        if vc != v or wc != w:
             self.counters["clipped"] += 1
         self.last_command_s = self.now if self.now is not None else stamp_s
         if not self.faults.hardware_error:
@@ -149,23 +150,26 @@ class SimDriver:
         self._scan = scan
 
     # --------------------------------------------------------------- the owner's side
-    def tick(self, now_s: float) -> None:
-        """Called by whoever steps the physics, after each step."""
+    def tick(self, now_s: float, truth: tuple[float, float, float, float, float] | None = None) -> None:
+        """Called by whoever steps the physics, after each step.  ``truth`` is
+        this vehicle's (x, y, theta, v, w) as the physics has them now, for an
+        owner that reads a whole fleet's at once (one conversion, not one per vehicle)."""
         self.now = now_s
         if self.last_command_s is None:
             self.last_command_s = now_s  # the watchdog starts with the first tick
-        if self._watchdog_expired() or self.faults.hardware_error:
-            if self._watchdog_expired() and (self.physics.v_cmd[self.index] != 0.0 or self.physics.w_cmd[self.index] != 0.0):
+        expired = self._watchdog_expired()
+        if expired or self.faults.hardware_error:
+            if expired and (self.physics.v_cmd[self.index] != 0.0 or self.physics.w_cmd[self.index] != 0.0):
                 self.counters["watchdog_stops"] += 1
             self.stop()
         if not self.faults.freeze_pose:
-            i, cfg = self.index, self.cfg
-            x, y, th = self.physics.pose[i].tolist()
+            i, cfg, ph = self.index, self.cfg, self.physics
+            x, y, th, v, w = truth if truth is not None else (*ph.pose[i].tolist(), float(ph.v[i]), float(ph.w[i]))
             if cfg.pose_noise_m > 0.0 or cfg.heading_noise_rad > 0.0:
                 nx, ny, nth = self.rng.normal(0.0, 1.0, 3).tolist()
                 x, y = x + nx * cfg.pose_noise_m, y + ny * cfg.pose_noise_m
                 th = (th + nth * cfg.heading_noise_rad + math.pi) % math.tau - math.pi
-            self._pose = PoseEstimate(now_s, x, y, th, float(self.physics.v[i]), float(self.physics.w[i]))
+            self._pose = PoseEstimate(now_s, x, y, th, v, w)
 
     def _watchdog_expired(self) -> bool:
         return self.now is not None and self.last_command_s is not None and self.now - self.last_command_s > self.cfg.command_timeout_s

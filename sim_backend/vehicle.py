@@ -14,8 +14,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fleetctl.core.prediction import integrate_unicycle
+from fleetctl.core.prediction import integrate_unicycle, integrate_unicycle_one
 from fleetctl.settings import field
+
+# Up to this many vehicles a physics step runs vehicle by vehicle in plain floats:
+# numpy's per-call overhead makes the array step about 3x slower at 5 vehicles
+# and breaks even near 15 (both give the same numbers to the bit).
+SCALAR_STEP_MAX_VEHICLES = 12
 
 
 @dataclass(frozen=True)
@@ -46,6 +51,39 @@ class FleetPhysics:
         self.w_cmd[index] = w
 
     def step(self, dt: float) -> None:
+        if self.n <= SCALAR_STEP_MAX_VEHICLES:
+            try:
+                self._step_scalar(dt)
+                return
+            except ValueError:  # an infinite speed or angle (math raises): numpy's NaN semantics for this step
+                pass
+        self._step_arrays(dt)
+
+    def _step_scalar(self, dt: float) -> None:
+        """:meth:`_step_arrays` vehicle by vehicle: the same operations in the same order."""
+        a = self.actuator
+        lag = a.tau_s > 0.0
+        alpha = 1.0 - math.exp(-dt / a.tau_s) if lag else 0.0
+        v_lim = a.accel_max_mps2 * dt if a.accel_max_mps2 is not None else None
+        w_lim = a.yaw_accel_max_radps2 * dt if a.yaw_accel_max_radps2 is not None else None
+        v_trapezoid = lag or bool(a.accel_max_mps2)
+        w_trapezoid = lag or bool(a.yaw_accel_max_radps2)
+        poses, vs, ws = [], [], []
+        for (x, y, th), v, w, v_cmd, w_cmd in zip(self.pose.tolist(), self.v.tolist(), self.w.tolist(), self.v_cmd.tolist(), self.w_cmd.tolist()):
+            v_new, w_new = (v + (v_cmd - v) * alpha, w + (w_cmd - w) * alpha) if lag else (v_cmd, w_cmd)
+            if v_lim is not None:
+                v_new = v + min(max(v_new - v, -v_lim), v_lim)
+            if w_lim is not None:
+                w_new = w + min(max(w_new - w, -w_lim), w_lim)
+            v_mid = 0.5 * (v + v_new) if v_trapezoid else v_new
+            w_mid = 0.5 * (w + w_new) if w_trapezoid else w_new
+            poses.append(integrate_unicycle_one(x, y, th, v_mid, w_mid, dt))
+            vs.append(v_new)
+            ws.append(w_new)
+        self.pose = np.array(poses, dtype=float).reshape(-1, 3)
+        self.v, self.w = np.array(vs, dtype=float), np.array(ws, dtype=float)
+
+    def _step_arrays(self, dt: float) -> None:
         a = self.actuator
         if a.tau_s > 0.0:
             alpha = 1.0 - math.exp(-dt / a.tau_s)

@@ -38,6 +38,19 @@ def integrate_unicycle(pose: Array, v: Array | float, w: Array | float, dt: Arra
     return out
 
 
+def integrate_unicycle_one(x: float, y: float, th: float, v: float, w: float, dt: float) -> tuple[float, float, float]:
+    """:func:`integrate_unicycle` of one pose in plain floats, the same operations
+    in the same order (so the same result to the bit): for fleets so small
+    that numpy's per-call overhead is most of a physics step.  ``math`` raises
+    ValueError on an infinite angle where numpy gives NaN."""
+    dth = w * dt
+    half = 0.5 * dth
+    safe = 1e-20 if half == 0.0 else half
+    dist = v * dt * (math.sin(safe) / safe)
+    mid = th + half
+    return x + dist * math.cos(mid), y + dist * math.sin(mid), (th + dth + math.pi) % (2.0 * math.pi) - math.pi
+
+
 def predict_leader(
     pose: Array, v: Array | float, w: Array | float, stamp_s: Array | float, now_s: float, max_age_s: float = 0.5
 ) -> Array:

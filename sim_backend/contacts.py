@@ -13,6 +13,8 @@ is not computed (:meth:`ContactMonitor.check`).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from sim_backend.world import World
@@ -20,6 +22,7 @@ from sim_backend.world import World
 _SQRT2 = 1.4142135623730951 * (1.0 + 1e-12)  # rounded up: a bound on how far a point moved from its largest coordinate change
 _SKIP_MARGIN_M = 1e-6  # far above the rounding of distances in a world of kilometres
 _MIN_SLACK_M = 0.01  # keep a reference only with this much room (a physics step moves a vehicle about a centimetre)
+_SCALAR_PAIRS_MAX_VEHICLES = 8  # up to 28 pairs, plain floats beat numpy's per-call overhead (2.5 against 7 us at 5 vehicles)
 
 
 def box_corners(pose: np.ndarray, length: float, width: float) -> np.ndarray:
@@ -97,6 +100,18 @@ def _segments_cross_boxes(world: World, corners: np.ndarray) -> np.ndarray:
     return hit.any(axis=1)
 
 
+def _pair_distances_scalar(xy: list[list[float]], pairs: list[tuple[int, int]]) -> tuple[list[float], float]:
+    """The array path's pair distances (same operations, same bits) and their
+    minimum, NaN if any is NaN as numpy's min (Python's min skips a NaN that is not first)."""
+    dist = []
+    for a, b in pairs:
+        (xa, ya), (xb, yb) = xy[a], xy[b]
+        dx, dy = xa - xb, ya - yb
+        dist.append(math.sqrt(dx * dx + dy * dy))
+    closest = min(dist)
+    return dist, math.nan if any(map(math.isnan, dist)) else closest
+
+
 class ContactMonitor:
     """Counts contact events and tracks the closest approaches over a run."""
 
@@ -107,6 +122,7 @@ class ContactMonitor:
         self.world = world
         self.radius = width / 2.0 if length is None else float(np.hypot(width, length)) / 2.0
         self.iu = np.triu_indices(n, k=1)
+        self._scalar_pairs = list(zip(*(ix.tolist() for ix in self.iu))) if n <= _SCALAR_PAIRS_MAX_VEHICLES else None
         self.pair_contact = np.zeros(len(self.iu[0]), dtype=bool)
         self.world_contact = np.zeros(n, dtype=bool)
         self._any_pair_contact = False  # any True in pair_contact / world_contact
@@ -136,18 +152,22 @@ class ContactMonitor:
         ref = self._pairs_ref
         if ref is not None and ref[1] - 2.0 * self._moved(ref[0], xy) > max(self.min_vehicle_distance, reach) + _SKIP_MARGIN_M:
             return  # every pair is farther apart than the closest seen so far, and than contact
-        # per coordinate: the same sums as ((xy[i] - xy[j])**2).sum(-1), without
-        # gathering pairs of rows and summing an axis of two (7x faster at 100 vehicles)
         i, j = self.iu
-        x, y = pose[:, 0], pose[:, 1]
-        dx, dy = x[i] - x[j], y[i] - y[j]
-        dist = np.sqrt(dx * dx + dy * dy)
-        closest = float(dist.min())
+        if self._scalar_pairs is not None:
+            dist, closest = _pair_distances_scalar(xy.tolist(), self._scalar_pairs)
+        else:
+            # per coordinate: the same sums as ((xy[i] - xy[j])**2).sum(-1), without
+            # gathering pairs of rows and summing an axis of two (7x faster at 100 vehicles)
+            x, y = pose[:, 0], pose[:, 1]
+            dx, dy = x[i] - x[j], y[i] - y[j]
+            dist = np.sqrt(dx * dx + dy * dy)
+            closest = float(dist.min())
         self.min_vehicle_distance = min(self.min_vehicle_distance, closest)
         # a reference only where it can save a later step: with no slack now, none later
         self._pairs_ref = (xy.copy(), closest) if closest - max(self.min_vehicle_distance, reach) > _MIN_SLACK_M else None
         if closest > reach and not self._any_pair_contact:
             return  # apart now and before: no event, the contact state stays all-False
+        dist = np.asarray(dist)
         if self.length is None:
             touching = dist <= self.width
         else:

@@ -42,7 +42,7 @@ def _reference(poses: np.ndarray, width: float, length: float | None):
 
 @settings(max_examples=60, deadline=None)
 @given(
-    n=st.integers(2, 4),
+    n=st.integers(2, 10),  # both sides of the plain-float pairs (up to 8 vehicles)
     steps=st.integers(1, 60),
     seed=st.integers(0, 2**32 - 1),
     boxes=st.booleans(),
@@ -68,3 +68,23 @@ def test_contact_that_lasts_counts_once_and_again_after_parting():
     for gap in (3.0, 0.5, 0.4, 3.0, 0.9, 5.0):
         mon.check(0.0, np.array([[0.0, 0.0, 0.0], [gap, 0.0, 0.0]]))
     assert mon.vehicle_events == 2 and mon.min_vehicle_distance == 0.4
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(2, 8), seed=st.integers(0, 2**32 - 1), boxes=st.booleans(), nan_at=st.one_of(st.none(), st.integers(0, 29)))
+def test_small_fleet_pairs_in_plain_floats_are_the_array_pairs(n, seed, boxes, nan_at):
+    """Up to 8 vehicles the pair distances are computed in plain floats: the same
+    minima, events and contact state as the arrays, a NaN pose included."""
+    rng = np.random.default_rng(seed)
+    poses = rng.uniform([0.0, 0.0, -np.pi], [12.0, 8.0, np.pi], (n, 3))[None] + np.cumsum(rng.normal(0.0, 0.3, (30, n, 3)), axis=0)
+    if nan_at is not None:
+        poses[nan_at, rng.integers(n), 0] = np.nan
+    scalar, arrays = (ContactMonitor(n, 1.5, 2.5 if boxes else None, WORLD) for _ in range(2))
+    assert scalar._scalar_pairs is not None
+    arrays._scalar_pairs = None
+    for k, pose in enumerate(poses):
+        scalar.check(0.1 * k, pose)
+        arrays.check(0.1 * k, pose)
+        assert np.array_equal(scalar.pair_contact, arrays.pair_contact)
+    assert str(scalar.min_vehicle_distance) == str(arrays.min_vehicle_distance)  # NaN compares unequal, its text does not
+    assert scalar.events == arrays.events

@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from fleetctl.core.messages import (
-    MAX_MESSAGE_BYTES, MAX_SECTORS, MAX_VEHICLES, DecodeOnce, FormationCommand, MessageError, PilotOrder, PilotReport, ScanMessage,
+    MAX_MESSAGE_BYTES, MAX_SECTORS, MAX_VEHICLES, TYPE_FORMATION, DecodeOnce, FormationCommand, MessageError, PilotOrder, PilotReport, ScanMessage,
     VehicleState, decode, encode_formation, encode_order, encode_report, encode_scan, encode_vehicle_state,
 )
 from fleetctl.core.pilot import SubFleetOrder, SubFleetReport
@@ -149,6 +149,11 @@ def test_wrong_magic_version_type_sender_and_health():
         decode(good[:4] + struct.pack("<H", MAX_VEHICLES) + good[6:])
     with pytest.raises(MessageError, match="VehicleState.health"):
         decode(good[:-1] + bytes([9]))
+    with pytest.raises(MessageError, match="VehicleState.leader"):
+        decode(good[:-3] + struct.pack("<H", MAX_VEHICLES) + good[-1:])
+    # a state's length under another type's header is that type's wrong length, not a state
+    with pytest.raises(MessageError, match="FormationCommand.length"):
+        decode(good[:3] + bytes([TYPE_FORMATION]) + good[4:])
 
 
 def test_scan_ranges_outside_the_limits_are_named():

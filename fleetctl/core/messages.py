@@ -175,7 +175,8 @@ def _header(mtype: int, m) -> bytes:
 
 
 def encode_vehicle_state(m: VehicleState) -> bytes:
-    _vehicle_id("VehicleState", "sender", m.sender)
+    if not 0 <= m.sender < MAX_VEHICLES:  # the test inline: every vehicle encodes one per tick
+        _vehicle_id("VehicleState", "sender", m.sender)
     return _STATE_WIRE.pack(MAGIC, VERSION, TYPE_VEHICLE_STATE, m.sender, m.epoch, m.seq & 0xFFFFFFFF, m.stamp_s,
                             m.x, m.y, m.theta, m.v, m.w, m.leader, m.health)
 
@@ -224,6 +225,13 @@ def encode_report(m: PilotReport) -> bytes:
 def decode(payload: bytes) -> Message:
     """Decode any fleet message; raises :class:`MessageError` on anything malformed."""
     buf = payload if isinstance(payload, bytes) else bytes(payload)
+    if len(buf) == _STATE_WIRE.size:
+        # the message of every vehicle at every tick: header and body in one unpack;
+        # anything but a well-formed state header takes the general path, which names the fault
+        magic, version, mtype, sender, epoch, seq, stamp, *body = _STATE_WIRE.unpack_from(buf)
+        if magic == MAGIC and version == VERSION and mtype == TYPE_VEHICLE_STATE:
+            _check_sender_stamp("VehicleState", sender, stamp)
+            return _vehicle_state((sender, seq, stamp), epoch, *body)
     if len(buf) > MAX_MESSAGE_BYTES:
         raise MessageError("Header", "length", f"{len(buf)} bytes, the largest message is {MAX_MESSAGE_BYTES}")
     if len(buf) < _HEADER.size:
@@ -237,11 +245,15 @@ def decode(payload: bytes) -> Message:
     if entry is None:
         raise MessageError("Header", "type", f"unknown message type {mtype}")
     name, decoder = entry
+    _check_sender_stamp(name, sender, stamp)
+    return decoder(buf, (sender, seq, stamp), epoch)
+
+
+def _check_sender_stamp(name: str, sender: int, stamp: float) -> None:
     if sender >= MAX_VEHICLES:
         _vehicle_id(name, "sender", sender)
     if not abs(stamp) <= MAX_STAMP_S:  # also catches NaN
         _finite(name, "stamp_s", stamp, MAX_STAMP_S)
-    return decoder(buf, (sender, seq, stamp), epoch)
 
 
 class DecodeOnce:
@@ -272,12 +284,18 @@ def _decode_vehicle_state(buf: bytes, head: tuple, epoch: int) -> VehicleState:
     name = "VehicleState"
     if len(buf) != _HEADER.size + _VEHICLE_STATE.size:
         raise MessageError(name, "length", f"{len(buf) - _HEADER.size} bytes, need {_VEHICLE_STATE.size}")
-    x, y, th, v, w, leader, health = _VEHICLE_STATE.unpack_from(buf, _HEADER.size)
+    return _vehicle_state(head, epoch, *_VEHICLE_STATE.unpack_from(buf, _HEADER.size))
+
+
+def _vehicle_state(head: tuple, epoch: int, x: float, y: float, th: float, v: float, w: float, leader: int, health: int) -> VehicleState:
+    """A VehicleState from its unpacked body, every field checked."""
+    name = "VehicleState"
     # one comparison chain on the hot path (NaN fails every comparison); the slow path names the field
     if not (abs(x) <= MAX_COORD_M and abs(y) <= MAX_COORD_M and abs(th) <= 4 * math.pi and abs(v) <= MAX_SPEED and abs(w) <= MAX_SPEED):
         for fld, val, bound in (("x", x, MAX_COORD_M), ("y", y, MAX_COORD_M), ("theta", th, 4 * math.pi), ("v", v, MAX_SPEED), ("w", w, MAX_SPEED)):
             _finite(name, fld, val, bound)
-    _vehicle_id(name, "leader", leader)
+    if leader >= MAX_VEHICLES:
+        _vehicle_id(name, "leader", leader)
     if health >= len(HEALTH_CODES):
         raise MessageError(name, "health", f"unknown health code {health}")
     return VehicleState(*head, x, y, th, v, w, leader, health, epoch)

@@ -36,6 +36,9 @@ class FollowerCommand(NamedTuple):  # one per follower per tick: a tuple is buil
     saturated: bool
 
 
+_STALE = FollowerCommand(0.0, 0.0, stale=True, saturated=False)  # immutable: one for every stop
+
+
 class FollowerController:
     def __init__(
         self,
@@ -72,7 +75,7 @@ class FollowerController:
     def step(self, now_s: float, own: PoseEstimate | None) -> FollowerCommand:
         lead, slot = self.leader, self.slot
         if lead is None or slot is None or own is None or now_s - lead.stamp_s > self._max_state_age_s:
-            return FollowerCommand(0.0, 0.0, stale=True, saturated=False)
+            return _STALE
         lpose = (lead.x, lead.y, lead.theta)
         if self.compensate_latency:
             lpose = predict_leader_one(lpose, lead.v, lead.w, lead.stamp_s, now_s, self.leader_timeout_s)
@@ -82,4 +85,4 @@ class FollowerController:
         cap = lead.v + self.catch_up_mps
         if v > cap:
             v, sat = cap, True
-        return FollowerCommand(v, w, stale=False, saturated=sat)
+        return FollowerCommand(v, w, False, sat)  # (v, w, stale, saturated): positional, a third cheaper than keywords

@@ -64,7 +64,11 @@ def predict_leader_one(
     pose: tuple[float, float, float], v: float, w: float, stamp_s: float, now_s: float, max_age_s: float = 0.5
 ) -> tuple[float, float, float]:
     """:func:`predict_leader` for one leader in plain floats (the follower node's hot path)."""
-    age = min(max(now_s - stamp_s, 0.0), max_age_s)
+    age = now_s - stamp_s  # clamped to [0, max_age_s] as min(max(...)) does, without two builtin calls
+    if age < 0.0:
+        age = 0.0
+    elif age > max_age_s:
+        age = max_age_s
     half = 0.5 * w * age
     k = 1.0 - half * half / 6.0 if abs(half) < 1e-4 else math.sin(half) / half
     dist = v * age * k

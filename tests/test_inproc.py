@@ -1,6 +1,7 @@
 """The lockstep bus: latency on the virtual clock, publication order, and
 subscriptions that change while a payload is being delivered."""
 
+from fleetctl.transport.base import key_matches
 from fleetctl.transport.inproc import InProcBus
 
 
@@ -33,3 +34,25 @@ def test_subscriptions_changed_by_a_callback_apply_from_the_next_payload():
     bus.publish("k", b"2")
     bus.deliver(0.0)
     assert got == [("first", b"1"), ("first", b"2"), ("late", b"2")]
+
+
+
+def test_routes_kept_across_subscription_changes_are_those_a_fresh_bus_would_build():
+    """Routes are built on a key's first delivery and then kept up to date on
+    (un)subscribe: every key reaches exactly the open matching subscriptions,
+    in the order they subscribed, as on a bus that never cached a route."""
+    keys = ["fleet/f/vehicle/0/state", "fleet/f/vehicle/1/state", "fleet/f/vehicle/1/formation"]
+    exprs = ["fleet/f/vehicle/*/state", "fleet/f/vehicle/1/**", "fleet/f/vehicle/0/state", "fleet/f/**"]
+    bus = InProcBus()
+    got: list[int] = []
+    live: list[tuple[int, str, object]] = []  # (id, key expression, subscription), in subscription order
+    for step in range(12):
+        expr = exprs[step % len(exprs)]
+        live.append((step, expr, bus.subscribe(expr, lambda p, i=step: got.append(i))))
+        if step % 3 == 2:
+            live.pop(step % len(live))[2].close()
+        for key in keys:
+            got.clear()
+            bus.publish(key, b"x")
+            bus.deliver(0.0)
+            assert got == [i for i, e, _ in live if key_matches(e, key)], (step, key)

@@ -60,7 +60,9 @@ class InProcBus:
         self.now = 0.0
         self.counters: Counter[str] = Counter()
         self._subs: list[_Subscription] = []
-        self._routes: dict[str, list[_Subscription]] = {}  # key -> matching subscriptions, rebuilt on (un)subscribe
+        # key -> its matching subscriptions in subscription order, as [s for s in _subs if matches]: built on a
+        # key's first delivery and kept so on (un)subscribe, as new lists (a delivery in progress keeps its own)
+        self._routes: dict[str, list[_Subscription]] = {}
         self._queue: deque[tuple[float, str, bytes]] = deque()
 
     def publish(self, key: str, payload: bytes) -> None:
@@ -77,12 +79,18 @@ class InProcBus:
     def subscribe(self, key_expr: str, callback: Callable[[bytes], None], *, link: Link | None = None) -> _Subscription:
         sub = _Subscription(self, key_expr, callback, link)
         self._subs.append(sub)
-        self._routes.clear()
+        routes = self._routes
+        for key, subs in routes.items():  # the newest subscription comes last, as in _subs
+            if key_matches(key_expr, key):
+                routes[key] = subs + [sub]
         return sub
 
     def _remove(self, sub: _Subscription) -> None:
         self._subs.remove(sub)
-        self._routes.clear()
+        routes = self._routes
+        for key, subs in routes.items():
+            if sub in subs:
+                routes[key] = [s for s in subs if s is not sub]
 
     def deliver(self, now: float) -> None:
         """Advance the clock to ``now`` and deliver every payload due by then."""
@@ -94,7 +102,7 @@ class InProcBus:
             subs = self._routes.get(key)
             if subs is None:
                 subs = self._routes[key] = [s for s in self._subs if key_matches(s.key_expr, key)]
-            for sub in subs:  # a callback that (un)subscribes drops the routes but never changes this list
+            for sub in subs:  # a callback that (un)subscribes replaces the routes' lists but never changes this one
                 if not sub.open:
                     continue
                 link = sub.link

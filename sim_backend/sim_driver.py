@@ -99,7 +99,8 @@ class SimDriver:
     def command(self, v: float, w: float, stamp_s: float) -> None:
         if self.closed:
             return
-        self._self_step()
+        if self._own_clock is not None:  # standalone: catch the own physics up first
+            self._self_step()
         if not (math.isfinite(v) and math.isfinite(w) and math.isfinite(stamp_s)):
             self.counters["rejected_nonfinite"] += 1
             return
@@ -107,9 +108,10 @@ class SimDriver:
             self.counters["dropped"] += 1
             return
         self.counters["commands"] += 1
-        cfg = self.cfg
-        vc = min(max(v, -cfg.max_speed_mps), cfg.max_speed_mps)
-        wc = min(max(w, -cfg.max_yaw_rate_radps), cfg.max_yaw_rate_radps)
+        # clipped with comparisons, not min(max()): every vehicle commands every tick (v and w are finite here)
+        v_max, w_max = self.cfg.max_speed_mps, self.cfg.max_yaw_rate_radps
+        vc = -v_max if v < -v_max else v_max if v > v_max else v
+        wc = -w_max if w < -w_max else w_max if w > w_max else w
         if vc != v or wc != w:
             self.counters["clipped"] += 1
         self.last_command_s = self.now if self.now is not None else stamp_s
@@ -139,7 +141,8 @@ class SimDriver:
 
     # --------------------------------------------------------------- sources
     def pose(self) -> PoseEstimate | None:
-        self._self_step()
+        if self._own_clock is not None:  # standalone: catch the own physics up first
+            self._self_step()
         return self._pose
 
     def scan(self) -> RangeScan | None:

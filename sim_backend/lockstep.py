@@ -7,7 +7,8 @@ interface a vehicle program gets from MAVLink or CAN).  Whoever runs the
 vehicle programs (``fleetctl.runner``) alternates:
 
 1. :meth:`sense` at a control tick: every driver reads its vehicle's pose
-   (seeded noise) and, at the scanner's rate, every scanner scans;
+   (seeded noise) and, at the scanner's rate, every scanner scans (its rays
+   are cast when its vehicle reads the scan: a follower's never are);
 2. the vehicle programs read their drivers, talk, and command them;
 3. :meth:`advance` runs the physics over one control period with those
    commands held, checking contacts at every physics step.
@@ -18,6 +19,8 @@ the poses, models and specs.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
@@ -64,8 +67,9 @@ class LockstepWorld:
             d.tick(t, (*pose, v, w))
         if self.sensor is not None and t + 1e-9 >= self._next_scan_s:
             self._next_scan_s = t + self.sensor.spec.period_s
-            for d, scan in zip(self.drivers, self.sensor.scan_many(self.physics.pose, self.world, t, self._sensor_rng)):
-                d.set_scan(scan)
+            scans = self.sensor.take(self.physics.pose, self.world, t, self._sensor_rng)
+            for i, d in enumerate(self.drivers):
+                d.set_scan(functools.partial(scans.scan, i))  # cast if its vehicle reads it
 
     def advance(self, t: float, duration_s: float) -> None:
         """Physics from ``t`` over ``duration_s`` (whole physics steps), contacts at each step."""

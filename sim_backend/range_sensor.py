@@ -79,31 +79,70 @@ class RangeSensor:
 
     def scan_many(self, poses: np.ndarray, world: World, t: float, rng: np.random.Generator) -> list[RangeScan]:
         """Scans of ``poses[n, 3]`` at once (one vectorised ray cast over all vehicles)."""
+        scans = self.take(poses, world, t, rng)
+        return scans.cast(range(scans.n))
+
+    def take(self, poses: np.ndarray, world: World, t: float, rng: np.random.Generator) -> "ScanRound":
+        """The scans of ``poses[n, 3]`` at ``t``, cast when they are read
+        (:meth:`ScanRound.cast`): the rng is used now, for every scanner, as
+        :meth:`scan_many` uses it, so a scan is the same whoever reads which."""
         spec = self.spec
-        p = np.asarray(poses, dtype=float).reshape(-1, 3)
+        p = np.array(poses, dtype=float).reshape(-1, 3)  # a copy: the poses at t, whenever the rays are cast
         n, k = len(p), spec.sectors
-        angles = p[:, 2, None, None] + self._ray_bearings[None]  # n k m
-        hits = world.raycast(p[:, :2], angles.reshape(n, -1), spec.max_range_m + 4.0 * spec.noise_sigma_m)
+        noise = spec.noise_sigma_m * rng.standard_normal((n, k))
+        dropped = rng.random((n, k)) < spec.dropout_rate
+        spurious = rng.random((n, k)) < spec.spurious_rate
+        junk = rng.uniform(spec.min_range_m, spec.max_range_m, (n, k))
+        return ScanRound(self, p, world, float(t), noise, dropped, spurious, junk)
+
+    def _ranges(self, poses: np.ndarray, world: World, noise: np.ndarray, dropped: np.ndarray, spurious: np.ndarray,
+                junk: np.ndarray) -> np.ndarray:
+        """Sector ranges ``[n, sectors]`` seen from ``poses[n, 3]`` with these draws (row by row the same
+        numbers whatever rows are cast together: every step is elementwise, or a minimum over one row's rays)."""
+        spec = self.spec
+        n, k = len(poses), spec.sectors
+        angles = poses[:, 2, None, None] + self._ray_bearings[None]  # n k m
+        hits = world.raycast(poses[:, :2], angles.reshape(n, -1), spec.max_range_m + 4.0 * spec.noise_sigma_m)
         hits = hits.reshape(n, k, spec.rays_per_sector)
         # nearest return per sector; all-NaN sectors stay NaN without a warning
         true = np.where(np.isnan(hits), np.inf, hits).min(axis=-1)
         true[np.isinf(true)] = np.nan
-        noisy = true + spec.noise_sigma_m * rng.standard_normal((n, k))
-        dropped = rng.random((n, k)) < spec.dropout_rate
-        spurious = rng.random((n, k)) < spec.spurious_rate
-        junk = rng.uniform(spec.min_range_m, spec.max_range_m, (n, k))
-        out = np.where(dropped, np.nan, noisy)
+        out = np.where(dropped, np.nan, true + noise)
         out = np.where(spurious, junk, out)
         with np.errstate(invalid="ignore"):
             out[(out < spec.min_range_m) | (out > spec.max_range_m)] = np.nan
-        return [
-            RangeScan(
-                stamp_s=float(t),
-                first_bearing_rad=spec.first_bearing_rad,
-                increment_rad=spec.increment_rad,
-                ranges_m=out[i].copy(),
-                min_range_m=spec.min_range_m,
-                max_range_m=spec.max_range_m,
-            )
-            for i in range(n)
-        ]
+        return out
+
+
+class ScanRound:
+    """One scan per vehicle, all taken at one instant (:meth:`RangeSensor.take`), each
+    ray-cast only when read: in a fleet most vehicles' scans are never read (a
+    follower steers by its leader), and casting them was most of the scanner's cost."""
+
+    def __init__(self, sensor: RangeSensor, poses: np.ndarray, world: World, t: float, noise: np.ndarray, dropped: np.ndarray,
+                 spurious: np.ndarray, junk: np.ndarray):
+        self.sensor, self.poses, self.world, self.t = sensor, poses, world, t
+        self._draws = (noise, dropped, spurious, junk)
+        self._cast: dict[int, RangeScan] = {}
+
+    @property
+    def n(self) -> int:
+        return len(self.poses)
+
+    def scan(self, i: int) -> RangeScan:
+        """Vehicle ``i``'s scan (cast on the first read)."""
+        scan = self._cast.get(i)
+        return scan if scan is not None else self.cast([i])[0]
+
+    def cast(self, vehicles) -> list[RangeScan]:
+        """The scans of ``vehicles``, those not yet cast in one vectorised ray cast."""
+        vehicles = list(vehicles)
+        todo = [i for i in vehicles if i not in self._cast]
+        if todo:
+            rows = np.array(todo)
+            ranges = self.sensor._ranges(self.poses[rows], self.world, *(d[rows] for d in self._draws))
+            spec = self.sensor.spec
+            for i, r in zip(todo, ranges):
+                self._cast[i] = RangeScan(stamp_s=self.t, first_bearing_rad=spec.first_bearing_rad, increment_rad=spec.increment_rad,
+                                          ranges_m=r.copy(), min_range_m=spec.min_range_m, max_range_m=spec.max_range_m)
+        return [self._cast[i] for i in vehicles]

@@ -66,7 +66,7 @@ class SimDriver:
         self.last_command_s: float | None = None
         self.closed = False
         self._pose: PoseEstimate | None = None
-        self._scan: RangeScan | None = None
+        self._scan: RangeScan | Callable[[], RangeScan] | None = None
         self._own_clock: Callable[[], float] | None = None  # set by from_table: the driver steps its own physics
         self._sim_t = 0.0
         self.counters = {"commands": 0, "rejected_nonfinite": 0, "clipped": 0, "watchdog_stops": 0, "dropped": 0}
@@ -146,10 +146,13 @@ class SimDriver:
         return self._pose
 
     def scan(self) -> RangeScan | None:
+        if callable(self._scan):  # taken, not cast yet: cast now, once
+            self._scan = self._scan()
         return self._scan
 
-    def set_scan(self, scan: RangeScan) -> None:
-        """The simulator hands the vehicle's newest scan over (its range sensor)."""
+    def set_scan(self, scan: RangeScan | Callable[[], RangeScan]) -> None:
+        """The simulator hands the vehicle's newest scan over (its range sensor),
+        or the means to cast it when the vehicle first reads it."""
         self._scan = scan
 
     # --------------------------------------------------------------- the owner's side

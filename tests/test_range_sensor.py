@@ -79,3 +79,22 @@ def test_spec_validation():
         from_table(RangeSensorSpec, {"dropout_rate": 1.5})
     with pytest.raises(SettingsError, match="min_range_m"):
         from_table(RangeSensorSpec, {"min_range_m": 50.0, "max_range_m": 10.0})
+
+
+def test_scans_cast_when_read_are_the_scans_cast_together():
+    """A round taken now and cast later, vehicle by vehicle or a few at a time,
+    gives every vehicle the scan scan_many gives it, and leaves the rng where
+    scan_many leaves it: who reads a scan changes nobody's numbers."""
+    spec = RangeSensorSpec(noise_sigma_m=0.1, dropout_rate=0.1, spurious_rate=0.05)
+    sens = RangeSensor(spec)
+    poses = np.array([[0.0, 0.0, 0.0], [5.0, 2.0, 0.3], [-3.0, 1.0, -1.0], [1.0, 8.0, 2.0]])
+    together_rng, lazy_rng = np.random.default_rng(3), np.random.default_rng(3)
+    together = sens.scan_many(poses, CORRIDOR, 2.0, together_rng)
+    live = poses.copy()
+    round_ = sens.take(live, CORRIDOR, 2.0, lazy_rng)
+    live[:] = 99.0  # the vehicles move on before anyone reads: the scans are of the poses at 2.0 s
+    assert lazy_rng.random() == together_rng.random()
+    assert round_.scan(2) is round_.scan(2)  # cast once
+    for i, scan in zip([2, 0, 3, 1], [round_.scan(2), *round_.cast([0, 3]), round_.scan(1)]):
+        np.testing.assert_array_equal(scan.ranges_m, together[i].ranges_m)
+        assert scan.stamp_s == together[i].stamp_s == 2.0

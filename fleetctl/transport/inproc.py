@@ -80,17 +80,22 @@ class InProcBus:
         sub = _Subscription(self, key_expr, callback, link)
         self._subs.append(sub)
         routes = self._routes
-        for key, subs in routes.items():  # the newest subscription comes last, as in _subs
-            if key_matches(key_expr, key):
-                routes[key] = subs + [sub]
+        for key in self._routed_keys(key_expr):  # the newest subscription comes last, as in _subs
+            routes[key] = routes[key] + [sub]
         return sub
 
     def _remove(self, sub: _Subscription) -> None:
         self._subs.remove(sub)
         routes = self._routes
-        for key, subs in routes.items():
-            if sub in subs:
-                routes[key] = [s for s in subs if s is not sub]
+        for key in self._routed_keys(sub.key_expr):
+            routes[key] = [s for s in routes[key] if s is not sub]
+
+    def _routed_keys(self, key_expr: str) -> list[str]:
+        """The keys with a route that ``key_expr`` matches (a fleet re-subscribes
+        vehicle by vehicle when its roles change: a wildcard-free expression is one key)."""
+        if "*" not in key_expr:
+            return [key_expr] if key_expr in self._routes else []
+        return [key for key in self._routes if key_matches(key_expr, key)]
 
     def deliver(self, now: float) -> None:
         """Advance the clock to ``now`` and deliver every payload due by then."""

@@ -51,6 +51,9 @@ class SimFaults:
     hardware_error: str = ""  # non-empty: the vehicle reports this error and will not move
 
 
+_POSE_NOISE_BLOCK = 64  # ticks of pose noise per rng call
+
+
 class SimDriver:
     name = "sim"
 
@@ -67,6 +70,7 @@ class SimDriver:
         self.closed = False
         self._pose: PoseEstimate | None = None
         self._scan: RangeScan | Callable[[], RangeScan] | None = None
+        self._noise_rows: list[list[float]] = []  # pose noise drawn ahead, next row last
         self._own_clock: Callable[[], float] | None = None  # set by from_table: the driver steps its own physics
         self._sim_t = 0.0
         self.counters = {"commands": 0, "rejected_nonfinite": 0, "clipped": 0, "watchdog_stops": 0, "dropped": 0}
@@ -172,10 +176,19 @@ class SimDriver:
             i, cfg, ph = self.index, self.cfg, self.physics
             x, y, th, v, w = truth if truth is not None else (*ph.pose[i].tolist(), float(ph.v[i]), float(ph.w[i]))
             if cfg.pose_noise_m > 0.0 or cfg.heading_noise_rad > 0.0:
-                nx, ny, nth = self.rng.normal(0.0, 1.0, 3).tolist()
+                nx, ny, nth = self._pose_noise()
                 x, y = x + nx * cfg.pose_noise_m, y + ny * cfg.pose_noise_m
                 th = (th + nth * cfg.heading_noise_rad + math.pi) % math.tau - math.pi
             self._pose = PoseEstimate(now_s, x, y, th, v, w)
+
+    def _pose_noise(self) -> list[float]:
+        """The next three standard normal draws of the pose noise.  Drawn a block
+        of ticks at a time (one rng call per vehicle per tick was most of a
+        100-vehicle fleet's sensing): the generator's draws are sequential, so row
+        k of a block is exactly the k-th three-draw call it replaces."""
+        if not self._noise_rows:
+            self._noise_rows = self.rng.normal(0.0, 1.0, (_POSE_NOISE_BLOCK, 3)).tolist()[::-1]  # pop() takes the first row
+        return self._noise_rows.pop()
 
     def _watchdog_expired(self) -> bool:
         return self.now is not None and self.last_command_s is not None and self.now - self.last_command_s > self.cfg.command_timeout_s

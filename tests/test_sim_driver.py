@@ -107,3 +107,17 @@ def test_follower_controller_keeps_its_slot_through_the_sim_driver():
         gy = f[1] + 0.5 * math.sin(f[2]) - lead[1]
         errs.append(math.hypot(gx, gy + 5.0))
     assert max(errs[-500:]) < 0.05
+
+
+def test_pose_noise_is_one_three_draw_call_per_tick_of_the_seeded_rng():
+    """The noise is drawn ahead in blocks; the poses must still be those of one
+    rng.normal(0, 1, 3) per tick from the driver's seed (what runs compare against)."""
+    cfg = SimDriverConfig(pose_noise_m=0.1, heading_noise_rad=0.01)
+    driver = SimDriver(FleetPhysics(np.array([[1.0, 2.0, 0.3]]), ActuatorModel()), 0, cfg, seed=[5, 2, 0])
+    reference = np.random.default_rng([5, 2, 0])
+    for k in range(150):  # across block boundaries
+        driver.tick(0.01 * k)
+        nx, ny, nth = reference.normal(0.0, 1.0, 3).tolist()
+        pose = driver.pose()
+        assert (pose.x, pose.y) == (1.0 + nx * 0.1, 2.0 + ny * 0.1)
+        assert pose.theta == (0.3 + nth * 0.01 + math.pi) % math.tau - math.pi

@@ -51,6 +51,9 @@ class SimFaults:
     hardware_error: str = ""  # non-empty: the vehicle reports this error and will not move
 
 
+_POSE_NOISE_BLOCK = 64  # ticks of pose noise per rng call
+
+
 class SimDriver:
     name = "sim"
 
@@ -66,7 +69,8 @@ class SimDriver:
         self.last_command_s: float | None = None
         self.closed = False
         self._pose: PoseEstimate | None = None
-        self._scan: RangeScan | None = None
+        self._scan: RangeScan | Callable[[], RangeScan] | None = None
+        self._noise_rows: list[list[float]] = []  # pose noise drawn ahead, next row last
         self._own_clock: Callable[[], float] | None = None  # set by from_table: the driver steps its own physics
         self._sim_t = 0.0
         self.counters = {"commands": 0, "rejected_nonfinite": 0, "clipped": 0, "watchdog_stops": 0, "dropped": 0}
@@ -99,7 +103,8 @@ class SimDriver:
     def command(self, v: float, w: float, stamp_s: float) -> None:
         if self.closed:
             return
-        self._self_step()
+        if self._own_clock is not None:  # standalone: catch the own physics up first
+            self._self_step()
         if not (math.isfinite(v) and math.isfinite(w) and math.isfinite(stamp_s)):
             self.counters["rejected_nonfinite"] += 1
             return
@@ -107,9 +112,11 @@ class SimDriver:
             self.counters["dropped"] += 1
             return
         self.counters["commands"] += 1
-        vc = min(max(v, -self.cfg.max_speed_mps), self.cfg.max_speed_mps)
-        wc = min(max(w, -self.cfg.max_yaw_rate_radps), self.cfg.max_yaw_rate_radps)
-        if (vc, wc) != (v, w):
+        # clipped with comparisons, not min(max()): every vehicle commands every tick (v and w are finite here)
+        v_max, w_max = self.cfg.max_speed_mps, self.cfg.max_yaw_rate_radps
+        vc = -v_max if v < -v_max else v_max if v > v_max else v
+        wc = -w_max if w < -w_max else w_max if w > w_max else w
+        if vc != v or wc != w:
             self.counters["clipped"] += 1
         self.last_command_s = self.now if self.now is not None else stamp_s
         if not self.faults.hardware_error:
@@ -138,34 +145,50 @@ class SimDriver:
 
     # --------------------------------------------------------------- sources
     def pose(self) -> PoseEstimate | None:
-        self._self_step()
+        if self._own_clock is not None:  # standalone: catch the own physics up first
+            self._self_step()
         return self._pose
 
     def scan(self) -> RangeScan | None:
+        if callable(self._scan):  # taken, not cast yet: cast now, once
+            self._scan = self._scan()
         return self._scan
 
-    def set_scan(self, scan: RangeScan) -> None:
-        """The simulator hands the vehicle's newest scan over (its range sensor)."""
+    def set_scan(self, scan: RangeScan | Callable[[], RangeScan]) -> None:
+        """The simulator hands the vehicle's newest scan over (its range sensor),
+        or the means to cast it when the vehicle first reads it."""
         self._scan = scan
 
     # --------------------------------------------------------------- the owner's side
-    def tick(self, now_s: float) -> None:
-        """Called by whoever steps the physics, after each step."""
+    def tick(self, now_s: float, truth: tuple[float, float, float, float, float] | None = None) -> None:
+        """Called by whoever steps the physics, after each step.  ``truth`` is
+        this vehicle's (x, y, theta, v, w) as the physics has them now, for an
+        owner that reads a whole fleet's at once (one conversion, not one per vehicle)."""
         self.now = now_s
         if self.last_command_s is None:
             self.last_command_s = now_s  # the watchdog starts with the first tick
-        if self._watchdog_expired() or self.faults.hardware_error:
-            if self._watchdog_expired() and (self.physics.v_cmd[self.index] != 0.0 or self.physics.w_cmd[self.index] != 0.0):
+        expired = self._watchdog_expired()
+        if expired or self.faults.hardware_error:
+            if expired and (self.physics.v_cmd[self.index] != 0.0 or self.physics.w_cmd[self.index] != 0.0):
                 self.counters["watchdog_stops"] += 1
             self.stop()
         if not self.faults.freeze_pose:
-            i, cfg = self.index, self.cfg
-            x, y, th = self.physics.pose[i].tolist()
+            i, cfg, ph = self.index, self.cfg, self.physics
+            x, y, th, v, w = truth if truth is not None else (*ph.pose[i].tolist(), float(ph.v[i]), float(ph.w[i]))
             if cfg.pose_noise_m > 0.0 or cfg.heading_noise_rad > 0.0:
-                nx, ny, nth = self.rng.normal(0.0, 1.0, 3).tolist()
+                nx, ny, nth = self._pose_noise()
                 x, y = x + nx * cfg.pose_noise_m, y + ny * cfg.pose_noise_m
                 th = (th + nth * cfg.heading_noise_rad + math.pi) % math.tau - math.pi
-            self._pose = PoseEstimate(now_s, x, y, th, float(self.physics.v[i]), float(self.physics.w[i]))
+            self._pose = PoseEstimate(now_s, x, y, th, v, w)
+
+    def _pose_noise(self) -> list[float]:
+        """The next three standard normal draws of the pose noise.  Drawn a block
+        of ticks at a time (one rng call per vehicle per tick was most of a
+        100-vehicle fleet's sensing): the generator's draws are sequential, so row
+        k of a block is exactly the k-th three-draw call it replaces."""
+        if not self._noise_rows:
+            self._noise_rows = self.rng.normal(0.0, 1.0, (_POSE_NOISE_BLOCK, 3)).tolist()[::-1]  # pop() takes the first row
+        return self._noise_rows.pop()
 
     def _watchdog_expired(self) -> bool:
         return self.now is not None and self.last_command_s is not None and self.now - self.last_command_s > self.cfg.command_timeout_s

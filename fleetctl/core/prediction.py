@@ -38,6 +38,19 @@ def integrate_unicycle(pose: Array, v: Array | float, w: Array | float, dt: Arra
     return out
 
 
+def integrate_unicycle_one(x: float, y: float, th: float, v: float, w: float, dt: float) -> tuple[float, float, float]:
+    """:func:`integrate_unicycle` of one pose in plain floats, the same operations
+    in the same order (so the same result to the bit): for fleets so small
+    that numpy's per-call overhead is most of a physics step.  ``math`` raises
+    ValueError on an infinite angle where numpy gives NaN."""
+    dth = w * dt
+    half = 0.5 * dth
+    safe = 1e-20 if half == 0.0 else half
+    dist = v * dt * (math.sin(safe) / safe)
+    mid = th + half
+    return x + dist * math.cos(mid), y + dist * math.sin(mid), (th + dth + math.pi) % (2.0 * math.pi) - math.pi
+
+
 def predict_leader(
     pose: Array, v: Array | float, w: Array | float, stamp_s: Array | float, now_s: float, max_age_s: float = 0.5
 ) -> Array:
@@ -51,7 +64,11 @@ def predict_leader_one(
     pose: tuple[float, float, float], v: float, w: float, stamp_s: float, now_s: float, max_age_s: float = 0.5
 ) -> tuple[float, float, float]:
     """:func:`predict_leader` for one leader in plain floats (the follower node's hot path)."""
-    age = min(max(now_s - stamp_s, 0.0), max_age_s)
+    age = now_s - stamp_s  # clamped to [0, max_age_s] as min(max(...)) does, without two builtin calls
+    if age < 0.0:
+        age = 0.0
+    elif age > max_age_s:
+        age = max_age_s
     half = 0.5 * w * age
     k = 1.0 - half * half / 6.0 if abs(half) < 1e-4 else math.sin(half) / half
     dist = v * age * k

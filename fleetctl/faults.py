@@ -71,6 +71,9 @@ class FaultSchedule:
         self.events: list[dict] = []
         self._frozen_until: dict[int, float] = {}
         self._cut_until: dict[int, float] = {}
+        self._running: list | None = None  # the programs that tick, rebuilt when a fault starts or ends
+        self._steady = not faults  # no fault ever: the decision-maker never changes, found once
+        self._steady_dm = None
 
     def apply(self, t: float) -> None:
         while self.pending and self.pending[0].t_s <= t + 1e-9:
@@ -80,15 +83,23 @@ class FaultSchedule:
                 if t + 1e-9 >= end:
                     del table[i]
                     undo(i, t)
+                    self._running = None
 
     def running(self) -> list:
         """The programs that tick now (not killed, not frozen)."""
-        return [n for i, n in enumerate(self.nodes) if not self.lost[i] and i not in self._frozen_until]
+        if self._running is None:
+            self._running = [n for i, n in enumerate(self.nodes) if not self.lost[i] and i not in self._frozen_until]
+        return self._running
 
     def _decision_maker(self):
         """The decision-maker the fleet obeys: the live one of the highest epoch (None between a loss and an election)."""
+        if self._steady and self._steady_dm is not None:
+            return self._steady_dm
         live = [n for i, n in enumerate(self.nodes) if not self.lost[i] and n.brain is not None]
-        return max(live, key=lambda n: n.authority.epoch) if live else None
+        node = max(live, key=lambda n: n.authority.epoch) if live else None
+        if self._steady:
+            self._steady_dm = node
+        return node
 
     def decision_maker_plan(self):
         node = self._decision_maker()
@@ -103,6 +114,7 @@ class FaultSchedule:
     def _start(self, f: Fault, t: float) -> None:
         i = self._target(f)
         node = self.nodes[i]
+        self._running = None
         self.events.append({"t": round(t, 3), "kind": "fault", "vehicle": i, "detail": f.label})
         if f.kind == "kill":
             self.lost[i] = True

@@ -16,7 +16,8 @@ agrees on it before anything fails.
 
 The successor takes over only while it hears a majority of the fleet (itself
 and the vehicles whose states reached it within the lease; the silent
-decision-maker is not counted): a successor whose own link is cut hears the
+decision-maker is not counted; the vehicle program listens to the others
+only once the decision-maker has been quiet for half the lease): a successor whose own link is cut hears the
 decision-maker fall silent too, and taking over then would make it a second
 leader the moment its link returns.  A fleet of two therefore never fails
 over (its follower stops and stays stopped), and neither does a fleet that

@@ -169,7 +169,7 @@ class VehicleNode:
         self._formation_name = ""
         self._stopped_why: str | None = None  # why the watchdog holds this vehicle, None while it drives
         self._commanded = False
-        self._watching: int | None = None
+        self._watching: tuple[int | None, bool] = (None, False)  # (whose heartbeat the successor watches, whether the whole fleet's)
         self._lost: set[int] = set()  # decision-makers this vehicle replaced
         self._withheld = False  # a takeover is being withheld for want of a quorum
         self.wreck_guard = wreck_guard  # on the decision-maker: stop short of a silent vehicle in someone's path
@@ -356,12 +356,17 @@ class VehicleNode:
         else:
             self._withheld = False
         watch = authority.decision_maker if successor else None
-        if watch != self._watching:
+        # the decision-maker's state is the heartbeat; once it has been quiet for half
+        # the lease, every vehicle's (the quorum, and where everyone is at a takeover).
+        # Listening to the whole fleet all the time cost the successor a decode of
+        # every state of every tick (a fifth of formation-keeping's lockstep time)
+        wide = watch is not None and authority.silent_for(now) > 0.5 * self.timings.leader_lease_s
+        if (watch, wide) != self._watching:
             if self._watch_sub is not None:
                 self._watch_sub.close()
-            # every vehicle's state: the decision-maker's is the heartbeat, the others' the quorum
-            self._watch_sub = self.bus.subscribe(self.keys.states, self.on_watched_payload) if watch is not None else None
-            self._watching = watch
+            key = None if watch is None else self.keys.states if wide else self.keys.state(watch)
+            self._watch_sub = self.bus.subscribe(key, self.on_watched_payload) if key is not None else None
+            self._watching = (watch, wide)
 
     def on_watched_payload(self, payload: bytes) -> None:
         """A vehicle's state, on the decision-maker's successor."""

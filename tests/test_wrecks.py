@@ -51,3 +51,23 @@ def test_the_hazard_does_not_depend_on_where_the_world_is_turned(heading, speed,
         assert base == turned or edge < 1e-6
     else:
         assert base[:2] == turned[:2] and math.isclose(base[2], turned[2], abs_tol=1e-9)
+
+
+def test_the_hold_latches_on_a_hazard_freezes_followers_where_they_stand_and_clears_when_heard_again():
+    from fleetctl.core.fleet import FleetPlan
+    from fleetctl.core.wrecks import WreckHold
+
+    hold = WreckHold(GUARD, guide_offset_m=0.5)
+    poses = np.array([[0.0, 0.0, 0.0], [-5.0, 0.3, 0.0], [np.nan, np.nan, np.nan]])
+    speeds = np.array([[2.0, 0.0], [2.0, 0.0], [np.nan, np.nan]])
+    assert hold.update(poses, speeds, {2: (10.0, 0.0)}) == [] and not hold.holding  # 8 m of gap: far enough
+    events = hold.update(poses, speeds, {2: (4.0, 0.0)})
+    assert [e[:2] for e in events] == [("wreck-stop", 2)] and hold.holding
+    plan = FleetPlan(leader_of=np.array([-1, 0, 0]), slots=np.array([[0.0, 0.0], [-3.0, 0.0], [-6.0, 0.0]]),
+                     slot_rate=np.ones((3, 2)), target_slots=np.zeros((3, 2)), leader_cmd={0: (2.0, 0.0)}, in_transition=True)
+    frozen = hold.frozen(plan, poses)
+    assert np.allclose(frozen.slots[1], (-4.5, 0.3))  # guide points: d = 0.5 m ahead of the axles
+    assert np.allclose(frozen.slots[2], (-6.0, 0.0))  # unknown: as planned
+    assert not frozen.slot_rate.any() and not frozen.in_transition
+    assert hold.update(poses, np.zeros((3, 2)), {2: (4.0, 0.0)}) == [] and hold.holding  # stopped, still held
+    assert [e[0] for e in hold.update(poses, speeds, {})] == ["wreck-clear"] and not hold.holding

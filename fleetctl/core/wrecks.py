@@ -7,17 +7,21 @@ place.  A successor that took over from behind it, or a follower whose slot
 lies behind it, then drives into it.  The decision-maker hears every state, so
 it knows each silent vehicle's last pose: :meth:`WreckGuard.hazard` says when
 a moving vehicle's path ahead reaches one within its stopping distance, and
-the decision-maker then stops (its followers stop with it, in their slots).
+the decision-maker then holds the fleet (:class:`WreckHold`).
 A range sensor that saw vehicles would turn the wreck into an obstacle for the
 decision layer to pass; this is the guard for when nothing does.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Mapping
 
 import numpy as np
+
+from fleetctl.core.fleet import FleetPlan
+from fleetctl.core.geometry import relative_state
 
 DEFAULT_DECEL_MPS2 = 1.0  # a vehicle with no acceleration limit given: brake as if it had a gentle one
 
@@ -57,3 +61,51 @@ class WreckGuard:
                 if gap <= self.stopping_distance(v) and (worst is None or gap < worst[2]):
                     worst = (i, int(j), gap)
         return worst
+
+
+class WreckHold:
+    """What the decision-maker does with its :class:`WreckGuard`: once a hazard
+    is seen, hold the fleet (the decision-maker stops; every follower is held
+    where it stands, since a change under way would go on moving followers to
+    slots whose paths nobody checked against the wreck) until that vehicle is
+    heard again; a dead one stays where it is, and so does the fleet."""
+
+    def __init__(self, guard: WreckGuard, guide_offset_m: float):
+        self.guard = guard
+        self.guide_offset_m = guide_offset_m
+        self.wreck: int | None = None  # the silent vehicle the fleet is held for
+        self._frozen: tuple[np.ndarray, np.ndarray] | None = None  # (slots, zero rates) the followers hold meanwhile
+
+    def update(self, poses: np.ndarray, speeds: np.ndarray, wrecks: Mapping[int, tuple[float, float]]) -> list[tuple[str, int, str]]:
+        """Judge this tick (``wrecks``: last x, y of every vehicle silent for its
+        lease); returns the events it gives rise to, as (kind, vehicle, detail)."""
+        events = []
+        if self.wreck is not None:
+            if self.wreck in wrecks:
+                return events
+            events.append(("wreck-clear", self.wreck, f"vehicle {self.wreck} heard again"))
+            self.wreck, self._frozen = None, None
+        hit = self.guard.hazard(poses, speeds, wrecks)
+        if hit is not None:
+            moving, self.wreck, gap = hit
+            events.append(("wreck-stop", self.wreck, f"vehicle {moving} is {gap:.1f} m from silent vehicle {self.wreck}, "
+                                                     "within its stopping distance: the fleet stops"))
+        return events
+
+    @property
+    def holding(self) -> bool:
+        return self.wreck is not None
+
+    def frozen(self, plan: FleetPlan, poses: np.ndarray) -> FleetPlan:
+        """``plan`` with every follower's slot where it stood when the hold began."""
+        if self._frozen is None:
+            slots = np.array(plan.slots, dtype=float)
+            known = np.isfinite(poses).all(axis=1)
+            for i in np.flatnonzero(plan.leader_of >= 0).tolist():
+                lead = int(plan.leader_of[i])
+                if known[i] and known[lead]:
+                    lx, ly, _ = relative_state(poses[i], poses[lead], self.guide_offset_m)
+                    slots[i] = (float(lx), float(ly))
+            self._frozen = (slots, np.zeros_like(slots))
+        slots, rates = self._frozen
+        return dataclasses.replace(plan, slots=slots, slot_rate=rates, in_transition=False)

@@ -44,7 +44,6 @@ synchronised clock (chrony/PTP), on one machine ``time.monotonic``.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import threading
@@ -59,7 +58,6 @@ from fleetctl.core.control import VehicleLimits
 from fleetctl.core.decision import VEHICLE_FACTORS
 from fleetctl.core.fleet import FleetBrain, FleetPlan, FormationChange, Takeover
 from fleetctl.core.follower import FollowerCommand, FollowerController
-from fleetctl.core.geometry import relative_state
 from fleetctl.core.interfaces import HealthState, MotionDriver, PoseEstimate, PoseSource, RangeScan, RangeSource
 from fleetctl.core.messages import (
     HEALTH_CODE, FormationCommand, Message, MessageError, PilotOrder, PilotReport, ScanMessage, VehicleState, decode,
@@ -67,7 +65,7 @@ from fleetctl.core.messages import (
 )
 from fleetctl.core.pilot import SubFleetPilot
 from fleetctl.core.prediction import predict_leader_one
-from fleetctl.core.wrecks import WreckGuard
+from fleetctl.core.wrecks import WreckGuard, WreckHold
 from fleetctl.node.authority import Authority
 from fleetctl.transport.base import Bus, Subscription
 from fleetctl.transport.keys import FleetKeys
@@ -172,9 +170,8 @@ class VehicleNode:
         self._watching: tuple[int | None, bool] = (None, False)  # (whose heartbeat the successor watches, whether the whole fleet's)
         self._lost: set[int] = set()  # decision-makers this vehicle replaced
         self._withheld = False  # a takeover is being withheld for want of a quorum
-        self.wreck_guard = wreck_guard  # on the decision-maker: stop short of a silent vehicle in someone's path
-        self._wreck: int | None = None  # the silent vehicle this decision-maker holds its fleet for
-        self._frozen_slots: tuple[np.ndarray, np.ndarray] | None = None  # (slots, zero rates) every follower holds meanwhile
+        # on the decision-maker: stop short of a silent vehicle in someone's path
+        self._wreck_hold = WreckHold(wreck_guard, limits.guide_offset_m) if wreck_guard is not None else None
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> "VehicleNode":
@@ -481,7 +478,7 @@ class VehicleNode:
             v, w = self._stop("no_pose")
         elif self._held_for_wreck(now, poses, speeds):
             v, w = self._stop("wreck")
-            plan = self.last_plan = self._frozen(plan, poses)
+            plan = self.last_plan = self._wreck_hold.frozen(plan, poses)
         else:
             v, w = self._command(*plan.leader_cmd.get(self.vehicle_id, (0.0, 0.0)), now)
         for i, order in plan.orders.items():
@@ -506,42 +503,16 @@ class VehicleNode:
         self._event(now, "leader-elected", f"leads the sub-fleet of silent leader {silent} (epoch {self.authority.epoch})", vehicle=new)
 
     def _held_for_wreck(self, now: float, poses: np.ndarray, speeds: np.ndarray) -> bool:
-        """Stop the fleet (this vehicle, and every follower with it) while a
-        silent vehicle stands within someone's stopping distance ahead; held
-        until that vehicle is heard again (a dead one stays where it is)."""
-        if self.wreck_guard is None:
+        """Hold the fleet while a silent vehicle stands in someone's path (:class:`WreckHold`)."""
+        hold = self._wreck_hold
+        if hold is None:
             return False
         horizon = now - self.timings.leader_lease_s
         with self._lock:
             wrecks = {i: (st.x, st.y) for i, st in self._states.items() if st.stamp_s < horizon}
-        if self._wreck is not None:
-            if self._wreck in wrecks:
-                return True
-            self._event(now, "wreck-clear", f"vehicle {self._wreck} heard again", vehicle=self._wreck)
-            self._wreck, self._frozen_slots = None, None
-        hit = self.wreck_guard.hazard(poses, speeds, wrecks)
-        if hit is None:
-            return False
-        moving, wreck, gap = hit
-        self._wreck = wreck
-        self._event(now, "wreck-stop", f"vehicle {moving} is {gap:.1f} m from silent vehicle {wreck}, within its stopping distance: "
-                    "the fleet stops", vehicle=wreck)
-        return True
-
-    def _frozen(self, plan: FleetPlan, poses: np.ndarray) -> FleetPlan:
-        """``plan`` with every follower held where it stood when the fleet stopped
-        for a wreck: a change under way would go on moving followers to slots
-        whose paths nobody checked against the wreck."""
-        if self._frozen_slots is None:
-            slots = np.array(plan.slots, dtype=float)
-            for i in np.flatnonzero(plan.leader_of >= 0).tolist():
-                lead = int(plan.leader_of[i])
-                if np.isfinite(poses[i]).all() and np.isfinite(poses[lead]).all():
-                    lx, ly, _ = relative_state(poses[i], poses[lead], self.limits.guide_offset_m)
-                    slots[i] = (float(lx), float(ly))
-            self._frozen_slots = (slots, np.zeros_like(slots))
-        slots, rates = self._frozen_slots
-        return dataclasses.replace(plan, slots=slots, slot_rate=rates, in_transition=False)
+        for kind, vehicle, detail in hold.update(poses, speeds, wrecks):
+            self._event(now, kind, detail, vehicle=vehicle)
+        return hold.holding
 
     def _fleet_view(self, now: float) -> tuple[np.ndarray, np.ndarray, dict[int, RangeScan], dict]:
         poses = self._unknown_poses.copy()  # a copy of a NaN template: np.full costs four times as much, every tick

@@ -72,6 +72,20 @@ def test_nearest_ray_offsets_only_on_grazing_surfaces():
     assert on_face.sum() >= 5 and np.all(nearest_ray_offsets(s, 2.0 / 3.0)[on_face] == 0.0)
 
 
+def test_a_sector_looking_down_a_channel_puts_its_return_on_a_wall():
+    """World 0039 of sweep seed 1: from 0.7 m off a 3.1 m channel's
+    centre, heading 3 degrees towards its far wall, the sector straight ahead
+    sees that wall with its outer ray, while both neighbours see the walls
+    nearer.  Placed at its inner edge (the nearer neighbour's side) the return
+    was a phantom 27 m ahead in the middle of the channel."""
+    pose = np.array([0.0, -0.72, 0.053])
+    channel = road(3.09)
+    for seed in range(3):
+        lanes = perceive(channel, [pose + np.array([0.2 * i, 0.0, 0.0]) for i in range(12)], seed)
+        widths = [lane.width for lane, _ in lanes[2:]]
+        assert min(widths) >= 3.09 - 0.5, (seed, widths)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("seed", [1, 2])
 def test_narrowing_world_no_obstacle_and_the_12_m_section_within_half_a_metre(seed):

@@ -85,7 +85,9 @@ class LeaderPerception:
         self.blockage_pending = False
         self.road = self.estimator.update(scan)
         s, n, _ = self.route.project_point(float(pose[0]), float(pose[1]))
-        offsets = nearest_ray_offsets(scan, self.estimator.s.nearest_ray_fraction)
+        # the road's direction in the scanner's frame: where a sector looks down a passage
+        road = self.route.heading_at(s) - float(pose[2])
+        offsets = nearest_ray_offsets(scan, self.estimator.s.nearest_ray_fraction, road)
         self.gaps = [g for g in free_gaps(scan, pose, self.route, s, n, self.cfg, offsets) if g.width >= min_width]
         gap = choose_gap(self.gaps, n_pref, side, fit_width)
         if gap is None:
@@ -172,7 +174,7 @@ def choose_gap(gaps: list[Gap], n_pref: float, side: str | None, fit_width: floa
     return min(gaps, key=lambda g: min(abs(g.n_lo - n_pref), abs(g.n_hi - n_pref)))
 
 
-def nearest_ray_offsets(scan: RangeScan, fraction: float) -> np.ndarray:
+def nearest_ray_offsets(scan: RangeScan, fraction: float, road_bearing_rad: float | None = None) -> np.ndarray:
     """Per sector, the bearing (rad, relative to the sector's centre) of the ray that
     gave its nearest return, as far as the scan tells.
 
@@ -187,7 +189,17 @@ def nearest_ray_offsets(scan: RangeScan, fraction: float) -> np.ndarray:
     obstacle's end towards the face would widen the channel beside it.  ``fraction`` is
     that edge ray's offset as a fraction of the half-increment: 1 - 1/m for a
     sensor casting m rays per sector evenly (the SITL's 3: 2/3), close to 1
-    for a dense one (2/3 then errs on the narrow side)."""
+    for a dense one (2/3 then errs on the narrow side).
+
+    A sector whose *both* neighbours are steeply nearer looks down a passage
+    (a channel seen along its axis): its nearest ray is at one edge or the
+    other, and the nearer neighbour does not say which.  With
+    ``road_bearing_rad`` (the road's direction in the scanner's frame) it is the
+    edge steeper to the road, the one that meets a wall along the road first
+    (the rule of :func:`fleetctl.core.corridor._surfaces`); the nearer-neighbour
+    rule put the return of the sector straight down a 3.1 m channel on the
+    wrong edge, a phantom point 27 m ahead in the channel's middle that read
+    the channel as 1.3-1.5 m and the fleet as blocked."""
     r = np.asarray(scan.ranges_m, dtype=float)
     n = len(r)
     out = np.zeros(n)
@@ -206,4 +218,9 @@ def nearest_ray_offsets(scan: RangeScan, fraction: float) -> np.ndarray:
     half = 0.5 * scan.increment_rad * fraction
     out[up] = half
     out[down] = -half
+    if road_bearing_rad is not None:
+        with np.errstate(invalid="ignore"):
+            both = ok & (rr - nxt > steep) & (rr - prev > steep)
+        beam = scan.first_bearing_rad + scan.increment_rad * np.flatnonzero(both)
+        out[both] = half * np.sign(np.sin(2.0 * (beam - road_bearing_rad)))
     return out

@@ -4,6 +4,7 @@ the lateral equilibrium and steering, the command smoother, the route frame."""
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
@@ -83,3 +84,29 @@ def test_route_frame_round_trip_on_a_bend(s, n):
     x = np.array([[s, n]])
     ps, pn, _ = route.project(x)
     assert np.isfinite(ps[0]) and np.isfinite(pn[0])
+
+
+# ------------------------------------------------ deep formations (sweep fixes)
+def _paper_brain():
+    from fleetctl.core.decision import DecisionBrain
+    from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings
+    from fleetctl.core.formations import FormationLibrary, paper_library_path
+    from fleetctl.settings import load_toml
+
+    lib = FormationLibrary.from_table(load_toml(paper_library_path()), source="paper")
+    return DecisionBrain(lib, Route(np.array([[0.0, 0.0], [500.0, 0.0]])), DecisionSettings(), PAPER_GEOMETRY), lib
+
+
+def test_a_column_runs_at_its_smallest_spacing_and_is_not_rescaled():
+    """A column's width does not depend on its spacing; its depth does (and with
+    it offtracking and tail swing): it is entered at min_spacing and stays there
+    while the width it is given moves about."""
+    brain, lib = _paper_brain()
+    g = brain.groups[0]
+    changes = brain._formation_change(0.0, g, 4.0)  # only the column fits 4 m
+    column = lib.get("column")
+    assert [c.kind for c in changes] == ["reshape"] and g.formation == "column"
+    assert g.spacing == column.min_spacing
+    assert brain.target[:, 0].min() == -4 * column.min_spacing  # 12 m deep, not 20
+    for i, width in enumerate((4.5, 4.2, 4.8, 4.1)):
+        assert brain._formation_change(20.0 + i, g, width) == [] and g.spacing == column.min_spacing

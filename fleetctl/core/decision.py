@@ -351,6 +351,15 @@ class DecisionBrain:
         spacing = dec.spacing
         if self.s.use_eq31 and dec.formation == g.formation:  # eq. 31 scales the current formation
             spacing = min(spacing, dynamic_spacing(f.max_spacing, a_l, a_r, self.C, f.min_spacing, self.s.influence.spacing_rule))
+        if f.width(f.min_spacing) >= f.width(f.max_spacing) - 1e-9:
+            # a formation whose width does not depend on its spacing (a column)
+            # gains nothing from spacing out and pays in depth: slots are rigid in
+            # the leader's frame, so a follower D behind is D^2 / 2R off a curve
+            # and swings D sin(turn) at a kink of the road.  It runs at its
+            # smallest spacing, the depth worlds.py judges feasibility with
+            # (a column of 8 at 4.5 m was 31.5 m deep, and eq. 31 scaled it
+            # between 2.7 and 4.5 m as the factors came and went)
+            spacing = f.min_spacing
         spacing = f.clamp_spacing(spacing)
         if dec.formation == g.formation:
             # Measured widths jitter by tens of centimetres: spacing follows them

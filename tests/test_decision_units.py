@@ -110,3 +110,22 @@ def test_a_column_runs_at_its_smallest_spacing_and_is_not_rescaled():
     assert brain.target[:, 0].min() == -4 * column.min_spacing  # 12 m deep, not 20
     for i, width in enumerate((4.5, 4.2, 4.8, 4.1)):
         assert brain._formation_change(20.0 + i, g, width) == [] and g.spacing == column.min_spacing
+
+
+def test_turn_cap_holds_a_deep_formation_to_the_room_where_its_followers_are():
+    from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings
+    from fleetctl.core.pilot import SubFleetPilot
+
+    pilot = SubFleetPilot(Route(np.array([[0.0, 0.0], [500.0, 0.0]])), DecisionSettings(), PAPER_GEOMETRY)
+    fp = (1.0, 1.0)  # a column of 2 m vehicles
+    assert pilot.turn_cap(fp, 20.0, 2.0) == math.inf  # nothing driven through yet
+    for s in np.arange(80.0, 100.01, 0.2):  # a 4 m channel over the last 20 m
+        pilot._stretch.append((float(s), 4.0))
+    room = 0.5 * (4.0 - 2.0) - 0.5 * PAPER_GEOMETRY.width_margin_m
+    assert pilot.turn_cap(fp, 20.0, 2.0) == pytest.approx(2.0 * 2.0 * room / 20.0**2, rel=0.03)
+    assert pilot.turn_cap(fp, 1.0, 2.0) == math.inf  # a formation without depth is not limited
+    # the followers still in a wide stretch behind a channel's entrance: hardly limited
+    pilot._stretch.clear()
+    for s in np.arange(80.0, 100.01, 0.2):
+        pilot._stretch.append((float(s), 4.0 if s > 97.0 else 20.0))
+    assert pilot.turn_cap(fp, 20.0, 2.0) > 10.0 * 2.0 * 2.0 * room / 20.0**2

@@ -193,7 +193,7 @@ class DecisionBrain:
                 orders[g.leader] = SubFleetOrder(g.formation, g.spacing, g.side, *footprint, g.n_pref, gap)
             else:
                 steer_fp = footprint if g.make_room is None else (max(footprint[0], g.make_room[0]), max(footprint[1], g.make_room[1]))
-                cmds[g.leader] = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap)
+                cmds[g.leader] = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap, self._depth(g))
             for key, val in g.telemetry.items():
                 telemetry[f"{key}[{g.leader}]"] = val
         telemetry["groups"] = float(len(self.groups))
@@ -223,6 +223,11 @@ class DecisionBrain:
         ly = [now[i] for i in g.members] + [then[i] for i in g.members]
         e2 = 0.5 * self.e
         return max(max(ly, default=0.0), 0.0) + e2, max(-min(ly, default=0.0), 0.0) + e2
+
+    def _depth(self, g: SubFleet) -> float:
+        """How far behind its leader the group's deepest slot is, now or after its change."""
+        now, then = self.slots[:, 0].tolist(), self.target[:, 0].tolist()
+        return max([-now[i] for i in g.members] + [-then[i] for i in g.members] + [0.0])
 
     def _along_gaps(self, poses: np.ndarray) -> dict[int, float]:
         """While split: metres each sub-leader is behind (> 0) or ahead (< 0)

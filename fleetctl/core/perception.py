@@ -23,6 +23,7 @@ leak into the estimate.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -74,6 +75,9 @@ class LeaderPerception:
         self.road: RoadEstimate | None = None
         self.gaps: list[Gap] = []
         self.lane: Lane | None = None
+        self.width_here = math.nan  # free width of the stretch beside the leader, +/- near_ahead_m along the road
+        near = corridor.near_ahead_m
+        self._beside = dataclasses.replace(corridor, lookahead_m=near, behind_m=near) if near else corridor
         self._blocked_scans = (-2, -2)  # first and last scan in which channels() found the footprint blocked
         self.blockage_pending = False  # channels() found a blockage in this scan that is not confirmed yet
 
@@ -89,6 +93,10 @@ class LeaderPerception:
         road = self.route.heading_at(s) - float(pose[2])
         offsets = nearest_ray_offsets(scan, self.estimator.s.nearest_ray_fraction, road)
         self.gaps = [g for g in free_gaps(scan, pose, self.route, s, n, self.cfg, offsets) if g.width >= min_width]
+        # the free width of the stretch the leader is in (beside it, not the whole look-ahead)
+        local = free_gaps(scan, pose, self.route, s, n, self._beside, offsets)
+        here = next((g for g in local if g.n_lo <= n <= g.n_hi), None)
+        self.width_here = here.width if here is not None else 0.0
         gap = choose_gap(self.gaps, n_pref, side, fit_width)
         if gap is None:
             self.counters["no_gap"] += 1

@@ -15,6 +15,7 @@ sub-fleet and to decide the merge.
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 from typing import NamedTuple
@@ -36,6 +37,9 @@ MAX_STEEP_HEADING_DEG = 45.0  # the steepest a (sub-)leader heads off the route 
 BETA_REPORT_FLOOR = -1.0e3
 LANE_STALE_S = 0.5  # a lane not confirmed by a scan for this long is not steered by
 STEEP_TURN_SLACK_MPS = 0.5  # in a steep turn no follower drives more than this faster or slower than its leader for the turn
+STRETCH_MEMORY_M = 100.0  # how far back the free widths the leader drove through are kept (deeper than any formation)
+TURN_ROOM_FLOOR_M = 0.1  # a deep formation may always turn as if it had this much room (a squeezed reading must not freeze its heading)
+TURN_CAP_MIN_SPEED_MPS = 0.5  # the yaw cap of a deep formation as if it drove at least this fast (turning while slow or stopped)
 
 
 class SubFleetOrder(NamedTuple):
@@ -79,6 +83,7 @@ class SubFleetPilot:
         self.clear_ahead_m = math.inf  # along the road to the first surface in the strip the fleet sweeps
         self.home_n: float | None = None  # a split sub-fleet's lateral place in the formation (route frame)
         self.scan_stamp_s = -math.inf  # of the newest scan sensed
+        self._stretch: collections.deque[tuple[float, float]] = collections.deque()  # (s, free width beside the leader) it drove through
 
     def sense(self, scan: RangeScan, pose: np.ndarray, footprint: tuple[float, float], side: str | None, n_pref: float,
               lane_hint: float | None = None) -> None:
@@ -92,6 +97,10 @@ class SubFleetPilot:
         self.perception.update(scan, pose, pref, side, self.settings.lane_min_width_m, fit)
         self.scan_stamp_s = scan.stamp_s
         self.clear_ahead_m = self._clear_ahead(scan, pose, s_now, n_now, footprint)
+        if math.isfinite(self.perception.width_here):
+            self._stretch.append((s_now, self.perception.width_here))
+            while len(self._stretch) > 1 and self._stretch[0][0] < s_now - STRETCH_MEMORY_M:
+                self._stretch.popleft()
 
     def _clear_ahead(self, scan: RangeScan, pose: np.ndarray, s_now: float, n_now: float, footprint: tuple[float, float]) -> float:
         """Metres ahead to the first surface in the strip the fleet sweeps driving
@@ -137,10 +146,46 @@ class SubFleetPilot:
             return self.width_margin_m
         return spacing
 
-    def command(self, pose: np.ndarray, speed: tuple[float, float], dt: float, footprint: tuple[float, float], spacing: float, gap_m: float) -> tuple[float, float]:
-        """(v, w) along the route between the perceived lane's bounds, smoothed."""
+    def command(self, pose: np.ndarray, speed: tuple[float, float], dt: float, footprint: tuple[float, float], spacing: float, gap_m: float,
+                depth_m: float = 0.0) -> tuple[float, float]:
+        """(v, w) along the route between the perceived lane's bounds, smoothed.
+        ``depth_m``: how far behind the leader its (sub-)fleet's deepest slot is;
+        it bounds how sharply the leader turns (:meth:`turn_cap`)."""
         v, w = self._steer(pose, footprint, spacing, gap_m)
-        return self.smoother(v, w, dt, float(speed[0]), float(speed[1]))
+        v, w = self.smoother(v, w, dt, float(speed[0]), float(speed[1]))
+        cap = self.turn_cap(footprint, depth_m, v)
+        return v, min(max(w, -cap), cap)
+
+    def turn_cap(self, footprint: tuple[float, float], depth_m: float, v: float) -> float:
+        """The largest yaw rate at which a formation ``depth_m`` deep keeps every
+        follower inside the stretch of road it is in.
+
+        Slots are rigid in the leader's frame: a leader that starts turning at
+        curvature k swings a slot x behind it up to x^2 k / 2 to the outside of
+        the turn (and on a steady curve holds it that far inside); at the
+        route's kink where a one-sided narrowing ends (0.3-0.6 rad) the tail of
+        a column was whipped into the wall it was still beside.  The room a
+        follower x behind has is half the spare width of the road where it is,
+        as the leader measured it passing there (``width_here``), less half a
+        margin: the curvature is held to the smallest 2 room(s - x) / x^2 over
+        the formation's depth, but never below the route's own curvature over
+        twice that depth (an arc of the road is followed; a kink is smoothed
+        over it).  inf: no limit."""
+        if depth_m <= self.geometry.vehicle_width_m or not self._stretch:
+            return math.inf
+        s_now = self._stretch[-1][0]
+        used = footprint[0] + footprint[1]
+        k = math.inf
+        for s, width in self._stretch:
+            x = s_now - s
+            if self.geometry.vehicle_width_m <= x <= depth_m:
+                room = 0.5 * (width - used) - 0.5 * self.width_margin_m
+                k = min(k, 2.0 * max(room, TURN_ROOM_FLOOR_M) / (x * x))
+        if not math.isfinite(k):
+            return math.inf
+        span = 2.0 * depth_m
+        bend = abs((self.route.heading_at(s_now + span) - self.route.heading_at(s_now) + math.pi) % (2 * math.pi) - math.pi) / span
+        return max(v, TURN_CAP_MIN_SPEED_MPS) * max(k, bend)
 
     def _steer(self, pose: np.ndarray, footprint: tuple[float, float], spacing: float, gap_m: float) -> tuple[float, float]:
         s = self.settings

@@ -193,7 +193,7 @@ class DecisionBrain:
                 orders[g.leader] = SubFleetOrder(g.formation, g.spacing, g.side, *footprint, g.n_pref, gap)
             else:
                 steer_fp = footprint if g.make_room is None else (max(footprint[0], g.make_room[0]), max(footprint[1], g.make_room[1]))
-                cmds[g.leader] = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap)
+                cmds[g.leader] = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap, self._depth(g))
             for key, val in g.telemetry.items():
                 telemetry[f"{key}[{g.leader}]"] = val
         telemetry["groups"] = float(len(self.groups))
@@ -223,6 +223,11 @@ class DecisionBrain:
         ly = [now[i] for i in g.members] + [then[i] for i in g.members]
         e2 = 0.5 * self.e
         return max(max(ly, default=0.0), 0.0) + e2, max(-min(ly, default=0.0), 0.0) + e2
+
+    def _depth(self, g: SubFleet) -> float:
+        """How far behind its leader the group's deepest slot is, now or after its change."""
+        now, then = self.slots[:, 0].tolist(), self.target[:, 0].tolist()
+        return max([-now[i] for i in g.members] + [-then[i] for i in g.members] + [0.0])
 
     def _along_gaps(self, poses: np.ndarray) -> dict[int, float]:
         """While split: metres each sub-leader is behind (> 0) or ahead (< 0)
@@ -351,6 +356,15 @@ class DecisionBrain:
         spacing = dec.spacing
         if self.s.use_eq31 and dec.formation == g.formation:  # eq. 31 scales the current formation
             spacing = min(spacing, dynamic_spacing(f.max_spacing, a_l, a_r, self.C, f.min_spacing, self.s.influence.spacing_rule))
+        if f.width(f.min_spacing) >= f.width(f.max_spacing) - 1e-9:
+            # a formation whose width does not depend on its spacing (a column)
+            # gains nothing from spacing out and pays in depth: slots are rigid in
+            # the leader's frame, so a follower D behind is D^2 / 2R off a curve
+            # and swings D sin(turn) at a kink of the road.  It runs at its
+            # smallest spacing, the depth worlds.py judges feasibility with
+            # (a column of 8 at 4.5 m was 31.5 m deep, and eq. 31 scaled it
+            # between 2.7 and 4.5 m as the factors came and went)
+            spacing = f.min_spacing
         spacing = f.clamp_spacing(spacing)
         if dec.formation == g.formation:
             # Measured widths jitter by tens of centimetres: spacing follows them

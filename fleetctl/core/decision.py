@@ -351,6 +351,8 @@ class DecisionBrain:
         spacing = dec.spacing
         if self.s.use_eq31 and dec.formation == g.formation:  # eq. 31 scales the current formation
             spacing = min(spacing, dynamic_spacing(f.max_spacing, a_l, a_r, self.C, f.min_spacing, self.s.influence.spacing_rule))
+        if dec.formation != g.formation or spacing > g.spacing + SPACING_STEP_M:
+            spacing = self._eq31_in(g, f, spacing)
         spacing = f.clamp_spacing(spacing)
         if dec.formation == g.formation:
             # Measured widths jitter by tens of centimetres: spacing follows them
@@ -394,6 +396,18 @@ class DecisionBrain:
             g.last_scale_spacing = spacing if kind == "scale" else None
         self._retarget(g, dec.formation, spacing)
         return out
+
+    def _eq31_in(self, g: SubFleet, f, spacing: float) -> float:
+        """``spacing`` capped by eq. 31 on the factors the fleet will feel in
+        formation ``f`` at that spacing (a new shape, a wider spacing, a merge:
+        wider, the walls press harder).  Judged on the factors of the fleet as
+        it is, narrowing's reopening widened its formation to 5.0 m and eq. 31
+        took it back to 3.1 m 50 ms later; reshapes, restores and the merge did
+        the same."""
+        if not self.s.use_eq31 or not isinstance(g.pilot, SubFleetPilot):
+            return spacing
+        a_l, a_r = g.pilot.factors_at(f.half_widths(spacing), spacing)
+        return min(spacing, dynamic_spacing(f.max_spacing, a_l, a_r, self.C, f.min_spacing, self.s.influence.spacing_rule))
 
     def _fits_here(self, g: SubFleet, f, spacing: float) -> bool:
         """Formation ``f`` at ``spacing``, around the leader where it is now, inside
@@ -560,6 +574,7 @@ class DecisionBrain:
         if t - main.merge_since < self.s.restore_hold_s:
             return None
         f, spacing = best
+        spacing = self._eq31_in(main, f, spacing)  # the merged fleet is wider than either sub-fleet was
         self.leader_of = f.leader_of()
         self.target = f.vehicle_slots(spacing)
         cur = self.target.copy()  # where a vehicle is not heard (a lost one), its place in the base

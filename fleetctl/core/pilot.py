@@ -24,10 +24,11 @@ import numpy as np
 from fleetctl.core.corridor import blockage_ahead
 from fleetctl.core.decision_settings import DecisionSettings, FleetGeometry, resolve_lengths
 from fleetctl.core.frenet import Route
+from fleetctl.core import influence
 from fleetctl.core.influence import obstacle_forward_factor
 from fleetctl.core.interfaces import RangeScan
 from fleetctl.core.perception import Lane, LeaderPerception
-from fleetctl.core.steering import CommandSmoother, SteeringSettings, steer
+from fleetctl.core.steering import CommandSmoother, SteeringSettings, boundary_distances, steer
 
 
 MAX_STEEP_HEADING_DEG = 45.0  # the steepest a (sub-)leader heads off the route to reach its lane before a surface
@@ -192,6 +193,19 @@ class SubFleetPilot:
         channels = self.perception.channels(n_now, w_l, w_r)  # what the split is decided on
         self.telemetry.update({"W_1": channels[0].width if channels else math.nan, "W_2": channels[1].width if channels else math.nan})
         return v, out.w
+
+    def factors_at(self, footprint: tuple[float, float], spacing: float) -> tuple[float, float]:
+        """alpha_l, alpha_r (eqs. 25-26) a fleet of ``footprint`` at ``spacing``
+        would see where this pilot last steered: what a wider formation would
+        feel before the decision layer widens to it.  (0, 0) with no lane."""
+        lane, n_now = self.perception.lane, self.telemetry.get("n", math.nan)
+        if self.baseline or lane is None or "alpha_l" not in self.telemetry or not math.isfinite(n_now):
+            return 0.0, 0.0
+        lo, hi = self._bounds(lane, n_now)
+        l_l, l_r, l0 = boundary_distances(n_now, lo, hi, *footprint, self.lateral_keep(footprint, spacing))
+        k1 = self.settings.influence.K1
+        return (influence.lateral_factor(l_l if l_l > 0.0 else math.inf, l0, k1),
+                influence.lateral_factor(l_r if l_r > 0.0 else math.inf, l0, k1))
 
     def _bounds(self, lane: Lane, n_now: float) -> tuple[float, float]:
         """The lane bounds the factors and the lateral law see: the filtered lane,

@@ -68,7 +68,8 @@ def test_map_is_zoomed_to_the_corridor_with_footprints_at_each_change():
         lo, hi = ax.get_ylim()
         assert hi - lo < 0.6 * (world_y.max() - world_y.min())  # not the whole 80 m road
     m = marks(track)
-    assert [label.split(" ")[0] for _, label in m] == ["start", "split", "merge", "end"]  # the scale at the merge drawn once
+    # the scale 20 s after the merge (walls receding) is a change of its own; changes closer than MARK_MIN_GAP_S share one mark
+    assert [label.split(" ")[0] for _, label in m] == ["start", "split", "merge", "scale", "end"]
     n = result.pose.shape[1]
     from matplotlib.patches import Circle
 
@@ -105,3 +106,14 @@ def test_compare_refuses_a_scripted_scenario(tmp_path, capsys):
     assert main(["sim", "formation-keeping", "--out", str(tmp_path / "o"), "--compare"]) == 2
     assert "--compare" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_changes_closer_than_the_mark_gap_share_one_mark():
+    from fleetctl.plot_maps import MARK_MIN_GAP_S, Track, marks
+
+    t = np.arange(0.0, 60.0, 0.05)
+    changes = [{"t": 10.0, "kind": "merge", "formation": "a"}, {"t": 10.05, "kind": "scale", "formation": "a"},
+               {"t": 10.0 + MARK_MIN_GAP_S, "kind": "scale", "formation": "a"}, {"t": 58.0, "kind": "restore", "formation": "b"}]
+    m = marks(Track("x", t, np.zeros((len(t), 2, 3)), [0], changes, []))
+    assert [label for _, label in m] == ["start", "merge a", "scale a", "restore b"]  # no "end" 2 s after the last mark
+    assert m[1][0] == int(np.searchsorted(t, 10.0))

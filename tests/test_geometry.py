@@ -57,3 +57,14 @@ def test_scalar_prediction_matches_vectorised(x, y, th, v, w, age):
     b = predict_leader_one((x, y, th), v, w, 10.0, 10.0 + age, max_age_s=0.5)
     assert np.allclose(a[:2], b[:2], atol=1e-9 * (1 + abs(x) + abs(y)))
     assert abs(float(wrap_angle(a[2] - b[2]))) < 1e-9
+
+
+def test_slots_where_they_stand_places_heard_followers_and_falls_back_for_the_rest():
+    from fleetctl.core.geometry import slots_where_they_stand
+
+    poses = np.array([[0.0, 0.0, 0.0], [-5.0, 2.0, 0.0], [np.nan, np.nan, np.nan], [-3.0, -1.0, 0.0]])
+    fallback = np.array([[0.0, 0.0], [9.0, 9.0], [7.0, 7.0], [6.0, 6.0]])
+    slots, placed = slots_where_they_stand(np.array([-1, 0, 0, 2]), poses, 0.5, fallback)
+    assert placed == [1] and np.allclose(slots[1], (-4.5, 2.0))
+    assert np.allclose(slots[[0, 2, 3]], fallback[[0, 2, 3]])  # the leader, an unheard one, one whose leader is unheard
+    assert np.allclose(fallback[1], (9.0, 9.0))  # the fallback is not written into

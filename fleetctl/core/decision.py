@@ -48,10 +48,10 @@ from typing import Mapping
 import numpy as np
 
 from fleetctl.core.decision_settings import DecisionSettings, FleetGeometry, resolve_lengths
-from fleetctl.core.fleet import FleetPlan, FormationChange
+from fleetctl.core.fleet import VEHICLE_FACTORS, FleetPlan, FormationChange
 from fleetctl.core.formations import FormationLibrary, SlotTransition, step_slots
 from fleetctl.core.frenet import Route
-from fleetctl.core.geometry import relative_state
+from fleetctl.core.geometry import relative_state, slots_where_they_stand
 from fleetctl.core.influence import alpha_limit, calibrated_spacing_gain, dynamic_spacing, influence_distance
 from fleetctl.core.interfaces import RangeScan
 from fleetctl.core.pilot import RemotePilot, SubFleetOrder, SubFleetPilot, SubFleetReport
@@ -60,7 +60,6 @@ from fleetctl.core.pilot import RemotePilot, SubFleetOrder, SubFleetPilot, SubFl
 SPACING_STEP_M = 0.25  # smallest spacing change worth moving the slots for
 SPLIT_CONFIRM_S = 1.5  # the split must fit the narrowest channels seen this long (2-3 m of approach)
 BLOCK_REPORT_GAP_S = 30.0  # a block declared again this soon after the last report is the same one
-VEHICLE_FACTORS = ("silent_leader", "new_leader")  # the factors of a "promote" change that name vehicles (a role, in role space)
 BLOCK_CONFIRM_S = 0.5  # nothing fits for this long before the fleet is declared blocked (one scan can be wrong)
 
 
@@ -591,15 +590,9 @@ class DecisionBrain:
         spacing = self._eq31_in(main, f, spacing)  # the merged fleet is wider than either sub-fleet was
         self.leader_of = f.leader_of()
         self.target = f.vehicle_slots(spacing)
-        cur = self.target.copy()  # where a vehicle is not heard (a lost one), its place in the base
-        known = np.isfinite(poses).all(axis=1)
-        for i in range(1, self.n):
-            if known[i]:
-                lx, ly, _ = relative_state(poses[i], poses[0], self.d)
-                cur[i] = (float(lx), float(ly))
-        cur[0] = 0.0
-        self.slots = cur
-        self.tr = SlotTransition(start=cur.copy(), target=self.target.copy(), stages=(), path="straight")
+        # where a vehicle is not heard (a lost one), its place in the base
+        self.slots = slots_where_they_stand(self.leader_of, poses, self.d, self.target)[0]
+        self.tr = SlotTransition(start=self.slots.copy(), target=self.target.copy(), stages=(), path="straight")
         self.groups = [SubFleet(0, list(range(1, self.n)), f.name, spacing, None, main.pilot, math.nan)]
         return FormationChange(round(t, 3), "merge", f.name, f"one lane of {lane.width:.1f} m again", {"lane_width_m": round(lane.width, 3), "spacing_m": round(spacing, 3)})
 
@@ -620,14 +613,7 @@ class DecisionBrain:
         leader_of = f.leader_of()
         known = np.isfinite(poses).all(axis=1)
         nominal = f.vehicle_slots()
-        held = nominal.copy()
-        placed = []
-        for i in np.flatnonzero(leader_of >= 0).tolist():
-            lead = int(leader_of[i])
-            if known[i] and known[lead]:
-                lx, ly, _ = relative_state(poses[i], poses[lead], self.d)
-                held[i] = (float(lx), float(ly))
-                placed.append(i)
+        held, placed = slots_where_they_stand(leader_of, poses, self.d, nominal)
         norm = float((nominal[placed] ** 2).sum())
         scale = float((held[placed] * nominal[placed]).sum()) / norm if norm > 0.0 else 1.0
         spacing = f.clamp_spacing(scale * f.spec.spacing)
@@ -674,7 +660,7 @@ class DecisionBrain:
         mission does not complete (nobody is left to tell where it is)."""
         out = []
         known = np.isfinite(poses).all(axis=1)
-        for g in list(self.groups):
+        for g in self.groups:
             if g.leader == 0 or known[g.leader]:
                 continue
             heard = [m for m in sorted(g.members) if known[m]]

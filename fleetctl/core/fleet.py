@@ -19,6 +19,9 @@ from fleetctl.core.interfaces import RangeScan
 from fleetctl.core.pilot import SubFleetOrder, SubFleetPilot, SubFleetReport
 
 
+VEHICLE_FACTORS = ("silent_leader", "new_leader")  # the factors of a "promote" change that name vehicles (a role, in role space)
+
+
 @dataclass(frozen=True)
 class FormationChange:
     t: float

@@ -67,6 +67,24 @@ def relative_state(follower_pose: ArrayLike, leader_pose: ArrayLike, d: float) -
     return dx * c + dy * s, -dx * s + dy * c, wrap_angle(thf - thl)
 
 
+def slots_where_they_stand(leader_of: np.ndarray, poses: np.ndarray, d: float, fallback: np.ndarray) -> tuple[np.ndarray, list[int]]:
+    """Every follower's slot (guide point in its leader's frame) where it stands
+    now, and the followers so placed; ``fallback``'s row where the follower or
+    its leader has no known pose (NaN), and for the leaders (``leader_of < 0``).
+    What a formation is re-anchored on when nobody must move (a merge, a
+    takeover, a fleet held before a wreck)."""
+    slots = np.array(fallback, dtype=float)
+    known = np.isfinite(poses).all(axis=1)
+    placed = []
+    for i in np.flatnonzero(leader_of >= 0).tolist():
+        lead = int(leader_of[i])
+        if known[i] and known[lead]:
+            lx, ly, _ = relative_state(poses[i], poses[lead], d)
+            slots[i] = (float(lx), float(ly))
+            placed.append(i)
+    return slots, placed
+
+
 def slot_pose_world(slots: ArrayLike, leader_pose: ArrayLike, d: float) -> Array:
     """Axle pose (x, y, theta) a follower would have sitting exactly in ``slots``
     with the leader's heading: used to place vehicles and to draw targets."""

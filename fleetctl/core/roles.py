@@ -20,8 +20,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from fleetctl.core.decision import VEHICLE_FACTORS
-from fleetctl.core.fleet import FleetBrain, FleetPlan, FormationChange
+from fleetctl.core.fleet import VEHICLE_FACTORS, FleetBrain, FleetPlan, FormationChange
 from fleetctl.core.formations import FormationLibrary
 from fleetctl.core.interfaces import RangeScan
 

@@ -21,7 +21,7 @@ from typing import Mapping
 import numpy as np
 
 from fleetctl.core.fleet import FleetPlan
-from fleetctl.core.geometry import relative_state
+from fleetctl.core.geometry import slots_where_they_stand
 
 DEFAULT_DECEL_MPS2 = 1.0  # a vehicle with no acceleration limit given: brake as if it had a gentle one
 
@@ -99,13 +99,7 @@ class WreckHold:
     def frozen(self, plan: FleetPlan, poses: np.ndarray) -> FleetPlan:
         """``plan`` with every follower's slot where it stood when the hold began."""
         if self._frozen is None:
-            slots = np.array(plan.slots, dtype=float)
-            known = np.isfinite(poses).all(axis=1)
-            for i in np.flatnonzero(plan.leader_of >= 0).tolist():
-                lead = int(plan.leader_of[i])
-                if known[i] and known[lead]:
-                    lx, ly, _ = relative_state(poses[i], poses[lead], self.guide_offset_m)
-                    slots[i] = (float(lx), float(ly))
+            slots = slots_where_they_stand(plan.leader_of, poses, self.guide_offset_m, plan.slots)[0]
             self._frozen = (slots, np.zeros_like(slots))
         slots, rates = self._frozen
         return dataclasses.replace(plan, slots=slots, slot_rate=rates, in_transition=False)

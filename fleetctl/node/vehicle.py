@@ -55,8 +55,7 @@ from typing import Callable
 import numpy as np
 
 from fleetctl.core.control import VehicleLimits
-from fleetctl.core.decision import VEHICLE_FACTORS
-from fleetctl.core.fleet import FleetBrain, FleetPlan, FormationChange, Takeover
+from fleetctl.core.fleet import VEHICLE_FACTORS, FleetBrain, FleetPlan, FormationChange, Takeover
 from fleetctl.core.follower import FollowerCommand, FollowerController
 from fleetctl.core.interfaces import HealthState, MotionDriver, PoseEstimate, PoseSource, RangeScan, RangeSource
 from fleetctl.core.messages import (
@@ -356,7 +355,7 @@ class VehicleNode:
         # the decision-maker's state is the heartbeat; once it has been quiet for half
         # the lease, every vehicle's (the quorum, and where everyone is at a takeover).
         # Listening to the whole fleet all the time cost the successor a decode of
-        # every state of every tick (a fifth of formation-keeping's lockstep time)
+        # every state of every tick (over a third of formation-keeping's lockstep time)
         wide = watch is not None and authority.silent_for(now) > 0.5 * self.timings.leader_lease_s
         if (watch, wide) != self._watching:
             if self._watch_sub is not None:

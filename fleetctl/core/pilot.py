@@ -249,8 +249,7 @@ class SubFleetPilot:
         lo, hi = self._bounds(lane, n_now)
         l_l, l_r, l0 = boundary_distances(n_now, lo, hi, *footprint, self.lateral_keep(footprint, spacing))
         k1 = self.settings.influence.K1
-        return (influence.lateral_factor(l_l if l_l > 0.0 else math.inf, l0, k1),
-                influence.lateral_factor(l_r if l_r > 0.0 else math.inf, l0, k1))
+        return influence.lateral_factor(l_l, l0, k1), influence.lateral_factor(l_r, l0, k1)
 
     def _bounds(self, lane: Lane, n_now: float) -> tuple[float, float]:
         """The lane bounds the factors and the lateral law see: the filtered lane,

@@ -96,7 +96,11 @@ def boundary_distances(n: float, n_lo: float, n_hi: float, w_l: float, w_r: floa
     l_0 = W + d uses its half-width W: the same numbers for the paper's fleet,
     the right ones for a sub-fleet."""
     centre, half = n + 0.5 * (w_l - w_r), 0.5 * (w_l + w_r)
-    return n_hi - centre, centre - n_lo, influence.influence_distance(half, spacing)
+    l_l, l_r = n_hi - centre, centre - n_lo
+    # A fleet still moving into its lane (a sub-fleet heading for its channel)
+    # can have a bound on the wrong side of its centre: that is a manoeuvre, not
+    # a road pressing in, so it exerts no factor (inf: "no boundary").
+    return (l_l if l_l > 0.0 else math.inf), (l_r if l_r > 0.0 else math.inf), influence.influence_distance(half, spacing)
 
 
 def steer(
@@ -120,11 +124,6 @@ def steer(
     place it returns to where the lane allows (a split sub-fleet's place in the
     formation); None: it holds its lateral position."""
     l_l, l_r, l0 = boundary_distances(n, n_lo, n_hi, w_l, w_r, spacing)
-    # A fleet still moving into its lane (a sub-fleet heading for its channel)
-    # can have a bound on the wrong side of its centre: that is a manoeuvre, not
-    # a road pressing in, so it exerts no factor (inf: "no boundary").
-    l_l = l_l if l_l > 0.0 else math.inf
-    l_r = l_r if l_r > 0.0 else math.inf
     a_l = influence.lateral_factor(l_l, l0, ist.K1)
     a_r = influence.lateral_factor(l_r, l0, ist.K1)
     # k: forward projection of the +/-theta ray that meets a boundary at lateral l

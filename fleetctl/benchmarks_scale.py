@@ -8,14 +8,16 @@ formation-keeping widened to 50 vehicles and publishes its state and the 49
 formation commands, each follower runs the control law against the leader's
 state.  Once every follower has heard the leader, the bench sends SIGUSR1
 (start measuring) and after the window SIGTERM; each follower then prints
-its worst *command age* (at a tick that commanded its driver: now minus the
+its *command ages* (at a tick that commanded its driver: now minus the
 stamp of the leader state the control law used; a tick that had to stop for
-a stale state counts with the age of the state it did have).  ``cpu_cores``
+a stale state counts with the age of the state it did have).  Followers run
+as ``fleetctl vehicle`` runs them: each new leader state wakes the loop.  ``cpu_cores``
 is the CPU time of all 51 processes (router included) over the window,
 divided by its length, read from /proc.
 
-Reported: {processes, worst_cmd_age_ms, cpu_cores} and the window, the
-followers that reported, and their stale stops.
+Reported: {processes, worst_cmd_age_ms, cpu_cores}, the ages' p50/p99 and
+how many were over 50 ms, the window, the followers that reported, and
+their stale stops.
 """
 
 from __future__ import annotations
@@ -103,13 +105,19 @@ def bench_scale(args) -> dict:
                 for line in (out or "").splitlines():
                     if line.startswith("{"):
                         reports.append(json.loads(line))
-    ages = [r["worst_cmd_age_ms"] for r in reports if r.get("worst_cmd_age_ms") is not None]
+    ages = sorted(a for r in reports for a in r.get("cmd_ages_ms", ()))
     return {"scale_50": {
-        "processes": len(procs), "processes_alive_at_end": alive, "worst_cmd_age_ms": round(max(ages), 1) if ages else None,
+        "processes": len(procs), "processes_alive_at_end": alive, "worst_cmd_age_ms": round(ages[-1], 1) if ages else None,
+        "cmd_age_ms": {"p50": _quantile(ages, 0.5), "p99": _quantile(ages, 0.99), "over_50": sum(a > 50.0 for a in ages),
+                       "ticks": len(ages)},
         "cpu_cores": round((cpu1 - cpu0) / (t1 - t0), 2), "window_s": round(t1 - t0, 1),
-        "followers_ready": ready, "followers_reported": len(ages),
+        "followers_ready": ready, "followers_reported": sum("cmd_ages_ms" in r for r in reports),
         "stale_stops_in_window": sum(r.get("stale_stops", 0) for r in reports),
     }}
+
+
+def _quantile(ordered: list[float], q: float) -> float | None:
+    return round(ordered[min(len(ordered) - 1, int(q * len(ordered)))], 1) if ordered else None
 
 
 def _wait_ready(followers: list[subprocess.Popen], timeout_s: float) -> int:
@@ -153,7 +161,7 @@ def vehicle_main(mission: str, vehicle: int, endpoint: str) -> int:
     measuring, stop = threading.Event(), threading.Event()
     signal.signal(signal.SIGUSR1, lambda *_: measuring.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    worst = [None]
+    ages_ms: list[float] = []
     stale = [0]
     said_ready = [False]
 
@@ -169,11 +177,12 @@ def vehicle_main(mission: str, vehicle: int, endpoint: str) -> int:
             said_ready[0] = True
             print("ready", flush=True)
         if measuring.is_set():
-            age = (now - lead.stamp_s) * 1000.0
-            worst[0] = age if worst[0] is None else max(worst[0], age)
+            ages_ms.append((now - lead.stamp_s) * 1000.0)
             stale[0] += node.counters["stops_stale"] - before
 
-    loop = RateLoop(tick, RATE_HZ, on_error=node.stop_motion, on_exit=node.stop_motion, name=f"scale-{vehicle}").start()
+    loop = RateLoop(tick, RATE_HZ, on_error=node.stop_motion, on_exit=node.stop_motion, name=f"scale-{vehicle}")
+    node.on_new_leader_state = loop.wake  # as `fleetctl vehicle` runs a follower
+    loop.start()
     try:
         while not stop.wait(0.5):
             pass
@@ -183,7 +192,7 @@ def vehicle_main(mission: str, vehicle: int, endpoint: str) -> int:
         driver.close()
         bus.close()
     if vehicle != 0:
-        print(json.dumps({"vehicle": vehicle, "worst_cmd_age_ms": worst[0], "stale_stops": stale[0]}), flush=True)
+        print(json.dumps({"vehicle": vehicle, "cmd_ages_ms": [round(a, 2) for a in ages_ms], "stale_stops": stale[0]}), flush=True)
     return 0
 
 

@@ -88,7 +88,8 @@ class SimDriver:
         return driver
 
     def _self_step(self) -> None:
-        """Standalone only: advance the own physics to the clock (at most a second of catch-up)."""
+        """Standalone only: advance the own physics to the clock (at most a second of
+        catch-up), the last step a partial one: the pose stamped ``now`` is the pose at now."""
         if self._own_clock is None:
             return
         now = self._own_clock()
@@ -97,6 +98,9 @@ class SimDriver:
         while self._sim_t + dt <= now:
             self.physics.step(dt)
             self._sim_t += dt
+        if now > self._sim_t:
+            self.physics.step(now - self._sim_t)
+            self._sim_t = now
         self.tick(now)
 
     # --------------------------------------------------------------- driver

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -22,7 +23,7 @@ from fleetctl.core.messages import (
 )
 from fleetctl.core.pilot import SubFleetOrder, SubFleetPilot
 from fleetctl.core.route import ScriptedRoute
-from fleetctl.node.loop import RateLoop
+from fleetctl.node.loop import WAKE_FALLBACK, WAKE_MIN_GAP, RateLoop
 from fleetctl.node.vehicle import VehicleNode
 from fleetctl.transport.inproc import InProcBus
 from fleetctl.transport.keys import FleetKeys
@@ -136,6 +137,8 @@ def test_follower_counts_every_bad_leader_payload_and_never_raises(payload, coun
 def test_follower_rejects_wrong_types_corrupt_fields_and_foreign_or_old_states():
     clock = Clock()
     node, _, bus = _follower(clock)
+    wakes = []
+    node.on_new_leader_state = lambda: wakes.append(node.controller.leader.seq)  # the real-time loop's wake
     good = _state(clock, seq=2)
     nan_x = bytearray(good)
     nan_x[22:30] = np.float64(np.nan).tobytes()  # header 22: x
@@ -143,6 +146,7 @@ def test_follower_rejects_wrong_types_corrupt_fields_and_foreign_or_old_states()
         node.on_leader_payload(payload)
     c = node.counters
     assert (c["leader_bad_x"], c["leader_other_sender"], c["leader_accepted"], c["leader_out_of_order"], c["leader_wrong_type"]) == (1, 1, 1, 1, 1)
+    assert wakes == [2]  # woken by the accepted state alone, after the controller has it
 
 
 def test_follower_takes_its_slot_only_from_the_decision_maker_and_in_order():
@@ -339,3 +343,24 @@ def test_loop_survives_a_failing_tick_and_stops_cleanly():
     assert exits.is_set() and not loop.running
     with pytest.raises(ValueError):
         RateLoop(tick, 0.0)
+
+
+def test_a_woken_loop_ticks_early_but_never_within_the_minimum_gap_and_then_keeps_the_wakers_phase():
+    """RateLoop.wake (a follower's new leader state): the held wake fires once the
+    minimum gap is up, and the next tick of the loop's own clock comes a fallback
+    later.  Only lower bounds on the intervals: a loaded machine delays, never hastens."""
+    stamps: list[float] = []
+    loop = RateLoop(lambda: stamps.append(time.monotonic()), 2.0, name="t")  # period 0.5 s
+    loop.start()
+    end = time.monotonic() + 5.0
+    while not stamps and time.monotonic() < end:
+        time.sleep(0.001)
+    loop.wake()  # right after the first tick: too soon, held for 0.8 periods
+    while len(stamps) < 3 and time.monotonic() < end:
+        time.sleep(0.01)
+    loop.stop()
+    assert len(stamps) >= 3
+    period = loop.period_s
+    assert stamps[1] - stamps[0] >= WAKE_MIN_GAP * period - 1e-3
+    assert loop.counters["woken_ticks"] >= 1  # the second tick was the wake's, not the 0.5 s clock's
+    assert stamps[2] - stamps[1] >= WAKE_FALLBACK * period - 1e-3  # not 0.5 s after the first: re-phased to the wake

@@ -144,7 +144,9 @@ def run(args) -> int:
             tick = recorder.wrap(tick)
         notifier.ready(f"vehicle {cfg.vehicle_id} ({cfg.role}) of fleet {cfg.fleet} running at {cfg.rate_hz:g} Hz")  # before the first ping
         loop = RateLoop(_supervised_tick(tick, watch, notifier), cfg.rate_hz, on_error=node.stop_motion, on_exit=node.stop_motion,
-                        name=f"vehicle-{cfg.vehicle_id}").start()
+                        name=f"vehicle-{cfg.vehicle_id}")
+        node.on_new_leader_state = loop.wake  # a follower acts on its leader's state as it arrives
+        loop.start()
         run_until_signalled(args.duration)
     finally:
         notifier.stopping()

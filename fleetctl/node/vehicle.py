@@ -127,6 +127,9 @@ class VehicleNode:
         self.pilot_factory = pilot_factory
         self.brain_factory = brain_factory  # what this vehicle decides with if it takes over
         self.events: list[dict] = []  # watchdog stops and resumes, leader loss and election
+        # called (on the transport's thread) when a new state of the leader is accepted: a real-time
+        # harness wakes its RateLoop with it, so a follower acts on its leader's state as it arrives
+        self.on_new_leader_state: Callable[[], None] | None = None
         self.pilot: SubFleetPilot | None = None  # while this vehicle leads a sub-fleet
         self.clock = clock
         self.timings = timings
@@ -220,6 +223,8 @@ class VehicleNode:
             self.controller.on_leader_state(msg)
             late = self.controller.rejected_out_of_order != before
             self.counters["leader_out_of_order" if late else "leader_accepted"] += 1
+        if not late and self.on_new_leader_state is not None:
+            self.on_new_leader_state()
 
     def on_formation_payload(self, payload: bytes) -> None:
         msg = self._decode(payload, FormationCommand, "formation")

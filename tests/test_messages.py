@@ -19,7 +19,7 @@ ids = st.integers(0, MAX_VEHICLES - 1)
 seqs = st.integers(0, 2**32 - 1)
 stamps = st.floats(0, 1e9)
 # names are NUL-padded on the wire; lone surrogates have no UTF-8 (refused: test below)
-names = st.text(st.characters(blacklist_characters="\0", blacklist_categories=("Cs",)), max_size=5)
+names = st.text(st.characters(blacklist_characters="\0", blacklist_categories=("Cs",)), max_size=4)  # 4 code points of up to 4 bytes: within the 16-byte name
 HEADER = 22  # magic 2, version 1, type 1, sender 2, epoch 4, seq 4, stamp 8
 
 
@@ -47,14 +47,14 @@ def test_scan_round_trip_keeps_no_return_as_nan(sender, stamp, ranges):
 pos = st.floats(0, 1e3)
 
 
-@given(ids, stamps, ids, names, pos, st.sampled_from([None, "left", "right"]), pos, pos, fin, fin)
-def test_order_round_trip(sender, stamp, vehicle, name, spacing, side, w_l, w_r, n_pref, gap):
-    m = PilotOrder(sender, 3, stamp, vehicle, SubFleetOrder(name, spacing, side, w_l, w_r, n_pref, gap), 7)
+@given(ids, stamps, ids, names, pos, st.sampled_from([None, "left", "right"]), pos, pos, fin, fin, pos)
+def test_order_round_trip(sender, stamp, vehicle, name, spacing, side, w_l, w_r, n_pref, gap, fit):
+    m = PilotOrder(sender, 3, stamp, vehicle, SubFleetOrder(name, spacing, side, w_l, w_r, n_pref, gap, fit), 7)
     assert decode(encode_order(m)) == m
 
 
 def test_a_name_with_no_utf8_is_refused_naming_the_field():
-    order = PilotOrder(0, 3, 1.0, 1, SubFleetOrder("\ud800", 1.0, None, 1.0, 1.0, 0.0, 0.0), 7)
+    order = PilotOrder(0, 3, 1.0, 1, SubFleetOrder("\ud800", 1.0, None, 1.0, 1.0, 0.0, 0.0, 3.0), 7)
     with pytest.raises(MessageError, match="formation"):
         encode_order(order)
 
@@ -74,9 +74,11 @@ def test_report_keeps_unknowns_as_nan_and_refuses_infinity():
 
 
 def test_order_refuses_negative_footprints_and_unknown_sides():
-    good = SubFleetOrder("split", 5.0, "left", 1.0, 1.0, 0.0, 0.0)
+    good = SubFleetOrder("split", 5.0, "left", 1.0, 1.0, 0.0, 0.0, 3.0)
     with pytest.raises(MessageError, match="PilotOrder.w_l"):
         decode(encode_order(PilotOrder(0, 1, 1.0, 3, good._replace(w_l=-1.0))))
+    with pytest.raises(MessageError, match="PilotOrder.fit_m"):
+        decode(encode_order(PilotOrder(0, 1, 1.0, 3, good._replace(fit_m=-0.5))))
     payload = encode_order(PilotOrder(0, 1, 1.0, 3, good))
     with pytest.raises(MessageError, match="PilotOrder.side"):
         decode(payload[:22 + 18] + bytes([7]) + payload[22 + 19:])
@@ -104,7 +106,7 @@ GOOD = [
     encode_vehicle_state(VehicleState(0, 1, 2.0, 1, 2, 0.1, 1, 0)),
     encode_formation(FormationCommand(0, 1, 2.0, 3, 0, 0.0, -5.0)),
     encode_scan(ScanMessage(0, 1, 2.0, -math.pi, 0.1, 0.5, 60.0, (1.0, math.nan))),
-    encode_order(PilotOrder(0, 1, 2.0, 3, SubFleetOrder("split", 5.0, "left", 1.0, 1.0, 0.0, 0.0))),
+    encode_order(PilotOrder(0, 1, 2.0, 3, SubFleetOrder("split", 5.0, "left", 1.0, 1.0, 0.0, 0.0, 3.0))),
     encode_report(PilotReport(3, 1, 2.0, SubFleetReport(0.0, 5.0, True, 1.0, 1.0, 0.0, 0.0, 1.0))),
 ]
 
@@ -167,7 +169,7 @@ def test_formation_name_limits():
     with pytest.raises(MessageError, match="formation"):
         encode_formation(FormationCommand(0, 1, 1.0, 1, 0, 0.0, 0.0, formation="x" * 17))
     with pytest.raises(MessageError, match="NUL"):  # it would not survive the NUL padding
-        encode_order(PilotOrder(0, 1, 1.0, 3, SubFleetOrder("a\0", 5.0, None, 1.0, 1.0, 0.0, 0.0)))
+        encode_order(PilotOrder(0, 1, 1.0, 3, SubFleetOrder("a\0", 5.0, None, 1.0, 1.0, 0.0, 0.0, 3.0)))
     good = GOOD[1]
     tail = 1 + 2 + 8  # flags, successor, mission_t_s after the name
     with pytest.raises(MessageError, match="formation"):

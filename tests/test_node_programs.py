@@ -253,7 +253,7 @@ class SplitBrain:
 
     def plan(self, t, poses, speeds, scans, reports):
         self.seen.append((poses.copy(), dict(scans), dict(reports)))
-        order = SubFleetOrder("split", 4.0, "right", 1.0, 5.0, -5.0, 0.0)
+        order = SubFleetOrder("split", 4.0, "right", 1.0, 5.0, -5.0, 0.0, 7.0)
         return FleetPlan(self.leader_of, self.slots, np.zeros_like(self.slots), self.slots, {0: (1.0, 0.0)}, {1: order}, "split")
 
 
@@ -307,7 +307,7 @@ def test_orders_for_another_vehicle_or_from_another_sender_are_refused():
     clock = Clock()
     node, _, bus = _follower(clock)
     node.pilot_factory = _pilot
-    order = SubFleetOrder("split", 4.0, None, 1.0, 1.0, 0.0, 0.0)
+    order = SubFleetOrder("split", 4.0, None, 1.0, 1.0, 0.0, 0.0, 3.0)
     _send(bus, clock, KEYS.order(1), encode_order(PilotOrder(2, 1, clock(), 1, order)))
     _send(bus, clock, KEYS.order(1), encode_order(PilotOrder(0, 1, clock(), 2, order)))
     assert node.counters["order_other_sender"] == 1 and node.counters["order_other_vehicle"] == 1

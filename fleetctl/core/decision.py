@@ -174,7 +174,7 @@ class DecisionBrain:
             if scan is not None:
                 if math.isnan(g.n_pref):
                     g.n_pref = self.route.heading_error(poses[g.leader])[1]
-                g.pilot.sense(scan, poses[g.leader], self._footprint(g), g.side, g.n_pref, g.lane_hint)
+                g.pilot.sense(scan, poses[g.leader], self._footprint(g), g.side, g.n_pref, self._fit_width(g), g.lane_hint)
         self.gaps = self._along_gaps(poses)
         if not self.baseline:
             changes += self._decide(t, poses)
@@ -189,7 +189,7 @@ class DecisionBrain:
             footprint = self._footprint(g)
             gap = self.gaps.get(g.leader, 0.0)
             if isinstance(g.pilot, RemotePilot):
-                orders[g.leader] = SubFleetOrder(g.formation, g.spacing, g.side, *footprint, g.n_pref, gap)
+                orders[g.leader] = SubFleetOrder(g.formation, g.spacing, g.side, *footprint, g.n_pref, gap, self._fit_width(g))
             else:
                 steer_fp = footprint if g.make_room is None else (max(footprint[0], g.make_room[0]), max(footprint[1], g.make_room[1]))
                 cmds[g.leader] = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap, self._depth(g))
@@ -222,6 +222,16 @@ class DecisionBrain:
         ly = [now[i] for i in g.members] + [then[i] for i in g.members]
         e2 = 0.5 * self.e
         return max(max(ly, default=0.0), 0.0) + e2, max(-min(ly, default=0.0), 0.0) + e2
+
+    def _fit_width(self, g: SubFleet) -> float:
+        """The free width the group's target formation needs, margins included: what
+        its lane must hold.  Not the footprint as it is now: just after a split the
+        followers still stand where they were, wider than the channel the split
+        was judged to fit at its spacing, and judged on that width a sub-fleet
+        took the other sub-fleet's channel instead of its own."""
+        then = self.target[:, 1].tolist()
+        ly = [then[i] for i in g.members]
+        return max(max(ly, default=0.0), 0.0) + max(-min(ly, default=0.0), 0.0) + self.e + 2.0 * self.lib.spec.width_margin_m
 
     def _depth(self, g: SubFleet) -> float:
         """How far behind its leader the group's deepest slot is, now or after its change."""
@@ -419,7 +429,7 @@ class DecisionBrain:
         the same."""
         if not self.s.use_eq31 or not isinstance(g.pilot, SubFleetPilot):
             return spacing
-        a_l, a_r = g.pilot.factors_at(f.half_widths(spacing), spacing)
+        a_l, a_r = g.pilot.factors_at(f.half_widths(spacing), spacing, f.kind == "split")
         return min(spacing, dynamic_spacing(f.max_spacing, a_l, a_r, self.C, f.min_spacing, self.s.influence.spacing_rule))
 
     def _fits_here(self, g: SubFleet, f, spacing: float) -> bool:

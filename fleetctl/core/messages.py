@@ -21,14 +21,14 @@ from typing import NamedTuple
 from fleetctl.core.pilot import SubFleetOrder, SubFleetReport
 
 MAGIC = b"FC"
-VERSION = 2
+VERSION = 3  # 3: PilotOrder carries fit_m
 
 _HEADER = struct.Struct("<2sBBHIId")  # magic, version, type, sender, epoch, seq, stamp
 _VEHICLE_STATE = struct.Struct("<5dHB")  # x, y, theta, v, w, leader, health
 _STATE_WIRE = struct.Struct(_HEADER.format + _VEHICLE_STATE.format[1:])  # both in one: every vehicle sends one per tick
 _FORMATION = struct.Struct("<HH4d16sBHd")  # vehicle, leader, lx, ly, dlx/dt, dly/dt, formation name, flags, successor, mission t
 _SCAN_HEAD = struct.Struct("<4dH")  # first bearing, increment, min range, max range, sectors
-_ORDER = struct.Struct("<H16sB5d")  # vehicle, formation name, side, spacing, w_l, w_r, n_pref, gap
+_ORDER = struct.Struct("<H16sB6d")  # vehicle, formation name, side, spacing, w_l, w_r, n_pref, gap, fit
 _REPORT = struct.Struct("<B9d")  # flags, n_lo, n_hi, n, n_target, alpha_l, alpha_r, beta, W_1, W_2
 
 TYPE_VEHICLE_STATE = 1
@@ -213,7 +213,7 @@ def encode_order(m: PilotOrder) -> bytes:
     name = _name("PilotOrder", o.formation)
     if o.side not in SIDES:
         raise MessageError("PilotOrder", "side", f"{o.side!r} is not one of {SIDES}")
-    return _header(TYPE_ORDER, m) + _ORDER.pack(m.vehicle, name, SIDES.index(o.side), o.spacing, o.w_l, o.w_r, o.n_pref, o.gap_m)
+    return _header(TYPE_ORDER, m) + _ORDER.pack(m.vehicle, name, SIDES.index(o.side), o.spacing, o.w_l, o.w_r, o.n_pref, o.gap_m, o.fit_m)
 
 
 def encode_report(m: PilotReport) -> bytes:
@@ -348,7 +348,7 @@ def _decode_order(buf: bytes, head: tuple, epoch: int) -> PilotOrder:
     name = "PilotOrder"
     if len(buf) != _HEADER.size + _ORDER.size:
         raise MessageError(name, "length", f"{len(buf) - _HEADER.size} bytes, need {_ORDER.size}")
-    vehicle, raw_name, side, spacing, w_l, w_r, n_pref, gap = _ORDER.unpack_from(buf, _HEADER.size)
+    vehicle, raw_name, side, spacing, w_l, w_r, n_pref, gap, fit = _ORDER.unpack_from(buf, _HEADER.size)
     _vehicle_id(name, "vehicle", vehicle)
     try:
         formation = raw_name.rstrip(b"\0").decode("utf-8")
@@ -356,13 +356,13 @@ def _decode_order(buf: bytes, head: tuple, epoch: int) -> PilotOrder:
         raise MessageError(name, "formation", "not UTF-8") from None
     if side >= len(SIDES):
         raise MessageError(name, "side", f"unknown side code {side}")
-    for fld, val, bound in (("spacing", spacing, MAX_COORD_M), ("w_l", w_l, MAX_COORD_M), ("w_r", w_r, MAX_COORD_M)):
+    for fld, val, bound in (("spacing", spacing, MAX_COORD_M), ("w_l", w_l, MAX_COORD_M), ("w_r", w_r, MAX_COORD_M), ("fit_m", fit, MAX_COORD_M)):
         _finite(name, fld, val, bound)
         if val < 0.0:
             raise MessageError(name, fld, f"negative ({val})")
     _finite(name, "n_pref", n_pref, MAX_COORD_M)
     _finite(name, "gap_m", gap, MAX_COORD_M)
-    return PilotOrder(*head, vehicle, SubFleetOrder(formation, spacing, SIDES[side], w_l, w_r, n_pref, gap), epoch)
+    return PilotOrder(*head, vehicle, SubFleetOrder(formation, spacing, SIDES[side], w_l, w_r, n_pref, gap, fit), epoch)
 
 
 def _decode_report(buf: bytes, head: tuple, epoch: int) -> PilotReport:

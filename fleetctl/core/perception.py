@@ -170,12 +170,23 @@ class LeaderPerception:
 def choose_gap(gaps: list[Gap], n_pref: float, side: str | None, fit_width: float = 0.0) -> Gap | None:
     """The lane: for a sub-fleet passing on ``side``, the outermost gap on that
     side that the sub-fleet fits in (slivers of free space are not channels);
-    otherwise the gap at, or nearest to, ``n_pref``."""
+    otherwise the gap at, or nearest to, ``n_pref``.
+
+    ``fit_width`` is what the sub-fleet's target formation needs.  A sub-fleet's
+    own channel is on its side of its place ``n_pref``: a gap wholly on the
+    other side is the other sub-fleet's channel, whatever it fits, so when no
+    gap on its side fits (a channel read narrow) it keeps the outermost one
+    there and its spacing follows that channel.  Taking "any gap it fits"
+    instead sent a sub-fleet across to the other, wider channel and into the
+    obstacle's face."""
     if not gaps:
         return None
     if side in ("left", "right"):
-        fits = [g for g in gaps if g.width >= fit_width] or [max(gaps, key=lambda g: g.width)]
-        return max(fits, key=lambda g: g.n_hi) if side == "left" else min(fits, key=lambda g: g.n_lo)
+        left = side == "left"
+        own = [g for g in gaps if (g.n_hi >= n_pref if left else g.n_lo <= n_pref)] if math.isfinite(n_pref) else []
+        pool = own or gaps
+        fits = [g for g in pool if g.width >= fit_width] or (own or [max(gaps, key=lambda g: g.width)])
+        return max(fits, key=lambda g: g.n_hi) if left else min(fits, key=lambda g: g.n_lo)
     inside = [g for g in gaps if g.n_lo <= n_pref <= g.n_hi]
     if inside:
         return inside[0]

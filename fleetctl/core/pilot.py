@@ -53,6 +53,7 @@ class SubFleetOrder(NamedTuple):
     w_r: float
     n_pref: float  # lateral position it prefers in the route frame (where it was when split)
     gap_m: float  # metres behind (> 0) or ahead (< 0) of its base-formation place along the road
+    fit_m: float  # free width its target formation needs (margins included): its channel is at least this wide
 
 
 class SubFleetReport(NamedTuple):
@@ -87,12 +88,14 @@ class SubFleetPilot:
         self._stretch: collections.deque[tuple[float, float]] = collections.deque()  # (s, free width beside the leader) it drove through
 
     def sense(self, scan: RangeScan, pose: np.ndarray, footprint: tuple[float, float], side: str | None, n_pref: float,
-              lane_hint: float | None = None) -> None:
-        """Digest the leader's newest scan: the free lane that fits the footprint
-        (the gap at ``lane_hint``, route frame, when the decision-maker picked a
-        channel for the whole fleet), and how far ahead the fleet's strip is clear."""
+              fit_m: float, lane_hint: float | None = None) -> None:
+        """Digest the leader's newest scan: the free lane that fits ``fit_m`` (the
+        free width the (sub-)fleet's target formation needs; the gap at
+        ``lane_hint``, route frame, when the decision-maker picked a channel for
+        the whole fleet), and how far ahead the strip of ``footprint`` (the
+        fleet now and after its change) is clear."""
         s_now, n_now, _ = self.route.heading_error(pose)
-        fit = footprint[0] + footprint[1] + 2.0 * self.width_margin_m
+        fit = fit_m
         pref = n_pref if side is not None else n_now if lane_hint is None else lane_hint
         self.home_n = n_pref if side is not None and math.isfinite(n_pref) else None
         self.perception.update(scan, pose, pref, side, self.settings.lane_min_width_m, fit)
@@ -146,6 +149,18 @@ class SubFleetPilot:
         if footprint[0] + footprint[1] <= self.geometry.vehicle_width_m + 1e-6:
             return self.width_margin_m
         return spacing
+
+    def squeeze_keep(self, footprint: tuple[float, float], spacing: float, lane_width: float) -> float:
+        """d of l_0 for the influence factors (the lateral equilibrium keeps
+        :meth:`lateral_keep`).  A split sub-fleet that fits its channel with the
+        library's margin each side has no spacing left to give either (the
+        split was decided on that fit): a boundary slows it only inside the
+        margin.  Held at d = spacing, a two-vehicle sub-fleet fitted to a 7.4 m
+        channel crawled through it at v_min and ended 80 m behind the other,
+        never to merge."""
+        if self.home_n is not None and footprint[0] + footprint[1] + 2.0 * self.width_margin_m <= lane_width:
+            return self.width_margin_m
+        return self.lateral_keep(footprint, spacing)
 
     def command(self, pose: np.ndarray, speed: tuple[float, float], dt: float, footprint: tuple[float, float], spacing: float, gap_m: float,
                 depth_m: float = 0.0) -> tuple[float, float]:
@@ -211,15 +226,15 @@ class SubFleetPilot:
             # eq. 38 while the obstacle is in this (sub-)fleet's path; once the
             # fleet is beside it, in its own channel, it no longer slows it
             beta1 = min(obstacle_forward_factor(road.S_1, road.theta_1, s.influence.K2), obstacle_forward_factor(road.S_2, road.theta_2, s.influence.K2))
-        keep = self.lateral_keep(footprint, spacing)
         lo, hi = self._bounds(lane, n_now)
+        keep, squeeze = self.lateral_keep(footprint, spacing), self.squeeze_keep(footprint, spacing, hi - lo)
         # a split sub-fleet goes back to its place in the formation where its lane
         # allows (past a wide block it would otherwise hold a place tens of metres
         # off, beyond the other sub-fleet's sight, and never merge)
-        out = steer(n_now, psi, route_w, lo, hi, w_l, w_r, keep, v0, beta1, s.influence, s.steering, self.tan_theta, self.home_n)
+        out = steer(n_now, psi, route_w, lo, hi, w_l, w_r, keep, v0, beta1, s.influence, s.steering, self.tan_theta, self.home_n, squeeze)
         steep = self._steeper_turn(out.n_target - n_now)
         if steep is not None:
-            out = steer(n_now, psi, route_w, lo, hi, w_l, w_r, keep, v0, beta1, s.influence, steep, self.tan_theta, self.home_n)
+            out = steer(n_now, psi, route_w, lo, hi, w_l, w_r, keep, v0, beta1, s.influence, steep, self.tan_theta, self.home_n, squeeze)
             # turning, a follower l metres to the side drives l * w faster or slower than its
             # leader: the steep turn keeps that within STEEP_TURN_SLACK_MPS
             w_fleet = STEEP_TURN_SLACK_MPS / max(w_l, w_r)
@@ -239,15 +254,18 @@ class SubFleetPilot:
         self.telemetry.update({"W_1": channels[0].width if channels else math.nan, "W_2": channels[1].width if channels else math.nan})
         return v, out.w
 
-    def factors_at(self, footprint: tuple[float, float], spacing: float) -> tuple[float, float]:
+    def factors_at(self, footprint: tuple[float, float], spacing: float, split: bool) -> tuple[float, float]:
         """alpha_l, alpha_r (eqs. 25-26) a fleet of ``footprint`` at ``spacing``
         would see where this pilot last steered: what a wider formation would
-        feel before the decision layer widens to it.  (0, 0) with no lane."""
+        feel before the decision layer widens to it.  ``split``: that formation
+        is a split sub-fleet's (else the whole fleet's: a merge is judged as
+        the merged fleet will feel the walls).  (0, 0) with no lane."""
         lane, n_now = self.perception.lane, self.telemetry.get("n", math.nan)
         if self.baseline or lane is None or "alpha_l" not in self.telemetry or not math.isfinite(n_now):
             return 0.0, 0.0
         lo, hi = self._bounds(lane, n_now)
-        l_l, l_r, l0 = boundary_distances(n_now, lo, hi, *footprint, self.lateral_keep(footprint, spacing))
+        keep = self.squeeze_keep(footprint, spacing, hi - lo) if split else self.lateral_keep(footprint, spacing)
+        l_l, l_r, l0 = boundary_distances(n_now, lo, hi, *footprint, keep)
         k1 = self.settings.influence.K1
         return influence.lateral_factor(l_l, l0, k1), influence.lateral_factor(l_r, l0, k1)
 

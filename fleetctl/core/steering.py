@@ -118,12 +118,15 @@ def steer(
     st: SteeringSettings,
     tan_theta: float,
     n_pref: float | None = None,
+    squeeze_m: float | None = None,
 ) -> SteeringOutput:
     """(v, w) of a leader at lateral ``n`` with heading error ``heading_err`` (rad,
     relative to the route) in lane [n_lo, n_hi].  ``n_pref``: the lateral
     place it returns to where the lane allows (a split sub-fleet's place in the
-    formation); None: it holds its lateral position."""
-    l_l, l_r, l0 = boundary_distances(n, n_lo, n_hi, w_l, w_r, spacing)
+    formation); None: it holds its lateral position.  ``spacing`` is the d the
+    lateral equilibrium keeps from a boundary; ``squeeze_m`` the d of the
+    factors' l_0 = W + d (None: ``spacing``)."""
+    l_l, l_r, l0 = boundary_distances(n, n_lo, n_hi, w_l, w_r, spacing if squeeze_m is None else squeeze_m)
     a_l = influence.lateral_factor(l_l, l0, ist.K1)
     a_r = influence.lateral_factor(l_r, l0, ist.K1)
     # k: forward projection of the +/-theta ray that meets a boundary at lateral l

@@ -587,7 +587,7 @@ class VehicleNode:
         scan = self._new_own_scan()
         own = np.array([raw.x, raw.y, raw.theta])
         if scan is not None:
-            self.pilot.sense(scan, own, footprint, order.side, order.n_pref)
+            self.pilot.sense(scan, own, footprint, order.side, order.n_pref, order.fit_m)
             self._publish_scan(scan)
         dt = 0.0 if self._last_pilot_s is None else now - self._last_pilot_s
         self._last_pilot_s = now

@@ -74,6 +74,34 @@ def test_choose_gap_by_side_and_preference():
     assert choose_gap([], 0.0, None) is None
 
 
+def test_a_sub_fleet_never_takes_a_channel_across_its_place():
+    """World 0075 of the seed-1 sweep: the right sub-fleet's own 7.4 m channel read
+    narrower than its target for a scan; the wider left channel fits but lies
+    wholly on the other side of its place (n = -3.5): it keeps its own."""
+    gaps = [Gap(-16.4, -9.0, False, False), Gap(-2.0, 16.4, False, False)]
+    assert choose_gap(gaps, -3.5, "right", 8.0).n_lo == -16.4
+    assert choose_gap(gaps, -3.5, "right", 6.0).n_lo == -16.4  # it fits: outermost on its side
+    # a place inside the left channel: both reach its right, the outermost that fits wins
+    assert choose_gap(gaps, 0.0, "right", 8.0).n_lo == -2.0
+    assert choose_gap(gaps, 0.0, "right", 6.0).n_lo == -16.4
+
+
+def test_a_split_sub_fleet_keeps_the_channel_it_took_when_it_reads_narrow():
+    """LeaderPerception re-chooses by side only when the side changes; after that
+    the gap overlapping the last one is the lane, even when another fits better."""
+    from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings, resolve_lengths
+    from fleetctl.core.perception import LeaderPerception
+
+    settings = resolve_lengths(DecisionSettings(), PAPER_GEOMETRY)
+    p = LeaderPerception(Route(np.array([[0.0, 0.0], [100.0, 0.0]])), settings.corridor, settings.estimator)
+    assert p._own_channel() is None  # nothing taken yet
+    p._chosen = Gap(-16.4, -9.0, False, False)
+    p.gaps = [Gap(-16.0, -9.5, False, False), Gap(-8.0, 16.4, False, False)]
+    assert p._own_channel().n_lo == -16.0
+    p.gaps = [Gap(-8.0, 16.4, False, False)]  # its channel is gone from the scan: no overlap, chosen afresh
+    assert p._own_channel() is None
+
+
 @given(st.floats(-50, 150), st.floats(-30, 30))
 def test_route_frame_round_trip_on_a_bend(s, n):
     route = Route(np.array([[0.0, 0.0], [50.0, 0.0], [100.0, 50.0]]))

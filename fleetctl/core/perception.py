@@ -80,6 +80,8 @@ class LeaderPerception:
         self._beside = dataclasses.replace(corridor, lookahead_m=near, behind_m=near) if near else corridor
         self._blocked_scans = (-2, -2)  # first and last scan in which channels() found the footprint blocked
         self.blockage_pending = False  # channels() found a blockage in this scan that is not confirmed yet
+        self._side: str | None = None  # the channel side of the last scan's lane (a split sub-fleet's)
+        self._chosen: Gap | None = None  # the free gap the last scan's lane was measured on
 
     def update(self, scan: RangeScan, pose: np.ndarray, n_pref: float, side: str | None, min_width: float, fit_width: float = 0.0) -> None:
         """Digest one scan. ``n_pref``: where in the road the fleet wants to be
@@ -97,11 +99,29 @@ class LeaderPerception:
         local = free_gaps(scan, pose, self.route, s, n, self._beside, offsets)
         here = next((g for g in local if g.n_lo <= n <= g.n_hi), None)
         self.width_here = here.width if here is not None else 0.0
-        gap = choose_gap(self.gaps, n_pref, side, fit_width)
+        gap = self._own_channel() if side is not None and side == self._side else None
+        if gap is None:
+            gap = choose_gap(self.gaps, n_pref, side, fit_width)
+        self._side, self._chosen = side, gap
         if gap is None:
             self.counters["no_gap"] += 1
             return
         self._filter(scan.stamp_s, (gap.n_lo, gap.n_hi))
+
+    def _own_channel(self) -> Gap | None:
+        """While split: the gap that overlaps the last scan's gap most.  A sub-fleet
+        keeps the channel it took (the split was decided on each channel fitting
+        its sub-fleet); re-chosen every scan, a channel read narrow for a scan or
+        two (a thin wall's end seen obliquely) sent a sub-fleet over the obstacle
+        into the other channel, where the merge then put its followers into the
+        wall.  The raw gap, not the filtered lane: the filter gates the jump from
+        the whole fleet's lane to a channel for a scan or two."""
+        lane = self._chosen
+        if lane is None:
+            return None
+        overlap = [(min(g.n_hi, lane.n_hi) - max(g.n_lo, lane.n_lo), g) for g in self.gaps]
+        best = max(overlap, key=lambda og: og[0], default=None)
+        return best[1] if best is not None and best[0] > 0.0 else None
 
     def _filter(self, t: float, z: np.ndarray) -> None:
         """Constant-position Kalman filter of the two bounds (independent, H = I).

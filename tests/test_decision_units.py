@@ -157,3 +157,31 @@ def test_turn_cap_holds_a_deep_formation_to_the_room_where_its_followers_are():
     for s in np.arange(80.0, 100.01, 0.2):
         pilot._stretch.append((float(s), 4.0 if s > 97.0 else 20.0))
     assert pilot.turn_cap(fp, 20.0, 2.0) > 10.0 * 2.0 * 2.0 * room / 20.0**2
+
+
+def test_a_sub_fleet_ahead_of_its_place_waits_and_one_behind_catches_up_bounded():
+    """While split: a lagging sub-fleet drives at most catch_up_mps faster; one far
+    ahead of its place (its partner stalled) eases off to a stop instead of
+    driving on alone (sweep seed 1, world 0109: one ran past the mission's end)."""
+    from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings
+    from fleetctl.core.interfaces import RangeScan
+    from fleetctl.core.pilot import SubFleetPilot
+
+    settings = DecisionSettings()
+    bearings = np.radians(np.arange(-180, 180, 5))
+    ranges = np.where(np.abs(np.abs(bearings) - np.pi / 2) < 0.05, 10.0, np.nan)  # a 20 m road, nothing ahead
+
+    def speed(gap_m: float) -> float:
+        pilot = SubFleetPilot(Route(np.array([[-10.0, 0.0], [500.0, 0.0]])), settings, PAPER_GEOMETRY)
+        pose, fp = np.array([0.0, 0.0, 0.0]), (1.0, 1.0)
+        v = settings.cruise_speed_mps
+        for k in range(200):  # 10 s: the smoother's ramps settle
+            pilot.sense(RangeScan(0.05 * k, -math.pi, math.radians(5), ranges, 0.1, 60.0), pose, fp, None, 0.0, 3.0)
+            v, _ = pilot.command(pose, (v, 0.0), 0.05, fp, 5.0, gap_m)
+        return v
+
+    v0, up = settings.cruise_speed_mps, settings.catch_up_mps
+    assert speed(0.0) == pytest.approx(v0, abs=0.05)
+    assert speed(50.0) == pytest.approx(v0 + up, abs=0.05)  # behind: bounded catch-up
+    assert speed(-1.0) == pytest.approx(v0 - settings.catch_up_gain, abs=0.05)  # a little ahead: eases off
+    assert speed(-50.0) == pytest.approx(0.0, abs=1e-6)  # far ahead: it waits

@@ -242,8 +242,10 @@ class SubFleetPilot:
         # split: close the along-road gap between the sub-fleets.  Scaling the
         # steering speed (not adding to it) keeps every slow-down the factors
         # ask for near a boundary or the obstacle, and bounds the speed by
-        # v_0 + catch_up_mps.
-        dv = min(max(s.catch_up_gain * gap_m, -s.catch_up_mps), s.catch_up_mps)
+        # v_0 + catch_up_mps.  A sub-fleet ahead of its place eases off down to
+        # a stop: it waits for a stalled partner instead of driving on without
+        # it (bounded at -catch_up_mps, one ran 170 m past the mission's end)
+        dv = min(max(s.catch_up_gain * gap_m, -v0), s.catch_up_mps)
         v = min(out.v * (v0 + dv) / v0, self.stop_cap())
         self.telemetry = {
             "alpha_l": out.alpha_l, "alpha_r": out.alpha_r, "beta": max(out.beta, BETA_REPORT_FLOOR), "spacing": spacing,

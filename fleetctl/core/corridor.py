@@ -88,10 +88,18 @@ def free_gaps(
 
     ``bearing_offsets`` (per sector, rad) place each return where in its sector
     its nearest ray lies (:func:`fleetctl.core.perception.nearest_ray_offsets`);
-    None: wall returns at their sector's steeper edge (:func:`_surfaces`)."""
+    None: wall returns at their sector's steeper edge (:func:`scan_surfaces`)."""
+    return gaps_of_surfaces(scan_surfaces(scan, pose, route, s_leader, n_leader, cfg, bearing_offsets), n_leader, cfg)
+
+
+def gaps_of_surfaces(surf, n_leader: float, cfg: CorridorSettings) -> list[Gap]:
+    """:func:`free_gaps` from the scan's surfaces (:func:`scan_surfaces`), which
+    depend on the scan and the join settings only, not on the window
+    (``lookahead_m``, ``behind_m``, ``near_ahead_m``, ``max_lateral_m``,
+    ``bin_m``, ``min_gap_m``): a leader asking for two windows of one scan
+    builds them once."""
     half, step = cfg.max_lateral_m, cfg.bin_m
     nbins = int(math.ceil(2.0 * half / step))
-    surf = _surfaces(scan, pose, route, s_leader, n_leader, cfg, bearing_offsets)
     if surf is None:
         return [Gap(-half + n_leader, -half + nbins * step + n_leader, open_lo=True, open_hi=True)]
     s0, n0, s1, n1 = surf
@@ -129,7 +137,7 @@ def blockage_ahead(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: fl
     first surface in it is where it would touch.  Joined faces count along
     their whole length, so a face seen through sparse sectors has no holes a
     narrow band slips through."""
-    surf = _surfaces(scan, pose, route, s_leader, n_leader, cfg)
+    surf = scan_surfaces(scan, pose, route, s_leader, n_leader, cfg)
     if surf is None:
         return math.inf
     s0, n0, s1, n1 = surf
@@ -154,8 +162,8 @@ def blockage_ahead(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: fl
     return float(np.maximum(near[ahead], 0.0).min())
 
 
-def _surfaces(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, n_leader: float, cfg: CorridorSettings,
-              bearing_offsets: np.ndarray | None = None):
+def scan_surfaces(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, n_leader: float, cfg: CorridorSettings,
+                  bearing_offsets: np.ndarray | None = None):
     """The scan's surfaces relative to the leader in the route frame: segments
     (s0, n0) -> (s1, n1), a single return being a segment of length 0; None
     without any valid return.  With ``bearing_offsets`` every return is placed

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fleetctl.core.corridor import CorridorSettings, Gap, free_gaps
+from fleetctl.core.corridor import CorridorSettings, Gap, gaps_of_surfaces, scan_surfaces
 from fleetctl.core.estimation import EstimatorSettings, RoadEstimate, RoadEstimator
 from fleetctl.core.frenet import Route
 from fleetctl.core.interfaces import RangeScan
@@ -92,9 +92,11 @@ class LeaderPerception:
         # the road's direction in the scanner's frame: where a sector looks down a passage
         road = self.route.heading_at(s) - float(pose[2])
         offsets = nearest_ray_offsets(scan, self.estimator.s.nearest_ray_fraction, road)
-        self.gaps = [g for g in free_gaps(scan, pose, self.route, s, n, self.cfg, offsets) if g.width >= min_width]
+        # one set of surfaces for both windows (they differ in their lengths only)
+        surf = scan_surfaces(scan, pose, self.route, s, n, self.cfg, offsets)
+        self.gaps = [g for g in gaps_of_surfaces(surf, n, self.cfg) if g.width >= min_width]
         # the free width of the stretch the leader is in (beside it, not the whole look-ahead)
-        local = free_gaps(scan, pose, self.route, s, n, self._beside, offsets)
+        local = gaps_of_surfaces(surf, n, self._beside)
         here = next((g for g in local if g.n_lo <= n <= g.n_hi), None)
         self.width_here = here.width if here is not None else 0.0
         gap = choose_gap(self.gaps, n_pref, side, fit_width)
@@ -204,7 +206,7 @@ def nearest_ray_offsets(scan: RangeScan, fraction: float, road_bearing_rad: floa
     other, and the nearer neighbour does not say which.  With
     ``road_bearing_rad`` (the road's direction in the scanner's frame) it is the
     edge steeper to the road, the one that meets a wall along the road first
-    (the rule of :func:`fleetctl.core.corridor._surfaces`); the nearer-neighbour
+    (the rule of :func:`fleetctl.core.corridor.scan_surfaces`); the nearer-neighbour
     rule put the return of the sector straight down a 3.1 m channel on the
     wrong edge, a phantom point 27 m ahead in the channel's middle that read
     the channel as 1.3-1.5 m and the fleet as blocked."""
@@ -213,6 +215,36 @@ def nearest_ray_offsets(scan: RangeScan, fraction: float, road_bearing_rad: floa
     out = np.zeros(n)
     if n < 3 or fraction <= 0.0:
         return out
+    full = scan.increment_rad * n >= 2.0 * math.pi - 1e-9
+    # ~70 sectors: the cost is the number of numpy calls, so each comparison is made once
+    # and the neighbours are shifted copies (np.roll costs several calls of its own)
+    with np.errstate(invalid="ignore"):
+        ok = (r >= scan.min_range_m) & (r <= scan.max_range_m)
+        if not (math.isfinite(scan.min_range_m) and math.isfinite(scan.max_range_m)):
+            ok &= np.isfinite(r)  # finite bounds already fail NaN and +/-inf
+        rr = np.where(ok, r, np.inf)  # no return: never the nearer neighbour
+        prev = np.empty(n)
+        nxt = np.empty(n)
+        prev[1:] = rr[:-1]
+        nxt[:-1] = rr[1:]
+        if full:
+            prev[0], nxt[-1] = rr[-1], rr[0]
+        else:
+            prev[0] = nxt[-1] = np.inf
+        steep = GRAZING_TAN * rr * scan.increment_rad  # a range step above this: incidence above atan(GRAZING_TAN)
+        steep_next = ok & (rr - nxt > steep)
+        steep_prev = ok & (rr - prev > steep)
+        up = steep_next & (nxt < prev)  # nearer towards higher bearings
+        down = steep_prev & (prev < nxt)
+    half = 0.5 * scan.increment_rad * fraction
+    out[up] = half
+    out[down] = -half
+    if road_bearing_rad is not None:
+        both = steep_next & steep_prev
+        if both.any():
+            beam = scan.first_bearing_rad + scan.increment_rad * np.flatnonzero(both)
+            out[both] = half * np.sign(np.sin(2.0 * (beam - road_bearing_rad)))
+    return out
     full = scan.increment_rad * n >= 2.0 * math.pi - 1e-9
     with np.errstate(invalid="ignore"):
         ok = np.isfinite(r) & (r >= scan.min_range_m) & (r <= scan.max_range_m)

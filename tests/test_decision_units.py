@@ -120,12 +120,53 @@ def test_turn_cap_holds_a_deep_formation_to_the_room_where_its_followers_are():
     fp = (1.0, 1.0)  # a column of 2 m vehicles
     assert pilot.turn_cap(fp, 20.0, 2.0) == math.inf  # nothing driven through yet
     for s in np.arange(80.0, 100.01, 0.2):  # a 4 m channel over the last 20 m
-        pilot._stretch.append((float(s), 4.0))
+        pilot._stretch.append(float(s), 4.0)
     room = 0.5 * (4.0 - 2.0) - 0.5 * PAPER_GEOMETRY.width_margin_m
     assert pilot.turn_cap(fp, 20.0, 2.0) == pytest.approx(2.0 * 2.0 * room / 20.0**2, rel=0.03)
     assert pilot.turn_cap(fp, 1.0, 2.0) == math.inf  # a formation without depth is not limited
     # the followers still in a wide stretch behind a channel's entrance: hardly limited
     pilot._stretch.clear()
     for s in np.arange(80.0, 100.01, 0.2):
-        pilot._stretch.append((float(s), 4.0 if s > 97.0 else 20.0))
+        pilot._stretch.append(float(s), 4.0 if s > 97.0 else 20.0)
     assert pilot.turn_cap(fp, 20.0, 2.0) > 10.0 * 2.0 * 2.0 * room / 20.0**2
+
+
+@given(
+    st.lists(st.tuples(st.floats(-5.0, 3.0), st.floats(0.0, 30.0)), min_size=1, max_size=400),
+    st.floats(0.5, 40.0),
+    st.floats(1.0, 6.0),
+)
+def test_turn_cap_equals_the_loop_over_the_driven_stretch(steps, depth, used):
+    """The array form of turn_cap gives exactly what a loop over the (s, width)
+    history kept by the old deque rule gives, whatever the history (s going back
+    and forth, gaps longer than the memory)."""
+    from collections import deque
+
+    from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings
+    from fleetctl.core.pilot import STRETCH_MEMORY_M, TURN_CAP_MIN_SPEED_MPS, TURN_ROOM_FLOOR_M, SubFleetPilot
+
+    route = Route(np.array([[0.0, 0.0], [300.0, 0.0], [600.0, 80.0]]))
+    pilot = SubFleetPilot(route, DecisionSettings(), PAPER_GEOMETRY)
+    ref: deque = deque()
+    s = 0.0
+    for ds, width in steps:
+        s += ds
+        pilot._stretch.append(s, width)
+        ref.append((s, width))
+        while len(ref) > 1 and ref[0][0] < s - STRETCH_MEMORY_M:
+            ref.popleft()
+    assert [tuple(map(float, p)) for p in zip(*pilot._stretch.arrays())] == list(ref)
+    vw, margin = PAPER_GEOMETRY.vehicle_width_m, PAPER_GEOMETRY.width_margin_m
+    k = math.inf
+    for s_i, w_i in ref:
+        x = s - s_i
+        if vw <= x <= depth:
+            k = min(k, 2.0 * max(0.5 * (w_i - used) - 0.5 * margin, TURN_ROOM_FLOOR_M) / (x * x))
+    fp = (0.5 * used, 0.5 * used)
+    got = pilot.turn_cap(fp, depth, 1.0)
+    if depth <= vw or not math.isfinite(k):
+        assert got == math.inf
+    else:
+        span = 2.0 * depth
+        bend = abs((route.heading_at(s + span) - route.heading_at(s) + math.pi) % (2 * math.pi) - math.pi) / span
+        assert got == max(1.0, TURN_CAP_MIN_SPEED_MPS) * max(k, bend)

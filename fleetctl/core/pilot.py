@@ -15,7 +15,6 @@ sub-fleet and to decide the merge.
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 import math
 from typing import NamedTuple
@@ -84,7 +83,7 @@ class SubFleetPilot:
         self.clear_ahead_m = math.inf  # along the road to the first surface in the strip the fleet sweeps
         self.home_n: float | None = None  # a split sub-fleet's lateral place in the formation (route frame)
         self.scan_stamp_s = -math.inf  # of the newest scan sensed
-        self._stretch: collections.deque[tuple[float, float]] = collections.deque()  # (s, free width beside the leader) it drove through
+        self._stretch = DrivenStretch()  # (s, free width beside the leader) it drove through
 
     def sense(self, scan: RangeScan, pose: np.ndarray, footprint: tuple[float, float], side: str | None, n_pref: float,
               lane_hint: float | None = None) -> None:
@@ -99,9 +98,7 @@ class SubFleetPilot:
         self.scan_stamp_s = scan.stamp_s
         self.clear_ahead_m = self._clear_ahead(scan, pose, s_now, n_now, footprint)
         if math.isfinite(self.perception.width_here):
-            self._stretch.append((s_now, self.perception.width_here))
-            while len(self._stretch) > 1 and self._stretch[0][0] < s_now - STRETCH_MEMORY_M:
-                self._stretch.popleft()
+            self._stretch.append(s_now, self.perception.width_here)
 
     def _clear_ahead(self, scan: RangeScan, pose: np.ndarray, s_now: float, n_now: float, footprint: tuple[float, float]) -> float:
         """Metres ahead to the first surface in the strip the fleet sweeps driving
@@ -174,16 +171,18 @@ class SubFleetPilot:
         over it).  inf: no limit."""
         if depth_m <= self.geometry.vehicle_width_m or not self._stretch:
             return math.inf
-        s_now = self._stretch[-1][0]
+        s_all, widths = self._stretch.arrays()
+        s_now = float(s_all[-1])
         used = footprint[0] + footprint[1]
-        k = math.inf
-        for s, width in self._stretch:
-            x = s_now - s
-            if self.geometry.vehicle_width_m <= x <= depth_m:
-                room = 0.5 * (width - used) - 0.5 * self.width_margin_m
-                k = min(k, 2.0 * max(room, TURN_ROOM_FLOOR_M) / (x * x))
-        if not math.isfinite(k):
+        # the whole memory (hundreds of scans) at once: elementwise the same
+        # arithmetic as a loop over it, and the minimum of the same values
+        x = s_now - s_all
+        near = (x >= self.geometry.vehicle_width_m) & (x <= depth_m)
+        if not near.any():
             return math.inf
+        xn = x[near]
+        room = 0.5 * (widths[near] - used) - 0.5 * self.width_margin_m
+        k = float((2.0 * np.maximum(room, TURN_ROOM_FLOOR_M) / (xn * xn)).min())
         span = 2.0 * depth_m
         bend = abs((self.route.heading_at(s_now + span) - self.route.heading_at(s_now) + math.pi) % (2 * math.pi) - math.pi) / span
         return max(v, TURN_CAP_MIN_SPEED_MPS) * max(k, bend)
@@ -273,6 +272,43 @@ class SubFleetPilot:
             tel.get("n", nan), tel.get("n_target", nan), tel.get("alpha_l", nan), tel.get("alpha_r", nan),
             tel.get("beta", nan), tel.get("W_1", nan), tel.get("W_2", nan),
         )
+
+
+class DrivenStretch:
+    """The free widths beside the leader at the route positions s it drove
+    through, oldest first, the last ``STRETCH_MEMORY_M`` of them (the oldest
+    one is kept however far back it is).  Held in two growing arrays rather
+    than a deque of pairs, so :meth:`SubFleetPilot.turn_cap` reads them every
+    tick without a Python loop over hundreds of scans."""
+
+    def __init__(self) -> None:
+        self._s = np.empty(64)
+        self._w = np.empty(64)
+        self._lo = 0  # first live entry
+        self._hi = 0  # one past the last
+
+    def __len__(self) -> int:
+        return self._hi - self._lo
+
+    def append(self, s: float, width: float) -> None:
+        if self._hi == len(self._s):  # full: drop the dead head, grow if still more than half full
+            live = self._hi - self._lo
+            cap = len(self._s) * 2 if 2 * live > len(self._s) else len(self._s)
+            s_new, w_new = np.empty(cap), np.empty(cap)
+            s_new[:live], w_new[:live] = self._s[self._lo : self._hi], self._w[self._lo : self._hi]
+            self._s, self._w, self._lo, self._hi = s_new, w_new, 0, live
+        self._s[self._hi] = s
+        self._w[self._hi] = width
+        self._hi += 1
+        while self._hi - self._lo > 1 and self._s[self._lo] < s - STRETCH_MEMORY_M:
+            self._lo += 1
+
+    def clear(self) -> None:
+        self._lo = self._hi = 0
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(s, width) of the live entries, oldest first (views: not to be kept)."""
+        return self._s[self._lo : self._hi], self._w[self._lo : self._hi]
 
 
 class RemotePerception:

@@ -1,12 +1,13 @@
 """Free corridors (fleetctl.core.corridor) and the route frame (fleetctl.core.frenet)."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 from hypothesis import given, strategies as st
 
-from fleetctl.core.corridor import CorridorSettings, free_gaps
+from fleetctl.core.corridor import CorridorSettings, free_gaps, gaps_of_surfaces, scan_surfaces
 from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings, resolve_lengths
 from fleetctl.core.frenet import Route
 from fleetctl.core.interfaces import RangeScan
@@ -184,6 +185,22 @@ def test_gaps_are_disjoint_sorted_and_inside_the_window(sp, route, bin_m):
         assert not g.open_lo or abs(g.n_lo - lo_edge) < 1e-9  # open at the window's edge (a surface may sit on it too)
         assert not g.open_hi or abs(g.n_hi - hi_edge) < 1e-9
         prev_hi = g.n_hi
+
+
+@given(random_scans(), st.sampled_from(ROUTES), st.floats(0.0, 20.0), st.floats(0.0, 20.0), st.floats(0.0, 3.0))
+def test_windows_of_one_scan_at_once_are_each_window_alone(sp, route, behind, near, min_gap):
+    """The perception's two windows (look-ahead, beside the leader) computed in
+    one call are, bit for bit, the gaps of each window computed alone."""
+    scan, pose = sp
+    wide = _resolved(CorridorSettings(lookahead_m=35.0))
+    narrow = dataclasses.replace(wide, lookahead_m=max(near, 0.1), behind_m=behind, near_ahead_m=near, min_gap_m=min_gap)
+    s, n, _ = route.project(pose[None, :2])
+    s, n = float(s[0]), float(n[0])
+    surf = scan_surfaces(scan, pose, route, s, n, wide)
+    together = gaps_of_surfaces(surf, n, (wide, narrow))
+    assert together == [free_gaps(scan, pose, route, s, n, wide), free_gaps(scan, pose, route, s, n, narrow)]
+    with pytest.raises(ValueError):
+        gaps_of_surfaces(surf, n, (wide, dataclasses.replace(narrow, bin_m=0.5)))
 
 
 def _project_reference(route: Route, q: np.ndarray):

@@ -89,42 +89,69 @@ def free_gaps(
     ``bearing_offsets`` (per sector, rad) place each return where in its sector
     its nearest ray lies (:func:`fleetctl.core.perception.nearest_ray_offsets`);
     None: wall returns at their sector's steeper edge (:func:`scan_surfaces`)."""
-    return gaps_of_surfaces(scan_surfaces(scan, pose, route, s_leader, n_leader, cfg, bearing_offsets), n_leader, cfg)
+    return gaps_of_surfaces(scan_surfaces(scan, pose, route, s_leader, n_leader, cfg, bearing_offsets), n_leader, (cfg,))[0]
 
 
-def gaps_of_surfaces(surf, n_leader: float, cfg: CorridorSettings) -> list[Gap]:
-    """:func:`free_gaps` from the scan's surfaces (:func:`scan_surfaces`), which
-    depend on the scan and the join settings only, not on the window
-    (``lookahead_m``, ``behind_m``, ``near_ahead_m``, ``max_lateral_m``,
-    ``bin_m``, ``min_gap_m``): a leader asking for two windows of one scan
-    builds them once."""
-    half, step = cfg.max_lateral_m, cfg.bin_m
+def gaps_of_surfaces(surf, n_leader: float, windows: tuple[CorridorSettings, ...]) -> list[list[Gap]]:
+    """:func:`free_gaps` of each window in ``windows`` from the scan's surfaces
+    (:func:`scan_surfaces`).  The surfaces depend on the scan and the join
+    settings only; the windows may differ in their lengths (``lookahead_m``,
+    ``behind_m``, ``near_ahead_m``, ``min_gap_m``) but share one lateral grid
+    (``max_lateral_m``, ``bin_m``), so all of them are one (windows, surfaces)
+    array computation: the cost is the number of numpy calls, not their size."""
+    half, step = windows[0].max_lateral_m, windows[0].bin_m
+    if any(w.max_lateral_m != half or w.bin_m != step for w in windows):
+        raise ValueError("windows of one gaps_of_surfaces call share max_lateral_m and bin_m")
     nbins = int(math.ceil(2.0 * half / step))
     if surf is None:
-        return [Gap(-half + n_leader, -half + nbins * step + n_leader, open_lo=True, open_hi=True)]
+        return [[Gap(-half + n_leader, -half + nbins * step + n_leader, open_lo=True, open_hi=True)] for _ in windows]
     s0, n0, s1, n1 = surf
-    # single points, and joined segments clipped to the window along s
-    seg_lo_n, seg_hi_n, valid = _clip_segments(s0, s1, n0, n1, -cfg.behind_m, cfg.lookahead_m)
+    k = len(windows)
+    behind = np.array([[-w.behind_m] for w in windows])  # (k, 1): one row per window
+    # single points, and joined segments clipped to each window along s
+    seg_lo_n, seg_hi_n, valid = _clip_segments(s0, s1, n0, n1, behind, np.array([[w.lookahead_m] for w in windows]))
     mark = valid & (seg_hi_n >= -half) & (seg_lo_n <= half)
-    lo = np.minimum(np.maximum(np.floor((seg_lo_n[mark] + half) / step), 0), nbins).astype(np.intp)
-    hi = np.minimum(np.maximum(np.floor((seg_hi_n[mark] + half) / step), 0), nbins).astype(np.intp)
-    occupied = np.bincount(lo, minlength=nbins + 1) - np.bincount(np.minimum(hi + 1, nbins), minlength=nbins + 1)
-    beside = (s0 >= -cfg.behind_m) & (s0 <= cfg.near_ahead_m)
-    left = np.where(beside & (n0 > 0.0), n0, np.inf).min()
-    right = np.where(beside & (n0 < 0.0), n0, -np.inf).max()
-    if left != np.inf:
-        k = min(max(math.floor((float(left) + half) / step), 0), nbins)
-        occupied[k] += 1
-        occupied[nbins] -= 1
-    if right != -np.inf:
-        k = min(max(math.floor((float(right) + half) / step), 0), nbins)
-        occupied[0] += 1
-        occupied[k + 1 if k < nbins else nbins] -= 1
-    gaps = _runs(np.cumsum(occupied[:nbins]) > 0, -half, step, n_leader)
-    # a bound is the surface itself, not the edge of its bin: the bins only say which
-    # surfaces are adjacent to the free run (up to bin_m per side otherwise: 12 m read as 11.5 m)
-    gaps = _exact_bounds(gaps, seg_lo_n[mark], seg_hi_n[mark], lo, hi, left, right, half, step, nbins, n_leader)
-    return [g for g in gaps if g.width >= cfg.min_gap_m]
+    row = mark.nonzero()[0]  # window of each marked segment (row-major: each window's in segment order)
+    seg_lo, seg_hi = seg_lo_n[mark], seg_hi_n[mark]
+    lo = np.minimum(np.maximum(np.floor((seg_lo + half) / step), 0), nbins).astype(np.intp)
+    hi = np.minimum(np.maximum(np.floor((seg_hi + half) / step), 0), nbins).astype(np.intp)
+    # bins of window r are r * (nbins + 1) + bin, so one bincount serves every window
+    base = row * (nbins + 1)
+    lo_key, hi_key = base + lo, base + hi
+    size = k * (nbins + 1)
+    occupied = (np.bincount(lo_key, minlength=size) - np.bincount(base + np.minimum(hi + 1, nbins), minlength=size)).reshape(k, nbins + 1)
+    beside = (s0 >= behind) & (s0 <= np.array([[w.near_ahead_m] for w in windows]))
+    lefts = np.where(beside & (n0 > 0.0), n0, np.inf).min(axis=1).tolist()
+    rights = np.where(beside & (n0 < 0.0), n0, -np.inf).max(axis=1).tolist()
+    left_bins, right_bins = [], []
+    for r in range(k):
+        left, right = lefts[r], rights[r]
+        kl = kr = None
+        if left != math.inf:
+            kl = min(max(math.floor((left + half) / step), 0), nbins)
+            occupied[r, kl] += 1
+            occupied[r, nbins] -= 1
+        if right != -math.inf:
+            kr = min(max(math.floor((right + half) / step), 0), nbins)
+            occupied[r, 0] += 1
+            occupied[r, kr + 1 if kr < nbins else nbins] -= 1
+        left_bins.append(kl)
+        right_bins.append(kr)
+    # free runs start where free goes 0 -> 1 and end where it goes 1 -> 0
+    free = np.zeros((k, nbins + 2), dtype=bool)
+    free[:, 1:-1] = np.cumsum(occupied[:, :nbins], axis=1) <= 0
+    edge_rows, edge_cols = (free[:, 1:] != free[:, :-1]).nonzero()
+    edges: list[list[int]] = [[] for _ in windows]
+    for r, c in zip(edge_rows.tolist(), edge_cols.tolist()):
+        edges[r].append(c)
+    out = []
+    for r, w in enumerate(windows):
+        runs = [(-half + a * step + n_leader, -half + b * step + n_leader, a == 0, b == nbins) for a, b in zip(edges[r][0::2], edges[r][1::2])]
+        # a bound is the surface itself, not the edge of its bin: the bins only say which
+        # surfaces are adjacent to the free run (up to bin_m per side otherwise: 12 m read as 11.5 m)
+        gaps = _exact_bounds(runs, seg_lo, seg_hi, lo_key, hi_key, r * (nbins + 1), lefts[r], rights[r], left_bins[r], right_bins[r], half, step, n_leader)
+        out.append([g for g in gaps if g.width >= w.min_gap_m])
+    return out
 
 
 def blockage_ahead(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, n_leader: float,
@@ -240,32 +267,34 @@ def scan_surfaces(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: flo
     return s0, n0, s1, n1
 
 
-def _exact_bounds(gaps, seg_lo, seg_hi, lo_bin, hi_bin, left, right, half, step, nbins, n_leader) -> list[Gap]:
-    """Each gap's bounds moved from its bin edges to the nearest surface in the adjacent bin."""
+def _exact_bounds(runs, seg_lo, seg_hi, lo_key, hi_key, base, left, right, left_bin, right_bin, half, step, n_leader) -> list[Gap]:
+    """Each run's bounds moved from its bin edges to the nearest surface in the
+    adjacent bin (bins keyed ``base + bin``, see :func:`gaps_of_surfaces`)."""
     out = []
-    for g in gaps:
-        a = int(round((g.n_lo - n_leader + half) / step))  # first free bin
-        b = int(round((g.n_hi - n_leader + half) / step))  # first occupied bin after the run
-        n_lo, n_hi = g.n_lo, g.n_hi
-        if not g.open_lo:
-            below = seg_hi[hi_bin == a - 1].tolist()
-            if right != -np.inf and min(max(math.floor((float(right) + half) / step), 0), nbins) == a - 1:
-                below.append(float(right))
+    for g_lo, g_hi, open_lo, open_hi in runs:
+        a = int(round((g_lo - n_leader + half) / step))  # first free bin
+        b = int(round((g_hi - n_leader + half) / step))  # first occupied bin after the run
+        n_lo, n_hi = g_lo, g_hi
+        if not open_lo:
+            below = seg_hi[hi_key == base + a - 1].tolist()
+            if right_bin == a - 1:
+                below.append(right)
             if below:
-                n_lo = max(min(max(below) + n_leader, g.n_lo), g.n_lo - step)
-        if not g.open_hi:
-            above = seg_lo[lo_bin == b].tolist()
-            if left != np.inf and min(max(math.floor((float(left) + half) / step), 0), nbins) == b:
-                above.append(float(left))
+                n_lo = max(min(max(below) + n_leader, g_lo), g_lo - step)
+        if not open_hi:
+            above = seg_lo[lo_key == base + b].tolist()
+            if left_bin == b:
+                above.append(left)
             if above:
-                n_hi = min(max(min(above) + n_leader, g.n_hi), g.n_hi + step)
-        out.append(Gap(n_lo, n_hi, g.open_lo, g.open_hi))
+                n_hi = min(max(min(above) + n_leader, g_hi), g_hi + step)
+        out.append(Gap(n_lo, n_hi, open_lo, open_hi))
     return out
 
 
 def _clip_segments(sa, sb, na, nb, s_min, s_max):
     """Lateral extent (n_lo, n_hi) of the part of each segment with s in [s_min, s_max], and
-    whether there is such a part (extent NaN where not)."""
+    whether there is such a part (extent NaN where not).  ``s_min``, ``s_max``
+    may be (k, 1) columns: then every output is (k, segments), row r for window r."""
     ds = sb - sa
     flat = ds == 0.0
     pos = ds > 0.0
@@ -279,15 +308,3 @@ def _clip_segments(sa, sb, na, nb, s_min, s_max):
     lo = np.where(valid, np.minimum(pa, pb), np.nan)
     hi = np.where(valid, np.maximum(pa, pb), np.nan)
     return lo, hi, valid
-
-
-def _runs(occ: np.ndarray, origin: float, step: float, n_leader: float) -> list[Gap]:
-    # free runs start where free goes 0 -> 1 and end where it goes 1 -> 0
-    free = np.zeros(len(occ) + 2, dtype=bool)
-    free[1:-1] = ~occ
-    edges = np.flatnonzero(free[1:] != free[:-1]).tolist()
-    nb = len(occ)
-    out = []
-    for a, b in zip(edges[0::2], edges[1::2]):
-        out.append(Gap(origin + a * step + n_leader, origin + b * step + n_leader, open_lo=a == 0, open_hi=b == nb))
-    return out

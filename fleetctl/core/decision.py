@@ -346,7 +346,7 @@ class DecisionBrain:
         """The free width below which ``g``'s formation no longer fits at its
         minimum spacing (with margins): the reshape trigger, eq. 32's event in metres."""
         f = self.lib.get(g.formation)
-        return f.width(f.min_spacing) + 2.0 * self.lib.spec.width_margin_m
+        return f.width_range[0] + 2.0 * self.lib.spec.width_margin_m
 
     def _formation_change(self, t: float, g: SubFleet, width: float) -> list[FormationChange]:
         dec = self.lib.next_change(g.formation, g.spacing, width)
@@ -357,7 +357,7 @@ class DecisionBrain:
             spacing = min(spacing, dynamic_spacing(f.max_spacing, a_l, a_r, self.C, f.min_spacing, self.s.influence.spacing_rule))
         if dec.formation != g.formation or spacing > g.spacing + SPACING_STEP_M:
             spacing = self._eq31_in(g, f, spacing)
-        if f.width(f.min_spacing) >= f.width(f.max_spacing) - 1e-9:
+        if f.width_range[0] >= f.width_range[1] - 1e-9:
             # a formation whose width does not depend on its spacing (a column)
             # gains nothing from spacing out and pays in depth: slots are rigid in
             # the leader's frame, so a follower D behind is D^2 / 2R off a curve

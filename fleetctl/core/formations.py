@@ -33,6 +33,7 @@ only names the shipped file.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import math
 from dataclasses import dataclass
@@ -110,13 +111,20 @@ class Formation:
     def kind(self) -> str:
         return self.spec.kind
 
-    @property
+    # Cached: the spec is frozen, and the decision layer asks for these (and the
+    # widths at both ends) tens of times a tick across the library
+    @functools.cached_property
     def min_spacing(self) -> float:
         return self.spec.min_spacing if self.spec.min_spacing is not None else self.spec.spacing
 
-    @property
+    @functools.cached_property
     def max_spacing(self) -> float:
         return self.spec.max_spacing if self.spec.max_spacing is not None else self.spec.spacing
+
+    @functools.cached_property
+    def width_range(self) -> tuple[float, float]:
+        """(width at min_spacing, width at max_spacing)."""
+        return self.width(self.min_spacing), self.width(self.max_spacing)
 
     def clamp_spacing(self, spacing: float) -> float:
         return min(max(spacing, self.min_spacing), self.max_spacing)
@@ -136,7 +144,7 @@ class Formation:
         left, right = self._unit_extent
         return left * k + self.vehicle_width / 2.0, right * k + self.vehicle_width / 2.0
 
-    @property
+    @functools.cached_property
     def _unit_extent(self) -> tuple[float, float]:
         ly = self.spec.ly
         return max(max(ly, default=0.0), 0.0), max(-min(ly, default=0.0), 0.0)
@@ -271,7 +279,7 @@ class FormationLibrary:
     def fitting_spacing(self, formation: Formation, free_width: float, extra: float = 0.0) -> float | None:
         """Largest spacing at which ``formation`` fits ``free_width`` (with margins), or None."""
         room = free_width - 2.0 * self.spec.width_margin_m - extra
-        w_min, w_max = formation.width(formation.min_spacing), formation.width(formation.max_spacing)
+        w_min, w_max = formation.width_range
         if room < w_min - _TOL:
             return None
         if room >= w_max or w_max - w_min < _TOL:

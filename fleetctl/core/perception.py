@@ -92,11 +92,11 @@ class LeaderPerception:
         # the road's direction in the scanner's frame: where a sector looks down a passage
         road = self.route.heading_at(s) - float(pose[2])
         offsets = nearest_ray_offsets(scan, self.estimator.s.nearest_ray_fraction, road)
-        # one set of surfaces for both windows (they differ in their lengths only)
+        # one set of surfaces for both windows, the look-ahead and beside the leader (they differ in their lengths only)
         surf = scan_surfaces(scan, pose, self.route, s, n, self.cfg, offsets)
-        self.gaps = [g for g in gaps_of_surfaces(surf, n, self.cfg) if g.width >= min_width]
+        ahead, local = gaps_of_surfaces(surf, n, (self.cfg, self._beside))
+        self.gaps = [g for g in ahead if g.width >= min_width]
         # the free width of the stretch the leader is in (beside it, not the whole look-ahead)
-        local = gaps_of_surfaces(surf, n, self._beside)
         here = next((g for g in local if g.n_lo <= n <= g.n_hi), None)
         self.width_here = here.width if here is not None else 0.0
         gap = choose_gap(self.gaps, n_pref, side, fit_width)

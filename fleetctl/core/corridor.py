@@ -137,13 +137,18 @@ def gaps_of_surfaces(surf, n_leader: float, windows: tuple[CorridorSettings, ...
             occupied[r, kr + 1 if kr < nbins else nbins] -= 1
         left_bins.append(kl)
         right_bins.append(kr)
-    # free runs start where free goes 0 -> 1 and end where it goes 1 -> 0
-    free = np.zeros((k, nbins + 2), dtype=bool)
-    free[:, 1:-1] = np.cumsum(occupied[:, :nbins], axis=1) <= 0
-    edge_rows, edge_cols = (free[:, 1:] != free[:, :-1]).nonzero()
+    # Free runs start where free goes 0 -> 1 and end where it goes 1 -> 0.  Every
+    # +1 of a row has its -1 in the same row, so each row sums to 0 and one flat
+    # cumsum is each row's own (and cheaper than cumsum along an axis); likewise
+    # the rows of ``free``, padded with an occupied bin either side, are scanned
+    # for edges as one flat array (no edge across the padding between rows).
+    wide = nbins + 2
+    free = np.zeros((k, wide), dtype=bool)
+    free[:, 1:-1] = (np.cumsum(occupied.ravel()) <= 0).reshape(k, nbins + 1)[:, :nbins]
+    flat_free = free.ravel()
     edges: list[list[int]] = [[] for _ in windows]
-    for r, c in zip(edge_rows.tolist(), edge_cols.tolist()):
-        edges[r].append(c)
+    for j in (flat_free[1:] != flat_free[:-1]).nonzero()[0].tolist():
+        edges[j // wide].append(j % wide)
     out = []
     for r, w in enumerate(windows):
         runs = [(-half + a * step + n_leader, -half + b * step + n_leader, a == 0, b == nbins) for a, b in zip(edges[r][0::2], edges[r][1::2])]
@@ -293,7 +298,7 @@ def _exact_bounds(runs, seg_lo, seg_hi, lo_key, hi_key, base, left, right, left_
 
 def _clip_segments(sa, sb, na, nb, s_min, s_max):
     """Lateral extent (n_lo, n_hi) of the part of each segment with s in [s_min, s_max], and
-    whether there is such a part (extent NaN where not).  ``s_min``, ``s_max``
+    whether there is such a part (the extent is meaningless where not).  ``s_min``, ``s_max``
     may be (k, 1) columns: then every output is (k, segments), row r for window r."""
     ds = sb - sa
     flat = ds == 0.0
@@ -305,6 +310,4 @@ def _clip_segments(sa, sb, na, nb, s_min, s_max):
     dn = nb - na
     pa = na + t0 * dn
     pb = na + t1 * dn
-    lo = np.where(valid, np.minimum(pa, pb), np.nan)
-    hi = np.where(valid, np.maximum(pa, pb), np.nan)
-    return lo, hi, valid
+    return np.minimum(pa, pb), np.maximum(pa, pb), valid

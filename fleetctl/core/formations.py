@@ -400,16 +400,19 @@ def step_slots(current: np.ndarray, tr: SlotTransition, dt: float, max_speed: fl
     rate = np.zeros_like(cur)
     if dt <= 0.0:
         return cur, rate, bool(np.all(np.abs(cur - tgt) <= _TOL))
+    # who has not arrived, for every row at once (cur only changes in the stage that moves)
+    away = (np.abs(cur - tgt) > _TOL).any(axis=1).tolist()
     for stage in tr.all_stages():
-        rows = [r for r in stage if np.any(np.abs(cur[r] - tgt[r]) > _TOL)]
+        rows = [r for r in stage if away[r]]
         if not rows:
             continue
         legs = {r: _legs(cur[r], tgt[r], tr.path) for r in rows}
-        lengths = {r: sum(float(np.linalg.norm(leg)) for leg in legs[r]) for r in rows}
+        norms = {r: [float(np.linalg.norm(leg)) for leg in legs[r]] for r in rows}  # each leg's length, once
+        lengths = {r: sum(norms[r]) for r in rows}
         longest = max(lengths.values())
         frac = min(1.0, max_speed * dt / longest) if longest > 0.0 else 1.0
         for r in rows:
-            new = _advance(cur[r], legs[r], lengths[r] * frac)
+            new = _advance(cur[r], legs[r], norms[r], lengths[r] * frac)
             if frac >= 1.0:
                 new = tgt[r].copy()  # land exactly, no rounding residue
             rate[r] = (new - cur[r]) / dt
@@ -468,10 +471,10 @@ def _legs(p: np.ndarray, q: np.ndarray, path: str) -> list[np.ndarray]:
     return [dx, dy] if path == "x_then_y" else [dy, dx]
 
 
-def _advance(p: np.ndarray, legs: list[np.ndarray], dist: float) -> np.ndarray:
+def _advance(p: np.ndarray, legs: list[np.ndarray], norms: list[float], dist: float) -> np.ndarray:
+    """``p`` moved ``dist`` along its ``legs`` (of lengths ``norms``)."""
     out = p.copy()
-    for leg in legs:
-        n = float(np.linalg.norm(leg))
+    for leg, n in zip(legs, norms):
         if n <= 0.0:
             continue
         take = min(dist, n)

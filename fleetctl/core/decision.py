@@ -137,6 +137,7 @@ class DecisionBrain:
         self.t_last: float | None = None
         self.groups = [SubFleet(0, list(range(1, n)), base.name, base.spec.spacing, None, pilot or self.new_pilot(), math.nan)]
         self._resume_in = resume_in
+        self._telemetry_names: dict[int, dict[str, str]] = {}  # leader -> pilot telemetry key -> plan telemetry key
         self.tan_theta = math.tan(math.radians(settings.estimator.theta_deg))
         ist = settings.influence
         # eq. 32 with the one l_0 = w + d (steering.boundary_distances): at the
@@ -193,8 +194,14 @@ class DecisionBrain:
             else:
                 steer_fp = footprint if g.make_room is None else (max(footprint[0], g.make_room[0]), max(footprint[1], g.make_room[1]))
                 cmds[g.leader] = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap, self._depth(g))
+            names = self._telemetry_names.get(g.leader)
+            if names is None:
+                names = self._telemetry_names[g.leader] = {}
             for key, val in g.telemetry.items():
-                telemetry[f"{key}[{g.leader}]"] = val
+                tkey = names.get(key)
+                if tkey is None:  # formatted once per (leader, key), not a dozen times a tick
+                    tkey = names[key] = f"{key}[{g.leader}]"
+                telemetry[tkey] = val
         telemetry["groups"] = float(len(self.groups))
         telemetry["blocked"] = float(any(g.blocked for g in self.groups))
         if len(self.groups) == 1 and not self.baseline:  # what the reshape is decided on

@@ -84,6 +84,8 @@ class SubFleetPilot:
         self.home_n: float | None = None  # a split sub-fleet's lateral place in the formation (route frame)
         self.scan_stamp_s = -math.inf  # of the newest scan sensed
         self._stretch = DrivenStretch()  # (s, free width beside the leader) it drove through
+        self._turn_key: tuple | None = None  # (stretch version, width, depth) of _turn_curvature
+        self._turn_curvature = math.inf
 
     def sense(self, scan: RangeScan, pose: np.ndarray, footprint: tuple[float, float], side: str | None, n_pref: float,
               lane_hint: float | None = None) -> None:
@@ -171,9 +173,19 @@ class SubFleetPilot:
         over it).  inf: no limit."""
         if depth_m <= self.geometry.vehicle_width_m or not self._stretch:
             return math.inf
+        # the curvature bound changes only with the stretch (a scan) and the
+        # formation: ticks between scans reuse it
+        key = (self._stretch.version, footprint[0] + footprint[1], depth_m)
+        if self._turn_key != key:
+            self._turn_key, self._turn_curvature = key, self._turn_curvature_of(key[1], depth_m)
+        if not math.isfinite(self._turn_curvature):
+            return math.inf
+        return max(v, TURN_CAP_MIN_SPEED_MPS) * self._turn_curvature
+
+    def _turn_curvature_of(self, used: float, depth_m: float) -> float:
+        """The curvature :meth:`turn_cap` holds a formation ``used`` wide, ``depth_m`` deep to (inf: none)."""
         s_all, widths = self._stretch.arrays()
         s_now = float(s_all[-1])
-        used = footprint[0] + footprint[1]
         # the whole memory (hundreds of scans) at once: elementwise the same
         # arithmetic as a loop over it, and the minimum of the same values
         x = s_now - s_all
@@ -185,7 +197,7 @@ class SubFleetPilot:
         k = float((2.0 * np.maximum(room, TURN_ROOM_FLOOR_M) / (xn * xn)).min())
         span = 2.0 * depth_m
         bend = abs((self.route.heading_at(s_now + span) - self.route.heading_at(s_now) + math.pi) % (2 * math.pi) - math.pi) / span
-        return max(v, TURN_CAP_MIN_SPEED_MPS) * max(k, bend)
+        return max(k, bend)
 
     def _steer(self, pose: np.ndarray, footprint: tuple[float, float], spacing: float, gap_m: float) -> tuple[float, float]:
         s = self.settings
@@ -286,6 +298,7 @@ class DrivenStretch:
         self._w = np.empty(64)
         self._lo = 0  # first live entry
         self._hi = 0  # one past the last
+        self.version = 0  # changes with every append / clear
 
     def __len__(self) -> int:
         return self._hi - self._lo
@@ -300,11 +313,13 @@ class DrivenStretch:
         self._s[self._hi] = s
         self._w[self._hi] = width
         self._hi += 1
+        self.version += 1
         while self._hi - self._lo > 1 and self._s[self._lo] < s - STRETCH_MEMORY_M:
             self._lo += 1
 
     def clear(self) -> None:
         self._lo = self._hi = 0
+        self.version += 1
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """(s, width) of the live entries, oldest first (views: not to be kept)."""

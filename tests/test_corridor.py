@@ -249,3 +249,15 @@ def test_project_of_one_point_and_heading_error():
     assert s_e == pytest.approx(s[0]) and n_e == pytest.approx(n[0])
     assert err == pytest.approx(-math.atan2(20.0, 40.0))
     assert route.heading_at(-5.0) == pytest.approx(0.0) and route.heading_at(1e4) == pytest.approx(route.heading[-1])
+
+
+@given(
+    st.sampled_from((ROUTES[1], ZIGZAG, LOOP)),
+    st.lists(st.tuples(st.sampled_from([0.0, -0.0, 7.5, -3.25, math.nan]), st.sampled_from([0.0, -0.0, 2.0, math.nan])), min_size=1, max_size=30),
+)
+def test_project_point_remembering_its_last_answer_answers_as_afresh(route, pts):
+    """The kept last answer is the answer (repeats, signed zeros, NaN)."""
+    for x, y in pts:
+        got = route.project_point(x, y)
+        fresh = Route(route.p).project_point(x, y)
+        assert repr(got) == repr(fresh)

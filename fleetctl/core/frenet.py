@@ -56,6 +56,7 @@ class Route:
         self._seg = [tuple(map(float, r)) for r in zip(self._ax, self._ay, self._ux, self._uy, self._lo, self._hi, self.s0)]
         self._s0_list = self.s0.tolist()
         self._heading_list = self.heading.tolist()
+        self._last_point: tuple[float, float, tuple[float, float, int]] = (math.nan, math.nan, (math.nan, math.nan, 0))
 
     def project(self, xy: np.ndarray, hint: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(s, n, segment index) of points ``xy[m, 2]``; the last segment is
@@ -103,7 +104,19 @@ class Route:
         return np.flatnonzero(d <= d.min() + 2.0 * rad + 1.0)
 
     def project_point(self, x: float, y: float) -> tuple[float, float, int]:
-        """:meth:`project` of one point, as plain floats (no arrays: ~1 us a segment)."""
+        """:meth:`project` of one point, as plain floats (no arrays: ~1 us a segment).
+
+        The last answer is kept: a leader's pose is projected by its sensing,
+        its perception, its steering and its decision in one tick.  (Zeros are
+        not looked up: -0.0 == 0.0, and the sign of a zero could reach n.)"""
+        last = self._last_point  # one read: (x, y, answer), replaced whole
+        if x == last[0] and y == last[1] and x != 0.0 and y != 0.0:
+            return last[2]
+        out = self._project_point(x, y)
+        self._last_point = (x, y, out)
+        return out
+
+    def _project_point(self, x: float, y: float) -> tuple[float, float, int]:
         best, bk, btc = math.inf, 0, math.nan
         for k, (ax, ay, ux, uy, lo, hi, _s0) in enumerate(self._seg):
             rx, ry = x - ax, y - ay

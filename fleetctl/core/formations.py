@@ -407,7 +407,8 @@ def step_slots(current: np.ndarray, tr: SlotTransition, dt: float, max_speed: fl
         if not rows:
             continue
         legs = {r: _legs(cur[r], tgt[r], tr.path) for r in rows}
-        norms = {r: [float(np.linalg.norm(leg)) for leg in legs[r]] for r in rows}  # each leg's length, once
+        # each leg's length, once: np.linalg.norm of a vector is sqrt(x.dot(x)), here without its checks
+        norms = {r: [math.sqrt(leg.dot(leg)) for leg in legs[r]] for r in rows}
         lengths = {r: sum(norms[r]) for r in rows}
         longest = max(lengths.values())
         frac = min(1.0, max_speed * dt / longest) if longest > 0.0 else 1.0

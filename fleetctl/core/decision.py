@@ -138,6 +138,7 @@ class DecisionBrain:
         self.groups = [SubFleet(0, list(range(1, n)), base.name, base.spec.spacing, None, pilot or self.new_pilot(), math.nan)]
         self._resume_in = resume_in
         self._telemetry_names: dict[int, dict[str, str]] = {}  # leader -> pilot telemetry key -> plan telemetry key
+        self._extent_key: tuple | None = None  # (slots, target, members, (footprint, depth)) of the last _extent
         self.tan_theta = math.tan(math.radians(settings.estimator.theta_deg))
         ist = settings.influence
         # eq. 32 with the one l_0 = w + d (steering.boundary_distances): at the
@@ -224,16 +225,27 @@ class DecisionBrain:
     # -------------------------------------------------------------- steering
     def _footprint(self, g: SubFleet) -> tuple[float, float]:
         """(w_l, w_r): half-widths of the group as it is now and will be (the larger)."""
-        # a handful of members: plain Python beats numpy's fancy indexing here
-        now, then = self.slots[:, 1].tolist(), self.target[:, 1].tolist()
-        ly = [now[i] for i in g.members] + [then[i] for i in g.members]
-        e2 = 0.5 * self.e
-        return max(max(ly, default=0.0), 0.0) + e2, max(-min(ly, default=0.0), 0.0) + e2
+        return self._extent(g)[0]
 
     def _depth(self, g: SubFleet) -> float:
         """How far behind its leader the group's deepest slot is, now or after its change."""
-        now, then = self.slots[:, 0].tolist(), self.target[:, 0].tolist()
-        return max([-now[i] for i in g.members] + [-then[i] for i in g.members] + [0.0])
+        return self._extent(g)[1]
+
+    def _extent(self, g: SubFleet) -> tuple[tuple[float, float], float]:
+        """(footprint, depth) of ``g``, kept while the slot arrays and the
+        members are the same: asked for several times a tick, and the slot
+        arrays are replaced, never written in place (see :meth:`plan`)."""
+        key = self._extent_key
+        if key is not None and key[0] is self.slots and key[1] is self.target and key[2] == g.members:
+            return key[3]
+        # a handful of members: plain Python beats numpy's fancy indexing here
+        now, then = self.slots.tolist(), self.target.tolist()
+        ly = [now[i][1] for i in g.members] + [then[i][1] for i in g.members]
+        e2 = 0.5 * self.e
+        footprint = max(max(ly, default=0.0), 0.0) + e2, max(-min(ly, default=0.0), 0.0) + e2
+        depth = max([-now[i][0] for i in g.members] + [-then[i][0] for i in g.members] + [0.0])
+        self._extent_key = (self.slots, self.target, list(g.members), (footprint, depth))
+        return footprint, depth
 
     def _along_gaps(self, poses: np.ndarray) -> dict[int, float]:
         """While split: metres each sub-leader is behind (> 0) or ahead (< 0)

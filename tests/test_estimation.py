@@ -147,3 +147,20 @@ def test_open_side_reported_as_infinite():
     e = out[-1]
     assert e.left_open and e.left_valid and math.isinf(e.l_l)
     assert not e.right_open and 0.94 * 8.0 <= e.l_r <= 8.05
+
+
+def test_estimates_are_what_their_dataclass_init_makes():
+    """The estimator builds its RoadEstimate without the per-field __init__: the
+    result is the same object field for field, and replace() still works."""
+    import dataclasses
+
+    from fleetctl.core.estimation import RoadEstimate, _new_estimate
+
+    _, out = run(OBSTACLE, RangeSensorSpec(noise_sigma_m=0.05), [np.array([10.0 + 0.5 * i, 0.0, 0.0]) for i in range(30)])
+    for est in out:
+        fields = {f.name: getattr(est, f.name) for f in dataclasses.fields(RoadEstimate)}
+        assert repr(est) == repr(RoadEstimate(**fields)) and type(est) is RoadEstimate
+        assert dataclasses.replace(est, nis=1.5).nis == 1.5
+    assert any(e.obstacle_valid for e in out)
+    with pytest.raises(TypeError):
+        _new_estimate({"stamp_s": 0.0})

@@ -649,8 +649,18 @@ class RoadEstimator:
         )
 
 
+_ESTIMATE_FIELDS = tuple(f.name for f in dataclasses.fields(RoadEstimate))
+
+
 def _new_estimate(values: dict) -> RoadEstimate:
-    return RoadEstimate(**values)
+    """RoadEstimate(**values) for ``values`` naming every field in field order,
+    without the frozen dataclass __init__'s object.__setattr__ per field (29
+    of them: ~5 us a scan, 0.3 us this way); the same object, field for field."""
+    if tuple(values) != _ESTIMATE_FIELDS:
+        return RoadEstimate(**values)  # anything else: __init__ says what is wrong
+    est = object.__new__(RoadEstimate)
+    est.__dict__.update(values)
+    return est
 
 
 def _wrap(a):

@@ -112,9 +112,9 @@ def gaps_of_surfaces(surf, n_leader: float, windows: tuple[CorridorSettings, ...
     seg_lo_n, seg_hi_n, valid = _clip_segments(s0, s1, n0, n1, behind, np.array([[w.lookahead_m] for w in windows]))
     mark = valid & (seg_hi_n >= -half) & (seg_lo_n <= half)
     row = mark.nonzero()[0]  # window of each marked segment (row-major: each window's in segment order)
-    seg_lo, seg_hi = seg_lo_n[mark], seg_hi_n[mark]
-    lo = np.minimum(np.maximum(np.floor((seg_lo + half) / step), 0), nbins).astype(np.intp)
-    hi = np.minimum(np.maximum(np.floor((seg_hi + half) / step), 0), nbins).astype(np.intp)
+    extent = np.stack((seg_lo_n, seg_hi_n))[:, mark]  # (2, marked): both ends binned in one pass
+    seg_lo, seg_hi = extent
+    lo, hi = np.minimum(np.maximum(np.floor((extent + half) / step), 0), nbins).astype(np.intp)
     # bins of window r are r * (nbins + 1) + bin, so one bincount serves every window
     base = row * (nbins + 1)
     lo_key, hi_key = base + lo, base + hi

@@ -94,6 +94,7 @@ INTERNAL = {
     "fleetctl/node/vehicle.py", "fleetctl/transport/inproc.py", "sim_backend/mavlink_channels.py", "sim_backend/realtime.py",
     "sim_backend/sim_driver.py",
     ("fleetctl/core/influence.py", "unknown spacing rule"), ("fleetctl/core/influence.py", "side must be +1 (left) or -1 (right)"),
+    ("fleetctl/core/corridor.py", "windows of one gaps_of_surfaces call"),
     ("sim_backend/mavlink_autopilot.py", "out of range 0.."), ("sim_backend/odrive_emulator.py", "node ids must be distinct"),
 }
 

@@ -137,6 +137,8 @@ class DecisionBrain:
         self.t_last: float | None = None
         self.groups = [SubFleet(0, list(range(1, n)), base.name, base.spec.spacing, None, pilot or self.new_pilot(), math.nan)]
         self._resume_in = resume_in
+        self._telemetry_names: dict[int, dict[str, str]] = {}  # leader -> pilot telemetry key -> plan telemetry key
+        self._extent_key: tuple | None = None  # (slots, target, members, (footprint, depth)) of the last _extent
         self.tan_theta = math.tan(math.radians(settings.estimator.theta_deg))
         ist = settings.influence
         # eq. 32 with the one l_0 = w + d (steering.boundary_distances): at the
@@ -193,8 +195,14 @@ class DecisionBrain:
             else:
                 steer_fp = footprint if g.make_room is None else (max(footprint[0], g.make_room[0]), max(footprint[1], g.make_room[1]))
                 cmds[g.leader] = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap, self._depth(g))
+            names = self._telemetry_names.get(g.leader)
+            if names is None:
+                names = self._telemetry_names[g.leader] = {}
             for key, val in g.telemetry.items():
-                telemetry[f"{key}[{g.leader}]"] = val
+                tkey = names.get(key)
+                if tkey is None:  # formatted once per (leader, key), not a dozen times a tick
+                    tkey = names[key] = f"{key}[{g.leader}]"
+                telemetry[tkey] = val
         telemetry["groups"] = float(len(self.groups))
         telemetry["blocked"] = float(any(g.blocked for g in self.groups))
         if len(self.groups) == 1 and not self.baseline:  # what the reshape is decided on
@@ -217,11 +225,7 @@ class DecisionBrain:
     # -------------------------------------------------------------- steering
     def _footprint(self, g: SubFleet) -> tuple[float, float]:
         """(w_l, w_r): half-widths of the group as it is now and will be (the larger)."""
-        # a handful of members: plain Python beats numpy's fancy indexing here
-        now, then = self.slots[:, 1].tolist(), self.target[:, 1].tolist()
-        ly = [now[i] for i in g.members] + [then[i] for i in g.members]
-        e2 = 0.5 * self.e
-        return max(max(ly, default=0.0), 0.0) + e2, max(-min(ly, default=0.0), 0.0) + e2
+        return self._extent(g)[0]
 
     def _fit_width(self, g: SubFleet) -> float:
         """The free width the group's target formation needs, margins included: what
@@ -235,8 +239,23 @@ class DecisionBrain:
 
     def _depth(self, g: SubFleet) -> float:
         """How far behind its leader the group's deepest slot is, now or after its change."""
-        now, then = self.slots[:, 0].tolist(), self.target[:, 0].tolist()
-        return max([-now[i] for i in g.members] + [-then[i] for i in g.members] + [0.0])
+        return self._extent(g)[1]
+
+    def _extent(self, g: SubFleet) -> tuple[tuple[float, float], float]:
+        """(footprint, depth) of ``g``, kept while the slot arrays and the
+        members are the same: asked for several times a tick, and the slot
+        arrays are replaced, never written in place (see :meth:`plan`)."""
+        key = self._extent_key
+        if key is not None and key[0] is self.slots and key[1] is self.target and key[2] == g.members:
+            return key[3]
+        # a handful of members: plain Python beats numpy's fancy indexing here
+        now, then = self.slots.tolist(), self.target.tolist()
+        ly = [now[i][1] for i in g.members] + [then[i][1] for i in g.members]
+        e2 = 0.5 * self.e
+        footprint = max(max(ly, default=0.0), 0.0) + e2, max(-min(ly, default=0.0), 0.0) + e2
+        depth = max([-now[i][0] for i in g.members] + [-then[i][0] for i in g.members] + [0.0])
+        self._extent_key = (self.slots, self.target, list(g.members), (footprint, depth))
+        return footprint, depth
 
     def _along_gaps(self, poses: np.ndarray) -> dict[int, float]:
         """While split: metres each sub-leader is behind (> 0) or ahead (< 0)
@@ -356,7 +375,7 @@ class DecisionBrain:
         """The free width below which ``g``'s formation no longer fits at its
         minimum spacing (with margins): the reshape trigger, eq. 32's event in metres."""
         f = self.lib.get(g.formation)
-        return f.width(f.min_spacing) + 2.0 * self.lib.spec.width_margin_m
+        return f.width_range[0] + 2.0 * self.lib.spec.width_margin_m
 
     def _formation_change(self, t: float, g: SubFleet, width: float) -> list[FormationChange]:
         dec = self.lib.next_change(g.formation, g.spacing, width)
@@ -367,7 +386,7 @@ class DecisionBrain:
             spacing = min(spacing, dynamic_spacing(f.max_spacing, a_l, a_r, self.C, f.min_spacing, self.s.influence.spacing_rule))
         if dec.formation != g.formation or spacing > g.spacing + SPACING_STEP_M:
             spacing = self._eq31_in(g, f, spacing)
-        if f.width(f.min_spacing) >= f.width(f.max_spacing) - 1e-9:
+        if f.width_range[0] >= f.width_range[1] - 1e-9:
             # a formation whose width does not depend on its spacing (a column)
             # gains nothing from spacing out and pays in depth: slots are rigid in
             # the leader's frame, so a follower D behind is D^2 / 2R off a curve

@@ -33,6 +33,7 @@ only names the shipped file.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import math
 from dataclasses import dataclass
@@ -110,13 +111,20 @@ class Formation:
     def kind(self) -> str:
         return self.spec.kind
 
-    @property
+    # Cached: the spec is frozen, and the decision layer asks for these (and the
+    # widths at both ends) tens of times a tick across the library
+    @functools.cached_property
     def min_spacing(self) -> float:
         return self.spec.min_spacing if self.spec.min_spacing is not None else self.spec.spacing
 
-    @property
+    @functools.cached_property
     def max_spacing(self) -> float:
         return self.spec.max_spacing if self.spec.max_spacing is not None else self.spec.spacing
+
+    @functools.cached_property
+    def width_range(self) -> tuple[float, float]:
+        """(width at min_spacing, width at max_spacing)."""
+        return self.width(self.min_spacing), self.width(self.max_spacing)
 
     def clamp_spacing(self, spacing: float) -> float:
         return min(max(spacing, self.min_spacing), self.max_spacing)
@@ -136,7 +144,7 @@ class Formation:
         left, right = self._unit_extent
         return left * k + self.vehicle_width / 2.0, right * k + self.vehicle_width / 2.0
 
-    @property
+    @functools.cached_property
     def _unit_extent(self) -> tuple[float, float]:
         ly = self.spec.ly
         return max(max(ly, default=0.0), 0.0), max(-min(ly, default=0.0), 0.0)
@@ -271,7 +279,7 @@ class FormationLibrary:
     def fitting_spacing(self, formation: Formation, free_width: float, extra: float = 0.0) -> float | None:
         """Largest spacing at which ``formation`` fits ``free_width`` (with margins), or None."""
         room = free_width - 2.0 * self.spec.width_margin_m - extra
-        w_min, w_max = formation.width(formation.min_spacing), formation.width(formation.max_spacing)
+        w_min, w_max = formation.width_range
         if room < w_min - _TOL:
             return None
         if room >= w_max or w_max - w_min < _TOL:
@@ -392,16 +400,20 @@ def step_slots(current: np.ndarray, tr: SlotTransition, dt: float, max_speed: fl
     rate = np.zeros_like(cur)
     if dt <= 0.0:
         return cur, rate, bool(np.all(np.abs(cur - tgt) <= _TOL))
+    # who has not arrived, for every row at once (cur only changes in the stage that moves)
+    away = (np.abs(cur - tgt) > _TOL).any(axis=1).tolist()
     for stage in tr.all_stages():
-        rows = [r for r in stage if np.any(np.abs(cur[r] - tgt[r]) > _TOL)]
+        rows = [r for r in stage if away[r]]
         if not rows:
             continue
         legs = {r: _legs(cur[r], tgt[r], tr.path) for r in rows}
-        lengths = {r: sum(float(np.linalg.norm(leg)) for leg in legs[r]) for r in rows}
+        # each leg's length, once: np.linalg.norm of a vector is sqrt(x.dot(x)), here without its checks
+        norms = {r: [math.sqrt(leg.dot(leg)) for leg in legs[r]] for r in rows}
+        lengths = {r: sum(norms[r]) for r in rows}
         longest = max(lengths.values())
         frac = min(1.0, max_speed * dt / longest) if longest > 0.0 else 1.0
         for r in rows:
-            new = _advance(cur[r], legs[r], lengths[r] * frac)
+            new = _advance(cur[r], legs[r], norms[r], lengths[r] * frac)
             if frac >= 1.0:
                 new = tgt[r].copy()  # land exactly, no rounding residue
             rate[r] = (new - cur[r]) / dt
@@ -460,10 +472,10 @@ def _legs(p: np.ndarray, q: np.ndarray, path: str) -> list[np.ndarray]:
     return [dx, dy] if path == "x_then_y" else [dy, dx]
 
 
-def _advance(p: np.ndarray, legs: list[np.ndarray], dist: float) -> np.ndarray:
+def _advance(p: np.ndarray, legs: list[np.ndarray], norms: list[float], dist: float) -> np.ndarray:
+    """``p`` moved ``dist`` along its ``legs`` (of lengths ``norms``)."""
     out = p.copy()
-    for leg in legs:
-        n = float(np.linalg.norm(leg))
+    for leg, n in zip(legs, norms):
         if n <= 0.0:
             continue
         take = min(dist, n)

@@ -226,3 +226,19 @@ def test_turn_cap_equals_the_loop_over_the_driven_stretch(steps, depth, used):
         span = 2.0 * depth
         bend = abs((route.heading_at(s + span) - route.heading_at(s) + math.pi) % (2 * math.pi) - math.pi) / span
         assert got == max(1.0, TURN_CAP_MIN_SPEED_MPS) * max(k, bend)
+
+
+def test_a_slow_leader_turns_no_faster_than_its_followers_beside_it_can_follow():
+    """spread_cap: a follower l metres beside a leader turning at w drives l * w
+    faster or slower than it; a stopped leader with a follower 11 m out may turn
+    only at 0.1 / 11 rad/s (it swung that follower into a wall at 0.03)."""
+    from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings
+    from fleetctl.core.pilot import SPREAD_CAP_SPEED_MPS, SPREAD_TURN_SLACK_MPS, SubFleetPilot
+
+    pilot = SubFleetPilot(Route(np.array([[0.0, 0.0], [500.0, 0.0]])), DecisionSettings(), PAPER_GEOMETRY)
+    half = 0.5 * PAPER_GEOMETRY.vehicle_width_m
+    wide = (11.0 + half, half)  # a follower 11 m to the left
+    assert pilot.spread_cap(wide, 0.0) == pytest.approx(SPREAD_TURN_SLACK_MPS / 11.0)
+    assert pilot.spread_cap(wide, 0.3) == pytest.approx((0.3 + SPREAD_TURN_SLACK_MPS) / 11.0)
+    assert pilot.spread_cap(wide, SPREAD_CAP_SPEED_MPS) == math.inf  # at speed: the steering's own limits
+    assert pilot.spread_cap((half, half), 0.0) == math.inf  # a column has nobody beside it

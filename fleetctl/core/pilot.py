@@ -39,6 +39,8 @@ LANE_STALE_S = 0.5  # a lane not confirmed by a scan for this long is not steere
 STEEP_TURN_SLACK_MPS = 0.5  # in a steep turn no follower drives more than this faster or slower than its leader for the turn
 STRETCH_MEMORY_M = 100.0  # how far back the free widths the leader drove through are kept (deeper than any formation)
 TURN_ROOM_FLOOR_M = 0.1  # a deep formation may always turn as if it had this much room (a squeezed reading must not freeze its heading)
+SPREAD_CAP_SPEED_MPS = 0.5  # below this speed a leader's yaw rate is bounded by its followers' lateral spread (spread_cap)
+SPREAD_TURN_SLACK_MPS = 0.1  # the most a follower beside a slow leader drives beyond the leader's speed for its turn
 TURN_CAP_MIN_SPEED_MPS = 0.5  # the yaw cap of a deep formation as if it drove at least this fast (turning while slow or stopped)
 
 
@@ -168,8 +170,22 @@ class SubFleetPilot:
         it bounds how sharply the leader turns (:meth:`turn_cap`)."""
         v, w = self._steer(pose, footprint, spacing, gap_m)
         v, w = self.smoother(v, w, dt, float(speed[0]), float(speed[1]))
-        cap = self.turn_cap(footprint, depth_m, v)
+        cap = min(self.turn_cap(footprint, depth_m, v), self.spread_cap(footprint, v))
         return v, min(max(w, -cap), cap)
+
+    def spread_cap(self, footprint: tuple[float, float], v: float) -> float:
+        """The largest yaw rate of a slow leader whose followers stand l metres to
+        its side: turning at w, one drives l * w faster than it and the one
+        opposite l * w slower, and neither can drive backwards.  Below
+        ``SPREAD_CAP_SPEED_MPS`` no follower is asked for more than
+        ``SPREAD_TURN_SLACK_MPS`` beyond the leader's speed.  A leader stopped
+        before a blockage kept turning towards its lane at 0.03 rad/s: its
+        follower 11 m out drove forward at 0.33 m/s into the obstacle's face
+        (sweep seed 1, world 0064)."""
+        spread = max(footprint) - 0.5 * self.geometry.vehicle_width_m
+        if v >= SPREAD_CAP_SPEED_MPS or spread <= self.geometry.vehicle_width_m:
+            return math.inf
+        return (max(v, 0.0) + SPREAD_TURN_SLACK_MPS) / spread
 
     def turn_cap(self, footprint: tuple[float, float], depth_m: float, v: float) -> float:
         """The largest yaw rate at which a formation ``depth_m`` deep keeps every

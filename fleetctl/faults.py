@@ -78,6 +78,8 @@ class FaultSchedule:
     def apply(self, t: float) -> None:
         while self.pending and self.pending[0].t_s <= t + 1e-9:
             self._start(self.pending.pop(0), t)
+        if not (self._frozen_until or self._cut_until):
+            return  # nothing to end (every tick of a run without faults)
         for table, undo in ((self._frozen_until, self._thaw), (self._cut_until, self._reconnect)):
             for i, end in list(table.items()):
                 if t + 1e-9 >= end:

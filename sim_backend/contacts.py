@@ -142,19 +142,22 @@ class ContactMonitor:
         # which no distance can have fallen below its minimum so far, nor to
         # contact, is not computed at all (see _moved).
         xy = pose[:, :2]
+        # a small fleet's positions as plain floats, once for both checks: for the
+        # shortcut's test (_moved) and the pair distances numpy's per-call overhead dominates
+        rows = xy.tolist() if self._scalar_pairs is not None else None
         if self.n > 1:
-            self._check_pairs(t, pose, xy)
+            self._check_pairs(t, pose, xy, rows)
         if not self.world.empty:
-            self._check_world(t, pose, xy)
+            self._check_world(t, pose, xy, rows)
 
-    def _check_pairs(self, t: float, pose: np.ndarray, xy: np.ndarray) -> None:
+    def _check_pairs(self, t: float, pose: np.ndarray, xy: np.ndarray, rows: list | None) -> None:
         reach = self.width if self.length is None else 2.0 * self.radius
         ref = self._pairs_ref
-        if ref is not None and ref[1] - 2.0 * self._moved(ref[0], xy) > max(self.min_vehicle_distance, reach) + _SKIP_MARGIN_M:
+        if ref is not None and ref[1] - 2.0 * self._moved(ref[0], xy, rows) > max(self.min_vehicle_distance, reach) + _SKIP_MARGIN_M:
             return  # every pair is farther apart than the closest seen so far, and than contact
         i, j = self.iu
-        if self._scalar_pairs is not None:
-            dist, closest = _pair_distances_scalar(xy.tolist(), self._scalar_pairs)
+        if rows is not None:
+            dist, closest = _pair_distances_scalar(rows, self._scalar_pairs)
         else:
             # per coordinate: the same sums as ((xy[i] - xy[j])**2).sum(-1), without
             # gathering pairs of rows and summing an axis of two (7x faster at 100 vehicles)
@@ -164,7 +167,7 @@ class ContactMonitor:
             closest = float(dist.min())
         self.min_vehicle_distance = min(self.min_vehicle_distance, closest)
         # a reference only where it can save a later step: with no slack now, none later
-        self._pairs_ref = (xy.copy(), closest) if closest - max(self.min_vehicle_distance, reach) > _MIN_SLACK_M else None
+        self._pairs_ref = (self._positions(xy, rows), closest) if closest - max(self.min_vehicle_distance, reach) > _MIN_SLACK_M else None
         if closest > reach and not self._any_pair_contact:
             return  # apart now and before: no event, the contact state stays all-False
         dist = np.asarray(dist)
@@ -180,14 +183,14 @@ class ContactMonitor:
         self.pair_contact = touching
         self._any_pair_contact = bool(touching.any())
 
-    def _check_world(self, t: float, pose: np.ndarray, xy: np.ndarray) -> None:
+    def _check_world(self, t: float, pose: np.ndarray, xy: np.ndarray, rows: list | None) -> None:
         ref = self._world_ref
         # disc clearances (point distance - radius) bound the rectangles' from below
-        if ref is not None and ref[1] - self._moved(ref[0], xy) > max(self.min_clearance, 0.0) + _SKIP_MARGIN_M:
+        if ref is not None and ref[1] - self._moved(ref[0], xy, rows) > max(self.min_clearance, 0.0) + _SKIP_MARGIN_M:
             return  # every vehicle is farther from the world than the lowest clearance so far
         clearance = self.world.point_distance(xy) - self.radius
         lowest_disc = float(clearance.min())
-        self._world_ref = (xy.copy(), lowest_disc) if lowest_disc - max(self.min_clearance, 0.0) > _MIN_SLACK_M else None
+        self._world_ref = (self._positions(xy, rows), lowest_disc) if lowest_disc - max(self.min_clearance, 0.0) > _MIN_SLACK_M else None
         if self.length is not None:
             # the circumscribed disc is a conservative bound; where it says
             # "close", compute the exact rectangle distance instead
@@ -204,14 +207,31 @@ class ContactMonitor:
         self._any_world_contact = bool(touching_w.any())
 
     @staticmethod
-    def _moved(ref_xy: np.ndarray, xy: np.ndarray) -> float:
+    def _positions(xy: np.ndarray, rows: list | None):
+        """The positions kept as a reference: the plain floats where there are (never changed after), else a copy."""
+        return rows if rows is not None else xy.copy()
+
+    @staticmethod
+    def _moved(ref_xy, xy: np.ndarray, rows: list | None) -> float:
         """An upper bound on how far any vehicle moved since ``ref_xy``: sqrt(2) times
         the largest coordinate change (NaN for a NaN pose, and NaN compares False:
         no shortcut).  Distances between vehicles, and to the world, change no
         faster than the vehicles move (they are 1-Lipschitz), so a distance d at
         the reference is still at least d - moved (d - 2 moved for a pair); a
-        margin far above rounding keeps the shortcut on the safe side."""
-        return float(np.abs(xy - ref_xy).max()) * _SQRT2
+        margin far above rounding keeps the shortcut on the safe side.  With
+        ``rows`` (a small fleet; ``ref_xy`` is then rows too) in plain floats: the
+        same differences, so the same maximum, NaN as numpy's max."""
+        if rows is None:
+            return float(np.abs(xy - ref_xy).max()) * _SQRT2
+        largest = 0.0
+        for (x, y), (x0, y0) in zip(rows, ref_xy):
+            dx, dy = abs(x - x0), abs(y - y0)
+            if not (dx <= largest and dy <= largest):  # a new largest, or a NaN
+                if dx != dx or dy != dy:
+                    return math.nan
+                largest = dx if dx > largest else largest
+                largest = dy if dy > largest else largest
+        return largest * _SQRT2
 
     def _rising(self, t: float, now: np.ndarray, before: np.ndarray, describe) -> int:
         """Record and count the contacts that started at this step."""

@@ -72,6 +72,7 @@ from fleetctl.transport.keys import FleetKeys
 log = logging.getLogger(__name__)
 
 _CAN_MOVE = (HealthState.OK, HealthState.DEGRADED)
+_NOT_WATCHING = (None, False)  # VehicleNode._watching of a vehicle that watches no decision-maker
 STOP = FollowerCommand(0.0, 0.0, stale=True, saturated=False)
 
 
@@ -341,6 +342,9 @@ class VehicleNode:
         successor and the decision-maker fell silent; keep the successor's ear on it."""
         me, authority = self.vehicle_id, self.authority
         successor = authority.successor == me and self.brain is None  # every tick: the cheap tests first
+        if not successor and self._watching == _NOT_WATCHING and (self.brain is None or authority.decision_maker == me):
+            self._withheld = False  # what the rest would do for a vehicle with nothing to settle and nobody to watch (most, most ticks)
+            return
         if self.brain is not None and authority.decision_maker != me:
             self._step_down(now)
         elif successor and authority.lost(now):
@@ -443,8 +447,9 @@ class VehicleNode:
             self._event(now, "watchdog-resume", f"after: {self._stopped_why}")
         self._stopped_why, self._commanded = None, True
         lim = self.limits
-        v = min(max(v, lim.v_min_mps), lim.v_max_mps)
-        w = min(max(w, -lim.w_max_radps), lim.w_max_radps)
+        # min(max(v, lo), hi) by comparisons (the same for every v, NaN included): every vehicle commands every tick
+        v = lim.v_min_mps if v < lim.v_min_mps else lim.v_max_mps if v > lim.v_max_mps else v
+        w = -lim.w_max_radps if w < -lim.w_max_radps else lim.w_max_radps if w > lim.w_max_radps else w
         self.driver.command(v, w, now)
         self.counters["commands"] += 1
         return v, w
@@ -509,6 +514,8 @@ class VehicleNode:
         horizon = now - self.timings.leader_lease_s
         with self._lock:
             wrecks = {i: (st.x, st.y) for i, st in self._states.items() if st.stamp_s < horizon}
+        if not wrecks and not hold.holding:
+            return False  # nobody silent and no hold: update() would find no hazard and give no event
         for kind, vehicle, detail in hold.update(poses, speeds, wrecks):
             self._event(now, kind, detail, vehicle=vehicle)
         return hold.holding
@@ -537,7 +544,8 @@ class VehicleNode:
         # brains hand out new arrays when roles or slots change (FleetPlan's contract): identity first, values second
         current = (plan.leader_of, plan.slots, plan.slot_rate, plan.in_transition)
         last = self._published
-        same = last is not None and all(a is b for a, b in zip(current, last))
+        # spelled out, not all() over a generator: ten times cheaper, and the decision-maker asks every tick
+        same = last is not None and current[0] is last[0] and current[1] is last[1] and current[2] is last[2] and current[3] is last[3]
         if not same and last is not None:
             same = current[3] == last[3] and all(np.array_equal(a, b) for a, b in zip(current[:3], last[:3]))
         if same and now < self._next_formation_s:
@@ -616,7 +624,7 @@ class VehicleNode:
             if own is None:
                 return self._stop("no_pose", now, "no fresh own pose")
             return self._stop("stale", now, self._stale_reason(now))
-        self.counters["saturated"] += int(cmd.saturated)
+        self.counters["saturated"] += cmd.saturated  # 0 + False is the int 0: the key appears as before
         return self._command(cmd.v, cmd.w, now)
 
     def _stale_reason(self, now: float) -> str:

@@ -167,12 +167,13 @@ class SimDriver:
         self.now = now_s
         if self.last_command_s is None:
             self.last_command_s = now_s  # the watchdog starts with the first tick
-        expired = self._watchdog_expired()
-        if expired or self.faults.hardware_error:
+        expired = now_s - self.last_command_s > self.cfg.command_timeout_s  # _watchdog_expired(), both stamps known here
+        faults = self.faults
+        if expired or faults.hardware_error:
             if expired and (self.physics.v_cmd[self.index] != 0.0 or self.physics.w_cmd[self.index] != 0.0):
                 self.counters["watchdog_stops"] += 1
             self.stop()
-        if not self.faults.freeze_pose:
+        if not faults.freeze_pose:
             i, cfg, ph = self.index, self.cfg, self.physics
             x, y, th, v, w = truth if truth is not None else (*ph.pose[i].tolist(), float(ph.v[i]), float(ph.w[i]))
             if cfg.pose_noise_m > 0.0 or cfg.heading_noise_rad > 0.0:

@@ -69,6 +69,14 @@ class FleetPhysics:
         v_trapezoid = lag or bool(a.accel_max_mps2)
         w_trapezoid = lag or bool(a.yaw_accel_max_radps2)
         flat, vs, ws = [], [], []  # poses as one flat list: numpy builds a 1-D array from it 4x faster than (n, 3) from tuples
+        if not lag and v_lim is None and w_lim is None:
+            # perfect speed control (no lag, no limit): the speeds are the commands, held over the step,
+            # as below with v_new = v_mid = v_cmd, without the per-vehicle bookkeeping of the general case
+            for (x, y, th), v_cmd, w_cmd in zip(self.pose.tolist(), self.v_cmd.tolist(), self.w_cmd.tolist()):
+                flat.extend(integrate_unicycle_one(x, y, th, v_cmd, w_cmd, dt))
+            self.pose = np.array(flat, dtype=float).reshape(-1, 3)
+            self.v, self.w = self.v_cmd.copy(), self.w_cmd.copy()
+            return
         for (x, y, th), v, w, v_cmd, w_cmd in zip(self.pose.tolist(), self.v.tolist(), self.w.tolist(), self.v_cmd.tolist(), self.w_cmd.tolist()):
             v_new, w_new = (v + (v_cmd - v) * alpha, w + (w_cmd - w) * alpha) if lag else (v_cmd, w_cmd)
             if v_lim is not None:

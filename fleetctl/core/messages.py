@@ -175,10 +175,17 @@ def _header(mtype: int, m) -> bytes:
 
 
 def encode_vehicle_state(m: VehicleState) -> bytes:
-    if not 0 <= m.sender < MAX_VEHICLES:  # the test inline: every vehicle encodes one per tick
-        _vehicle_id("VehicleState", "sender", m.sender)
-    return _STATE_WIRE.pack(MAGIC, VERSION, TYPE_VEHICLE_STATE, m.sender, m.epoch, m.seq & 0xFFFFFFFF, m.stamp_s,
-                            m.x, m.y, m.theta, m.v, m.w, m.leader, m.health)
+    return encode_state_fields(*m)
+
+
+def encode_state_fields(sender: int, seq: int, stamp_s: float, x: float, y: float, theta: float, v: float, w: float,
+                        leader: int = 0, health: int = 1, epoch: int = 0) -> bytes:
+    """:func:`encode_vehicle_state` of ``VehicleState(sender, seq, ...)`` (the same
+    fields in the same order) without building the message: every vehicle sends
+    one per tick, and the named tuple would be built only to be taken apart."""
+    if not 0 <= sender < MAX_VEHICLES:  # the test inline
+        _vehicle_id("VehicleState", "sender", sender)
+    return _STATE_WIRE.pack(MAGIC, VERSION, TYPE_VEHICLE_STATE, sender, epoch, seq & 0xFFFFFFFF, stamp_s, x, y, theta, v, w, leader, health)
 
 
 def _name(message: str, text: str) -> bytes:
@@ -230,7 +237,8 @@ def decode(payload: bytes) -> Message:
         # anything but a well-formed state header takes the general path, which names the fault
         magic, version, mtype, sender, epoch, seq, stamp, *body = _STATE_WIRE.unpack_from(buf)
         if magic == MAGIC and version == VERSION and mtype == TYPE_VEHICLE_STATE:
-            _check_sender_stamp("VehicleState", sender, stamp)
+            if sender >= MAX_VEHICLES or not abs(stamp) <= MAX_STAMP_S:  # _check_sender_stamp's tests inline, it names the field
+                _check_sender_stamp("VehicleState", sender, stamp)
             return _vehicle_state((sender, seq, stamp), epoch, *body)
     if len(buf) > MAX_MESSAGE_BYTES:
         raise MessageError("Header", "length", f"{len(buf)} bytes, the largest message is {MAX_MESSAGE_BYTES}")

@@ -60,7 +60,7 @@ from fleetctl.core.follower import FollowerCommand, FollowerController
 from fleetctl.core.interfaces import HealthState, MotionDriver, PoseEstimate, PoseSource, RangeScan, RangeSource
 from fleetctl.core.messages import (
     HEALTH_CODE, FormationCommand, Message, MessageError, PilotOrder, PilotReport, ScanMessage, VehicleState, decode,
-    encode_formation, encode_order, encode_report, encode_scan, encode_vehicle_state,
+    encode_formation, encode_order, encode_report, encode_scan, encode_state_fields,
 )
 from fleetctl.core.pilot import SubFleetPilot
 from fleetctl.core.prediction import predict_leader_one
@@ -316,10 +316,10 @@ class VehicleNode:
         if now >= self._next_health_s:  # health is polled at a few Hz: a driver's is not free to build
             self._health_code = HEALTH_CODE[self.driver.health().state.value]
             self._next_health_s = now + self.timings.health_period_s
-        health = self._health_code
-        msg = VehicleState(self.vehicle_id, self._next_seq("state"), pose.stamp_s, pose.x, pose.y, pose.theta, v, w, self.leader_id, health,
-                           self.authority.epoch)
-        self.bus.publish(self._state_key, encode_vehicle_state(msg))
+        # the VehicleState's fields encoded as they are: a message built only to be taken apart costs about as much as the encoding
+        payload = encode_state_fields(self.vehicle_id, self._next_seq("state"), pose.stamp_s, pose.x, pose.y, pose.theta, v, w,
+                                      self.leader_id, self._health_code, self.authority.epoch)
+        self.bus.publish(self._state_key, payload)
 
     def act(self, now: float | None = None) -> tuple[float, float]:
         """Decide and command by role, with the pose :meth:`publish_state` read. Returns (v, w)."""

@@ -85,8 +85,11 @@ class VirtualClock:
     def __init__(self) -> None:
         self.t = 0.0
 
-    def __call__(self) -> float:
+    def now(self) -> float:
+        """The virtual time; the nodes get this bound method (calling an instance costs a slot lookup more)."""
         return self.t
+
+    __call__ = now
 
 
 def build_world(scenario: Scenario, seed: int) -> LockstepWorld:
@@ -113,7 +116,7 @@ def build_nodes(scenario: Scenario, world: LockstepWorld, bus: InProcBus, brain,
     limits = scenario.vehicle.limits
     pilots = build_pilot_factory(scenario)
     successors = build_takeover_factory(scenario)
-    decoder = DecodeOnce()  # the bus hands a leader's state to each of its followers: decoded once, for all
+    decoder = DecodeOnce().decode  # the bus hands a leader's state to each of its followers: decoded once, for all
     guard = wreck_guard(scenario)
     nodes = []
     for i, driver in enumerate(world.drivers):
@@ -165,7 +168,7 @@ def simulate(
     world = build_world(sc, seed)
     bus = InProcBus(latency_s=sc.sim.command_latency_s)
     clock = VirtualClock()
-    nodes = build_nodes(sc, world, bus, brain if brain is not None else build_brain(sc, baseline), clock)
+    nodes = build_nodes(sc, world, bus, brain if brain is not None else build_brain(sc, baseline), clock.now)
     schedule = FaultSchedule(faults, nodes)
     n = world.n
     rec = _Recorder(ticks, n)

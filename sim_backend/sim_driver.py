@@ -180,7 +180,8 @@ class SimDriver:
                 nx, ny, nth = self._pose_noise()
                 x, y = x + nx * cfg.pose_noise_m, y + ny * cfg.pose_noise_m
                 th = (th + nth * cfg.heading_noise_rad + math.pi) % math.tau - math.pi
-            self._pose = PoseEstimate(now_s, x, y, th, v, w)
+            # what PoseEstimate(...) does (a named tuple's __new__ is tuple.__new__), without its Python frame: every vehicle, every tick
+            self._pose = tuple.__new__(PoseEstimate, (now_s, x, y, th, v, w))
 
     def _pose_noise(self) -> list[float]:
         """The next three standard normal draws of the pose noise.  Drawn a block

@@ -3,7 +3,9 @@ import math
 import pytest
 
 from fleetctl.core.control import ControllerGains, VehicleLimits
-from fleetctl.core.follower import FollowerController
+from fleetctl.core.control import follower_law_one
+from fleetctl.core.follower import LEADER_MOTION, OWN_POSE, SLOT_TARGET, FollowerController
+from fleetctl.core.prediction import predict_leader_one
 from fleetctl.core.interfaces import PoseEstimate
 from fleetctl.core.messages import FormationCommand, VehicleState
 
@@ -12,6 +14,30 @@ def make():
     fc = FollowerController(ControllerGains(), VehicleLimits(), leader_timeout_s=0.3)
     fc.on_slot(FormationCommand(0, 1, 0.0, 1, 0, 0.0, -5.0))
     return fc
+
+
+def test_the_fields_read_by_position_are_the_ones_named():
+    """step() reads the leader's state, the slot and the own pose by position (every follower, every tick)."""
+    assert VehicleState._fields[LEADER_MOTION] == ("stamp_s", "x", "y", "theta", "v", "w")
+    assert FormationCommand._fields[SLOT_TARGET] == ("lx", "ly", "rate_x", "rate_y")
+    assert PoseEstimate._fields[OWN_POSE] == ("x", "y", "theta")
+
+
+def test_the_command_is_the_law_on_the_predicted_leader():
+    """Every field goes where the law wants it: no two of the inputs are equal."""
+    gains, limits = ControllerGains(k1=1.3, k2=0.7), VehicleLimits()
+    fc = FollowerController(gains, limits, leader_timeout_s=0.3)
+    slot = FormationCommand(0, 1, 0.0, 1, 0, 0.4, -4.0, 0.03, -0.02)
+    lead = VehicleState(0, 1, 10.0, 2.0, 3.0, 0.2, 0.9, 0.05)
+    own = PoseEstimate(10.1, 1.1, -1.3, 0.25, 0.8, 0.01)
+    fc.on_slot(slot)
+    fc.on_leader_state(lead)
+    cmd = fc.step(10.1, own)
+    lpose = predict_leader_one((lead.x, lead.y, lead.theta), lead.v, lead.w, lead.stamp_s, 10.1, 0.3)
+    v, w, sat = follower_law_one((own.x, own.y, own.theta), lpose, lead.v, lead.w, (slot.lx, slot.ly), gains, limits,
+                                 (slot.rate_x, slot.rate_y))
+    assert (cmd.v, cmd.w, cmd.stale, cmd.saturated) == (min(v, lead.v + fc.catch_up_mps), w, False, sat or v > lead.v + fc.catch_up_mps)
+    assert type(cmd).__name__ == "FollowerCommand" and cmd._fields == ("v", "w", "stale", "saturated")
 
 
 def test_no_leader_or_stale_leader_means_stop():

@@ -56,3 +56,16 @@ def test_routes_kept_across_subscription_changes_are_those_a_fresh_bus_would_bui
             bus.publish(key, b"x")
             bus.deliver(0.0)
             assert got == [i for i, e, _ in live if key_matches(e, key)], (step, key)
+
+
+def test_counters_count_every_payload_whenever_they_are_read():
+    """tx is kept as an int while payloads are queued and put into the Counter on each read."""
+    bus = InProcBus(latency_s=0.1)
+    bus.subscribe("k", lambda p: None)
+    assert "tx" not in bus.counters
+    bus.publish("k", b"1")
+    assert bus.counters["tx"] == 1 and bus.counters["tx"] == 1  # read twice: counted once
+    bus.publish("k", b"2")
+    bus.publish("k", b"x" * 100_000)  # oversized: refused, not sent
+    bus.deliver(0.1)
+    assert (bus.counters["tx"], bus.counters["tx_oversized"], bus.counters["rx"]) == (2, 1, 2)

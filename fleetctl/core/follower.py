@@ -37,6 +37,11 @@ class FollowerCommand(NamedTuple):  # one per follower per tick: a tuple is buil
 
 
 _STALE = FollowerCommand(0.0, 0.0, stale=True, saturated=False)  # immutable: one for every stop
+# Fields by position where every follower reads them every tick: one slice and an unpack, where each
+# attribute of a named tuple is a lookup on its class (tests/test_follower_controller.py checks the order)
+LEADER_MOTION = slice(2, 8)  # VehicleState: stamp_s, x, y, theta, v, w
+SLOT_TARGET = slice(5, 9)  # FormationCommand: lx, ly, rate_x, rate_y
+OWN_POSE = slice(1, 4)  # PoseEstimate: x, y, theta
 
 
 class FollowerController:
@@ -74,15 +79,18 @@ class FollowerController:
 
     def step(self, now_s: float, own: PoseEstimate | None) -> FollowerCommand:
         lead, slot = self.leader, self.slot
-        if lead is None or slot is None or own is None or now_s - lead.stamp_s > self._max_state_age_s:
+        if lead is None or slot is None or own is None:
             return _STALE
-        lpose = (lead.x, lead.y, lead.theta)
+        stamp, xl, yl, thl, vl, wl = lead[LEADER_MOTION]
+        if now_s - stamp > self._max_state_age_s:
+            return _STALE
+        lpose = (xl, yl, thl)
         if self.compensate_latency:
-            lpose = predict_leader_one(lpose, lead.v, lead.w, lead.stamp_s, now_s, self.leader_timeout_s)
-        v, w, sat = follower_law_one(
-            (own.x, own.y, own.theta), lpose, lead.v, lead.w, (slot.lx, slot.ly), self.gains, self.limits, (slot.rate_x, slot.rate_y)
-        )
-        cap = lead.v + self.catch_up_mps
+            lpose = predict_leader_one(lpose, vl, wl, stamp, now_s, self.leader_timeout_s)
+        lx, ly, rate_x, rate_y = slot[SLOT_TARGET]
+        v, w, sat = follower_law_one(own[OWN_POSE], lpose, vl, wl, (lx, ly), self.gains, self.limits, (rate_x, rate_y))
+        cap = vl + self.catch_up_mps
         if v > cap:
             v, sat = cap, True
-        return FollowerCommand(v, w, False, sat)  # (v, w, stale, saturated): positional, a third cheaper than keywords
+        # FollowerCommand(v, w, stale, saturated) without the named tuple's Python-level __new__ (which is this tuple.__new__)
+        return tuple.__new__(FollowerCommand, (v, w, False, sat))

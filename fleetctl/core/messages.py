@@ -276,7 +276,9 @@ class DecodeOnce:
         self.capacity = capacity  # payloads remembered; a tick's worth is plenty, older ones never come again
         self._memo: dict[bytes, Message] = {}
 
-    def __call__(self, payload: bytes) -> Message:
+    def decode(self, payload: bytes) -> Message:
+        """The same as calling the instance; pass this bound method where it is called per
+        message (an instance's ``__call__`` goes through a slower slot lookup)."""
         if type(payload) is not bytes:  # unhashable or mutable: no memo
             return decode(payload)
         msg = self._memo.get(payload)
@@ -286,6 +288,8 @@ class DecodeOnce:
                 self._memo.clear()
             self._memo[payload] = msg
         return msg
+
+    __call__ = decode
 
 
 def _decode_vehicle_state(buf: bytes, head: tuple, epoch: int) -> VehicleState:
@@ -306,7 +310,8 @@ def _vehicle_state(head: tuple, epoch: int, x: float, y: float, th: float, v: fl
         _vehicle_id(name, "leader", leader)
     if health >= len(HEALTH_CODES):
         raise MessageError(name, "health", f"unknown health code {health}")
-    return VehicleState(*head, x, y, th, v, w, leader, health, epoch)
+    # VehicleState(...) without the named tuple's Python-level __new__ (which is this tuple.__new__): decoded every tick
+    return tuple.__new__(VehicleState, (*head, x, y, th, v, w, leader, health, epoch))
 
 
 def _decode_formation(buf: bytes, head: tuple, epoch: int) -> FormationCommand:

@@ -307,17 +307,24 @@ class VehicleNode:
         now = self.clock() if now is None else now
         self.counters["ticks"] += 1
         pose = self._raw_pose = self._read_pose(now)
-        self._pose = self._predicted(pose, now)
-        if pose is None or pose.stamp_s <= self._last_state_stamp:
+        if pose is None:
+            self._pose = None
             return
-        self._last_state_stamp = pose.stamp_s
-        v = pose.v if math.isfinite(pose.v) else self.last_command[0]
-        w = pose.w if math.isfinite(pose.w) else self.last_command[1]
+        stamp, x, y, theta, v, w = pose  # unpacked: a named tuple's attributes are each a lookup on its class
+        # a pose stamped now needs no prediction (the lockstep sim driver's, every tick): _predicted would return it as it is
+        self._pose = pose if now <= stamp else self._predicted(pose, now)
+        if stamp <= self._last_state_stamp:
+            return
+        self._last_state_stamp = stamp
+        if not math.isfinite(v):
+            v = self.last_command[0]
+        if not math.isfinite(w):
+            w = self.last_command[1]
         if now >= self._next_health_s:  # health is polled at a few Hz: a driver's is not free to build
             self._health_code = HEALTH_CODE[self.driver.health().state.value]
             self._next_health_s = now + self.timings.health_period_s
         # the VehicleState's fields encoded as they are: a message built only to be taken apart costs about as much as the encoding
-        payload = encode_state_fields(self.vehicle_id, self._next_seq("state"), pose.stamp_s, pose.x, pose.y, pose.theta, v, w,
+        payload = encode_state_fields(self.vehicle_id, self._next_seq("state"), stamp, x, y, theta, v, w,
                                       self.leader_id, self._health_code, self.authority.epoch)
         self.bus.publish(self._state_key, payload)
 
@@ -329,7 +336,7 @@ class VehicleNode:
             self._follow(self._wanted_leader)
         if self.brain is not None:
             v, w = self._decide(now)
-        elif self.leads:
+        elif self.leader_id == self.vehicle_id:  # self.leads, without the property's call
             v, w = self._pilot(now)
         else:
             v, w = self._follow_leader(now)
@@ -443,9 +450,11 @@ class VehicleNode:
         self.last_command = (0.0, 0.0)
 
     def _command(self, v: float, w: float, now: float) -> tuple[float, float]:
-        if self._stopped_why is not None and self._commanded:
-            self._event(now, "watchdog-resume", f"after: {self._stopped_why}")
-        self._stopped_why, self._commanded = None, True
+        if self._stopped_why is not None:
+            if self._commanded:
+                self._event(now, "watchdog-resume", f"after: {self._stopped_why}")
+            self._stopped_why = None
+        self._commanded = True
         lim = self.limits
         # min(max(v, lo), hi) by comparisons (the same for every v, NaN included): every vehicle commands every tick
         v = lim.v_min_mps if v < lim.v_min_mps else lim.v_max_mps if v > lim.v_max_mps else v
@@ -620,12 +629,15 @@ class VehicleNode:
         own = self._pose
         with self._lock:
             cmd = STOP if own is None else self.controller.step(now, own)
-        if cmd.stale:
+        v, w, stale, saturated = cmd  # unpacked: a named tuple's attributes are class lookups
+        if stale:
             if own is None:
                 return self._stop("no_pose", now, "no fresh own pose")
             return self._stop("stale", now, self._stale_reason(now))
-        self.counters["saturated"] += cmd.saturated  # 0 + False is the int 0: the key appears as before
-        return self._command(cmd.v, cmd.w, now)
+        counters = self.counters
+        if saturated or "saturated" not in counters:  # adding 0 to a count there changes nothing (and a Counter's write is slow)
+            counters["saturated"] += saturated  # 0 + False is the int 0
+        return self._command(v, w, now)
 
     def _stale_reason(self, now: float) -> str:
         lead, slot = self.controller.leader, self.controller.slot
@@ -650,9 +662,12 @@ class VehicleNode:
 
     def _read_pose(self, now: float) -> PoseEstimate | None:
         p = self.pose_source.pose()
-        if p is None or now - p.stamp_s > self.timings.own_pose_timeout_s:
+        if p is None:
             return None
-        if not (math.isfinite(p.x) and math.isfinite(p.y) and math.isfinite(p.theta)):
+        stamp, x, y, theta, _, _ = p
+        if now - stamp > self.timings.own_pose_timeout_s:
+            return None
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)):
             self.counters["pose_invalid"] += 1
             return None
         return p

@@ -58,7 +58,8 @@ class InProcBus:
             raise ValueError(f"latency_s {latency_s}: must be >= 0")
         self.latency_s = latency_s
         self.now = 0.0
-        self.counters: Counter[str] = Counter()
+        self._counters: Counter[str] = Counter()
+        self._tx = 0  # payloads queued and not yet in _counters: an int, as a Counter's item write costs three of a dict's
         self._subs: list[_Subscription] = []
         # key -> its matching subscriptions in subscription order, as [s for s in _subs if matches]: built on a
         # key's first delivery and kept so on (un)subscribe, as new lists (a delivery in progress keeps its own)
@@ -67,9 +68,9 @@ class InProcBus:
 
     def publish(self, key: str, payload: bytes) -> None:
         if len(payload) > MAX_MESSAGE_BYTES:
-            self.counters["tx_oversized"] += 1
+            self._counters["tx_oversized"] += 1
             return
-        self.counters["tx"] += 1
+        self._tx += 1
         self._queue.append((self.now + self.latency_s, key, payload if type(payload) is bytes else bytes(payload)))
 
     def link(self, name: str) -> Link:
@@ -118,6 +119,14 @@ class InProcBus:
                 try:
                     sub.callback(payload)
                 except Exception:  # a node's bug must not stop the others' delivery
-                    self.counters["rx_callback_errors"] += 1
+                    self._counters["rx_callback_errors"] += 1
                     log.exception("inproc: subscriber callback on %s failed", key)
-        self.counters["rx"] += delivered
+        self._counters["rx"] += delivered
+
+    @property
+    def counters(self) -> Counter[str]:
+        """What the bus counted: tx (payloads queued), tx_oversized, rx (deliveries), rx_callback_errors."""
+        if self._tx:
+            self._counters["tx"] += self._tx
+            self._tx = 0
+        return self._counters

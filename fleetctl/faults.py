@@ -68,6 +68,7 @@ class FaultSchedule:
         self.pending = sorted(faults, key=lambda f: f.t_s)
         self.nodes = nodes
         self.lost = np.zeros(len(nodes), dtype=bool)  # killed: its program is gone
+        self.killed = 0  # how many of them (while 0, lost is all False: a recorder need not copy it)
         self.events: list[dict] = []
         self._frozen_until: dict[int, float] = {}
         self._cut_until: dict[int, float] = {}
@@ -120,6 +121,7 @@ class FaultSchedule:
         self.events.append({"t": round(t, 3), "kind": "fault", "vehicle": i, "detail": f.label})
         if f.kind == "kill":
             self.lost[i] = True
+            self.killed += 1
             node.bus.up = False
             node.close()
         elif f.kind == "freeze":

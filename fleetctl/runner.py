@@ -189,7 +189,7 @@ def simulate(
         for node in running:
             node.act(t)
         plan = schedule.decision_maker_plan() or plan  # between a loss and an election: the last word
-        rec.record(k, world, plan, schedule.lost)
+        rec.record(k, world, plan, schedule.lost if schedule.killed else None)
         if recorder is not None:  # recording hook
             recorder.tick(k, t, world, plan, schedule.lost)
         if until is not None and until(t, world.physics.pose, plan, schedule.lost):
@@ -233,7 +233,8 @@ class _Recorder:
         self.changes: list[FormationChange] = []
         self.formation: list[str] = []
 
-    def record(self, k: int, world: LockstepWorld, plan: FleetPlan, lost: np.ndarray) -> None:
+    def record(self, k: int, world: LockstepWorld, plan: FleetPlan, lost: np.ndarray | None) -> None:
+        """Tick ``k``; ``lost`` None while nobody is lost (the row stays False as allocated)."""
         ph = world.physics
         self.pose[k] = ph.pose
         self.v[k] = ph.v
@@ -242,7 +243,8 @@ class _Recorder:
         self.slots[k] = plan.slots
         self.target_slots[k] = plan.target_slots
         self.in_transition[k] = plan.in_transition
-        self.lost[k] = lost
+        if lost is not None:
+            self.lost[k] = lost
         self.changes.extend(plan.changes)
         self.formation.append(plan.formation)
         telemetry = self.telemetry

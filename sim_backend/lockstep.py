@@ -63,8 +63,8 @@ class LockstepWorld:
     def sense(self, t: float) -> None:
         """Drivers read their poses at ``t``; scanners scan when their period is up."""
         ph = self.physics
-        for d, pose, v, w in zip(self.drivers, ph.pose.tolist(), ph.v.tolist(), ph.w.tolist()):
-            d.tick(t, (*pose, v, w))
+        for d, (x, y, th), v, w in zip(self.drivers, ph.pose.tolist(), ph.v.tolist(), ph.w.tolist()):
+            d.tick(t, (x, y, th, v, w))
         if self.sensor is not None and t + 1e-9 >= self._next_scan_s:
             self._next_scan_s = t + self.sensor.spec.period_s
             scans = self.sensor.take(self.physics.pose, self.world, t, self._sensor_rng)

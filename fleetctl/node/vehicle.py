@@ -520,11 +520,13 @@ class VehicleNode:
         hold = self._wreck_hold
         if hold is None:
             return False
+        if not self._states and not hold.holding:
+            return False  # nobody heard, so nobody silent, and no hold: update() would find no hazard and give no event
         horizon = now - self.timings.leader_lease_s
         with self._lock:
             wrecks = {i: (st.x, st.y) for i, st in self._states.items() if st.stamp_s < horizon}
         if not wrecks and not hold.holding:
-            return False  # nobody silent and no hold: update() would find no hazard and give no event
+            return False  # nobody silent and no hold: the same
         for kind, vehicle, detail in hold.update(poses, speeds, wrecks):
             self._event(now, kind, detail, vehicle=vehicle)
         return hold.holding

@@ -248,6 +248,8 @@ class _Recorder:
         self.changes.extend(plan.changes)
         self.formation.append(plan.formation)
         telemetry = self.telemetry
+        if not (telemetry or plan.telemetry):
+            return  # no series and nothing new (a scripted route's plans)
         for key, val in plan.telemetry.items():
             series = telemetry.get(key)
             if series is None:  # not setdefault: its default (k NaNs) would be built for every key at every tick

@@ -120,6 +120,7 @@ class ContactMonitor:
         self.width = width
         self.length = length
         self.world = world
+        self._has_world = not world.empty  # a world's segments are fixed when it is built: asked once, not at every physics step
         self.radius = width / 2.0 if length is None else float(np.hypot(width, length)) / 2.0
         self.iu = np.triu_indices(n, k=1)
         self._scalar_pairs = list(zip(*(ix.tolist() for ix in self.iu))) if n <= _SCALAR_PAIRS_MAX_VEHICLES else None
@@ -147,7 +148,7 @@ class ContactMonitor:
         rows = xy.tolist() if self._scalar_pairs is not None else None
         if self.n > 1:
             self._check_pairs(t, pose, xy, rows)
-        if not self.world.empty:
+        if self._has_world:
             self._check_world(t, pose, xy, rows)
 
     def _check_pairs(self, t: float, pose: np.ndarray, xy: np.ndarray, rows: list | None) -> None:

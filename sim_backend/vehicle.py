@@ -51,7 +51,7 @@ class FleetPhysics:
         self.w_cmd[index] = w
 
     def step(self, dt: float) -> None:
-        if self.n <= SCALAR_STEP_MAX_VEHICLES:
+        if len(self.pose) <= SCALAR_STEP_MAX_VEHICLES:  # self.n, without the property's call
             try:
                 self._step_scalar(dt)
                 return

@@ -62,7 +62,9 @@ def test_counters_count_every_payload_whenever_they_are_read():
     """tx is kept as an int while payloads are queued and put into the Counter on each read."""
     bus = InProcBus(latency_s=0.1)
     bus.subscribe("k", lambda p: None)
-    assert "tx" not in bus.counters
+    assert "tx" not in bus.counters and "rx" not in bus.counters
+    bus.deliver(0.0)
+    assert bus.counters["rx"] == 0 and "rx" in bus.counters  # a deliver() with nothing due counts 0 deliveries
     bus.publish("k", b"1")
     assert bus.counters["tx"] == 1 and bus.counters["tx"] == 1  # read twice: counted once
     bus.publish("k", b"2")

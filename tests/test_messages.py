@@ -196,3 +196,11 @@ def test_decode_once_hands_every_subscriber_the_same_message():
     payload = encode_vehicle_state(VehicleState(1, 2, 3.0, 4.0, 5.0, 0.0, 1.0, 0.0))
     once = DecodeOnce()
     assert once(payload) is once(bytes(bytearray(payload)))  # equal bytes, another object: one decode
+
+
+def test_stamp_field_is_every_messages_stamp():
+    """Hot-path readers take stamp_s by position (messages.STAMP_FIELD)."""
+    from fleetctl.core.messages import STAMP_FIELD
+
+    for cls in (VehicleState, FormationCommand, ScanMessage, PilotOrder, PilotReport):
+        assert cls._fields[STAMP_FIELD] == "stamp_s", cls

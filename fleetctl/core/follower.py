@@ -22,7 +22,7 @@ from typing import NamedTuple
 
 from fleetctl.core.control import ControllerGains, VehicleLimits, follower_law_one
 from fleetctl.core.interfaces import PoseEstimate
-from fleetctl.core.messages import FormationCommand, VehicleState
+from fleetctl.core.messages import STAMP_FIELD, FormationCommand, VehicleState
 from fleetctl.core.prediction import predict_leader_one
 
 
@@ -69,7 +69,7 @@ class FollowerController:
 
     def on_leader_state(self, msg: VehicleState) -> None:
         # Zenoh may reorder across reconnects; never step back in time.
-        if self.leader is not None and msg.stamp_s <= self.leader.stamp_s:
+        if self.leader is not None and msg[STAMP_FIELD] <= self.leader[STAMP_FIELD]:  # stamp_s, by position (every state)
             self.rejected_out_of_order += 1
             return
         self.leader = msg

@@ -153,6 +153,7 @@ class PilotReport(NamedTuple):
 
 
 Message = VehicleState | FormationCommand | ScanMessage | PilotOrder | PilotReport
+STAMP_FIELD = 2  # stamp_s's position in every message (sender, seq, stamp_s, ...): for readers on a hot path
 
 
 def _finite(name: str, fld: str, value: float, bound: float) -> float:

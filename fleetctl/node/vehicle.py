@@ -59,7 +59,7 @@ from fleetctl.core.fleet import VEHICLE_FACTORS, FleetBrain, FleetPlan, Formatio
 from fleetctl.core.follower import FollowerCommand, FollowerController
 from fleetctl.core.interfaces import HealthState, MotionDriver, PoseEstimate, PoseSource, RangeScan, RangeSource
 from fleetctl.core.messages import (
-    HEALTH_CODE, FormationCommand, Message, MessageError, PilotOrder, PilotReport, ScanMessage, VehicleState, decode,
+    HEALTH_CODE, STAMP_FIELD, FormationCommand, Message, MessageError, PilotOrder, PilotReport, ScanMessage, VehicleState, decode,
     encode_formation, encode_order, encode_report, encode_scan, encode_state_fields,
 )
 from fleetctl.core.pilot import SubFleetPilot
@@ -290,7 +290,7 @@ class VehicleNode:
         if not isinstance(msg, kind):
             self._reject(f"{what}_wrong_type", type(msg).__name__)
             return None
-        if msg.stamp_s > self.clock() + self.timings.max_clock_skew_s:
+        if msg[STAMP_FIELD] > self.clock() + self.timings.max_clock_skew_s:  # msg.stamp_s, without the class lookup
             # from the future: a forged or a wrong clock; kept, it would outrank every true message after it
             self._reject(f"{what}_future_stamp", f"{msg.stamp_s - self.clock():.3f} s ahead")
             return None

@@ -60,6 +60,7 @@ class InProcBus:
         self.now = 0.0
         self._counters: Counter[str] = Counter()
         self._tx = 0  # payloads queued and not yet in _counters: an int, as a Counter's item write costs three of a dict's
+        self._rx: int | None = None  # the same for deliveries; None: no deliver() since counters were last read
         self._subs: list[_Subscription] = []
         # key -> its matching subscriptions in subscription order, as [s for s in _subs if matches]: built on a
         # key's first delivery and kept so on (un)subscribe, as new lists (a delivery in progress keeps its own)
@@ -121,7 +122,7 @@ class InProcBus:
                 except Exception:  # a node's bug must not stop the others' delivery
                     self._counters["rx_callback_errors"] += 1
                     log.exception("inproc: subscriber callback on %s failed", key)
-        self._counters["rx"] += delivered
+        self._rx = delivered if self._rx is None else self._rx + delivered
 
     @property
     def counters(self) -> Counter[str]:
@@ -129,4 +130,7 @@ class InProcBus:
         if self._tx:
             self._counters["tx"] += self._tx
             self._tx = 0
+        if self._rx is not None:  # rx is there (0 too) from the first deliver() on, as a count at every delivery would be
+            self._counters["rx"] += self._rx
+            self._rx = None
         return self._counters

@@ -199,8 +199,9 @@ def test_decode_once_hands_every_subscriber_the_same_message():
 
 
 def test_stamp_field_is_every_messages_stamp():
-    """Hot-path readers take stamp_s by position (messages.STAMP_FIELD)."""
+    """Hot-path readers take sender and stamp_s by position (messages.STAMP_FIELD; sender first)."""
     from fleetctl.core.messages import STAMP_FIELD
 
     for cls in (VehicleState, FormationCommand, ScanMessage, PilotOrder, PilotReport):
-        assert cls._fields[STAMP_FIELD] == "stamp_s", cls
+        assert cls._fields[STAMP_FIELD] == "stamp_s" and cls._fields[0] == "sender", cls
+    assert VehicleState._fields[3:8] == ("x", "y", "theta", "v", "w") and len(VehicleState._fields) == 11  # VehicleNode._fleet_view

@@ -265,17 +265,20 @@ class VehicleNode:
 
     def _keep_newest(self, msg, store: dict, what: str) -> None:
         """Keep ``msg`` as its sender's newest in ``store`` (not our own, not an unknown vehicle, not older)."""
-        if msg is None or msg.sender == self.vehicle_id:
+        if msg is None:
             return
-        if msg.sender >= self.fleet_size:
+        sender, stamp = msg[0], msg[STAMP_FIELD]  # msg.sender, msg.stamp_s without the class lookups (states: every tick)
+        if sender == self.vehicle_id:
+            return
+        if sender >= self.fleet_size:
             self._count(f"{what}_unknown_vehicle")
             return
         with self._lock:
-            old = store.get(msg.sender)
-            if old is not None and msg.stamp_s <= old.stamp_s:
+            old = store.get(sender)
+            if old is not None and stamp <= old[STAMP_FIELD]:
                 self.counters[f"{what}_out_of_order"] += 1
                 return
-            store[msg.sender] = msg
+            store[sender] = msg
             self.counters[f"{what}_accepted"] += 1
 
     def _decode(self, payload: bytes, kind: type, what: str):
@@ -539,12 +542,14 @@ class VehicleNode:
             states = [s for s in self._states.values() if s.stamp_s >= horizon]
             reports = {m.sender: m.report for m in self._reports.values() if m.stamp_s >= horizon}
         for s in states:
-            poses[s.sender] = (s.x, s.y, s.theta)
-            speeds[s.sender] = (s.v, s.w)
+            sender, _, _, x, y, theta, v, w, _, _, _ = s  # every field unpacked: a named tuple's attributes are class lookups
+            poses[sender] = (x, y, theta)
+            speeds[sender] = (v, w)
         pose = self._raw_pose
         if pose is not None:
-            poses[self.vehicle_id] = (pose.x, pose.y, pose.theta)
-            speeds[self.vehicle_id] = (pose.v, pose.w)
+            _, x, y, theta, v, w = pose
+            poses[self.vehicle_id] = (x, y, theta)
+            speeds[self.vehicle_id] = (v, w)
         own = self._new_own_scan()
         if own is None:
             return poses, speeds, {}, reports

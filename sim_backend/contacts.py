@@ -153,8 +153,10 @@ class ContactMonitor:
 
     def _check_pairs(self, t: float, pose: np.ndarray, xy: np.ndarray, rows: list | None) -> None:
         reach = self.width if self.length is None else 2.0 * self.radius
+        # max(a, b) and min(a, b) below by comparisons: the same results (NaN too), without builtin calls at every physics step
+        floor = reach if reach > self.min_vehicle_distance else self.min_vehicle_distance  # max(min_vehicle_distance, reach)
         ref = self._pairs_ref
-        if ref is not None and ref[1] - 2.0 * self._moved(ref[0], xy, rows) > max(self.min_vehicle_distance, reach) + _SKIP_MARGIN_M:
+        if ref is not None and ref[1] - 2.0 * self._moved(ref[0], xy, rows) > floor + _SKIP_MARGIN_M:
             return  # every pair is farther apart than the closest seen so far, and than contact
         i, j = self.iu
         if rows is not None:
@@ -166,9 +168,11 @@ class ContactMonitor:
             dx, dy = x[i] - x[j], y[i] - y[j]
             dist = np.sqrt(dx * dx + dy * dy)
             closest = float(dist.min())
-        self.min_vehicle_distance = min(self.min_vehicle_distance, closest)
+        if closest < self.min_vehicle_distance:  # min(min_vehicle_distance, closest)
+            self.min_vehicle_distance = closest
+            floor = reach if reach > closest else closest
         # a reference only where it can save a later step: with no slack now, none later
-        self._pairs_ref = (self._positions(xy, rows), closest) if closest - max(self.min_vehicle_distance, reach) > _MIN_SLACK_M else None
+        self._pairs_ref = (self._positions(xy, rows), closest) if closest - floor > _MIN_SLACK_M else None
         if closest > reach and not self._any_pair_contact:
             return  # apart now and before: no event, the contact state stays all-False
         dist = np.asarray(dist)

@@ -62,21 +62,21 @@ class FleetPhysics:
     def _step_scalar(self, dt: float) -> None:
         """:meth:`_step_arrays` vehicle by vehicle: the same operations in the same order."""
         a = self.actuator
+        flat, vs, ws = [], [], []  # poses as one flat list: numpy builds a 1-D array from it 4x faster than (n, 3) from tuples
+        if not a.tau_s > 0.0 and a.accel_max_mps2 is None and a.yaw_accel_max_radps2 is None:
+            # perfect speed control (no lag, no limit): the speeds are the commands, held over the step,
+            # as below with v_new = v_mid = v_cmd, without the per-vehicle bookkeeping of the general case
+            for (x, y, th), v_cmd, w_cmd in zip(self.pose.tolist(), self.v_cmd.tolist(), self.w_cmd.tolist()):
+                flat.extend(integrate_unicycle_one(x, y, th, v_cmd, w_cmd, dt))
+            self.pose = np.fromiter(flat, float, len(flat)).reshape(-1, 3)  # as np.array(flat), without its shape discovery: 40 % cheaper
+            self.v, self.w = self.v_cmd.copy(), self.w_cmd.copy()
+            return
         lag = a.tau_s > 0.0
         alpha = 1.0 - math.exp(-dt / a.tau_s) if lag else 0.0
         v_lim = a.accel_max_mps2 * dt if a.accel_max_mps2 is not None else None
         w_lim = a.yaw_accel_max_radps2 * dt if a.yaw_accel_max_radps2 is not None else None
         v_trapezoid = lag or bool(a.accel_max_mps2)
         w_trapezoid = lag or bool(a.yaw_accel_max_radps2)
-        flat, vs, ws = [], [], []  # poses as one flat list: numpy builds a 1-D array from it 4x faster than (n, 3) from tuples
-        if not lag and v_lim is None and w_lim is None:
-            # perfect speed control (no lag, no limit): the speeds are the commands, held over the step,
-            # as below with v_new = v_mid = v_cmd, without the per-vehicle bookkeeping of the general case
-            for (x, y, th), v_cmd, w_cmd in zip(self.pose.tolist(), self.v_cmd.tolist(), self.w_cmd.tolist()):
-                flat.extend(integrate_unicycle_one(x, y, th, v_cmd, w_cmd, dt))
-            self.pose = np.array(flat, dtype=float).reshape(-1, 3)
-            self.v, self.w = self.v_cmd.copy(), self.w_cmd.copy()
-            return
         for (x, y, th), v, w, v_cmd, w_cmd in zip(self.pose.tolist(), self.v.tolist(), self.w.tolist(), self.v_cmd.tolist(), self.w_cmd.tolist()):
             v_new, w_new = (v + (v_cmd - v) * alpha, w + (w_cmd - w) * alpha) if lag else (v_cmd, w_cmd)
             if v_lim is not None:
@@ -88,8 +88,8 @@ class FleetPhysics:
             flat.extend(integrate_unicycle_one(x, y, th, v_mid, w_mid, dt))
             vs.append(v_new)
             ws.append(w_new)
-        self.pose = np.array(flat, dtype=float).reshape(-1, 3)
-        self.v, self.w = np.array(vs, dtype=float), np.array(ws, dtype=float)
+        self.pose = np.fromiter(flat, float, len(flat)).reshape(-1, 3)
+        self.v, self.w = np.fromiter(vs, float, len(vs)), np.fromiter(ws, float, len(ws))
 
     def _step_arrays(self, dt: float) -> None:
         a = self.actuator

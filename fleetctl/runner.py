@@ -85,8 +85,11 @@ class VirtualClock:
     def __init__(self) -> None:
         self.t = 0.0
 
-    def __call__(self) -> float:
+    def now(self) -> float:
+        """The virtual time; the nodes get this bound method (calling an instance costs a slot lookup more)."""
         return self.t
+
+    __call__ = now
 
 
 def build_world(scenario: Scenario, seed: int) -> LockstepWorld:
@@ -113,7 +116,7 @@ def build_nodes(scenario: Scenario, world: LockstepWorld, bus: InProcBus, brain,
     limits = scenario.vehicle.limits
     pilots = build_pilot_factory(scenario)
     successors = build_takeover_factory(scenario)
-    decoder = DecodeOnce()  # the bus hands a leader's state to each of its followers: decoded once, for all
+    decoder = DecodeOnce().decode  # the bus hands a leader's state to each of its followers: decoded once, for all
     guard = wreck_guard(scenario)
     nodes = []
     for i, driver in enumerate(world.drivers):
@@ -165,7 +168,7 @@ def simulate(
     world = build_world(sc, seed)
     bus = InProcBus(latency_s=sc.sim.command_latency_s)
     clock = VirtualClock()
-    nodes = build_nodes(sc, world, bus, brain if brain is not None else build_brain(sc, baseline), clock)
+    nodes = build_nodes(sc, world, bus, brain if brain is not None else build_brain(sc, baseline), clock.now)
     schedule = FaultSchedule(faults, nodes)
     n = world.n
     rec = _Recorder(ticks, n)
@@ -186,7 +189,7 @@ def simulate(
         for node in running:
             node.act(t)
         plan = schedule.decision_maker_plan() or plan  # between a loss and an election: the last word
-        rec.record(k, world, plan, schedule.lost)
+        rec.record(k, world, plan, schedule.lost if schedule.killed else None)
         if recorder is not None:  # recording hook
             recorder.tick(k, t, world, plan, schedule.lost)
         if until is not None and until(t, world.physics.pose, plan, schedule.lost):
@@ -230,7 +233,8 @@ class _Recorder:
         self.changes: list[FormationChange] = []
         self.formation: list[str] = []
 
-    def record(self, k: int, world: LockstepWorld, plan: FleetPlan, lost: np.ndarray) -> None:
+    def record(self, k: int, world: LockstepWorld, plan: FleetPlan, lost: np.ndarray | None) -> None:
+        """Tick ``k``; ``lost`` None while nobody is lost (the row stays False as allocated)."""
         ph = world.physics
         self.pose[k] = ph.pose
         self.v[k] = ph.v
@@ -239,10 +243,13 @@ class _Recorder:
         self.slots[k] = plan.slots
         self.target_slots[k] = plan.target_slots
         self.in_transition[k] = plan.in_transition
-        self.lost[k] = lost
+        if lost is not None:
+            self.lost[k] = lost
         self.changes.extend(plan.changes)
         self.formation.append(plan.formation)
         telemetry = self.telemetry
+        if not (telemetry or plan.telemetry):
+            return  # no series and nothing new (a scripted route's plans)
         for key, val in plan.telemetry.items():
             series = telemetry.get(key)
             if series is None:  # not setdefault: its default (k NaNs) would be built for every key at every tick

@@ -171,19 +171,21 @@ class SimDriver:
         self.now = now_s
         if self.last_command_s is None:
             self.last_command_s = now_s  # the watchdog starts with the first tick
-        expired = self._watchdog_expired()
-        if expired or self.faults.hardware_error:
+        expired = now_s - self.last_command_s > self.cfg.command_timeout_s  # _watchdog_expired(), both stamps known here
+        faults = self.faults
+        if expired or faults.hardware_error:
             if expired and (self.physics.v_cmd[self.index] != 0.0 or self.physics.w_cmd[self.index] != 0.0):
                 self.counters["watchdog_stops"] += 1
             self.stop()
-        if not self.faults.freeze_pose:
+        if not faults.freeze_pose:
             i, cfg, ph = self.index, self.cfg, self.physics
             x, y, th, v, w = truth if truth is not None else (*ph.pose[i].tolist(), float(ph.v[i]), float(ph.w[i]))
             if cfg.pose_noise_m > 0.0 or cfg.heading_noise_rad > 0.0:
                 nx, ny, nth = self._pose_noise()
                 x, y = x + nx * cfg.pose_noise_m, y + ny * cfg.pose_noise_m
                 th = (th + nth * cfg.heading_noise_rad + math.pi) % math.tau - math.pi
-            self._pose = PoseEstimate(now_s, x, y, th, v, w)
+            # what PoseEstimate(...) does (a named tuple's __new__ is tuple.__new__), without its Python frame: every vehicle, every tick
+            self._pose = tuple.__new__(PoseEstimate, (now_s, x, y, th, v, w))
 
     def _pose_noise(self) -> list[float]:
         """The next three standard normal draws of the pose noise.  Drawn a block

@@ -153,6 +153,7 @@ class PilotReport(NamedTuple):
 
 
 Message = VehicleState | FormationCommand | ScanMessage | PilotOrder | PilotReport
+STAMP_FIELD = 2  # stamp_s's position in every message (sender, seq, stamp_s, ...): for readers on a hot path
 
 
 def _finite(name: str, fld: str, value: float, bound: float) -> float:
@@ -175,10 +176,17 @@ def _header(mtype: int, m) -> bytes:
 
 
 def encode_vehicle_state(m: VehicleState) -> bytes:
-    if not 0 <= m.sender < MAX_VEHICLES:  # the test inline: every vehicle encodes one per tick
-        _vehicle_id("VehicleState", "sender", m.sender)
-    return _STATE_WIRE.pack(MAGIC, VERSION, TYPE_VEHICLE_STATE, m.sender, m.epoch, m.seq & 0xFFFFFFFF, m.stamp_s,
-                            m.x, m.y, m.theta, m.v, m.w, m.leader, m.health)
+    return encode_state_fields(*m)
+
+
+def encode_state_fields(sender: int, seq: int, stamp_s: float, x: float, y: float, theta: float, v: float, w: float,
+                        leader: int = 0, health: int = 1, epoch: int = 0) -> bytes:
+    """:func:`encode_vehicle_state` of ``VehicleState(sender, seq, ...)`` (the same
+    fields in the same order) without building the message: every vehicle sends
+    one per tick, and the named tuple would be built only to be taken apart."""
+    if not 0 <= sender < MAX_VEHICLES:  # the test inline
+        _vehicle_id("VehicleState", "sender", sender)
+    return _STATE_WIRE.pack(MAGIC, VERSION, TYPE_VEHICLE_STATE, sender, epoch, seq & 0xFFFFFFFF, stamp_s, x, y, theta, v, w, leader, health)
 
 
 def _name(message: str, text: str) -> bytes:
@@ -230,7 +238,8 @@ def decode(payload: bytes) -> Message:
         # anything but a well-formed state header takes the general path, which names the fault
         magic, version, mtype, sender, epoch, seq, stamp, *body = _STATE_WIRE.unpack_from(buf)
         if magic == MAGIC and version == VERSION and mtype == TYPE_VEHICLE_STATE:
-            _check_sender_stamp("VehicleState", sender, stamp)
+            if sender >= MAX_VEHICLES or not abs(stamp) <= MAX_STAMP_S:  # _check_sender_stamp's tests inline, it names the field
+                _check_sender_stamp("VehicleState", sender, stamp)
             return _vehicle_state((sender, seq, stamp), epoch, *body)
     if len(buf) > MAX_MESSAGE_BYTES:
         raise MessageError("Header", "length", f"{len(buf)} bytes, the largest message is {MAX_MESSAGE_BYTES}")
@@ -268,7 +277,9 @@ class DecodeOnce:
         self.capacity = capacity  # payloads remembered; a tick's worth is plenty, older ones never come again
         self._memo: dict[bytes, Message] = {}
 
-    def __call__(self, payload: bytes) -> Message:
+    def decode(self, payload: bytes) -> Message:
+        """The same as calling the instance; pass this bound method where it is called per
+        message (an instance's ``__call__`` goes through a slower slot lookup)."""
         if type(payload) is not bytes:  # unhashable or mutable: no memo
             return decode(payload)
         msg = self._memo.get(payload)
@@ -278,6 +289,8 @@ class DecodeOnce:
                 self._memo.clear()
             self._memo[payload] = msg
         return msg
+
+    __call__ = decode
 
 
 def _decode_vehicle_state(buf: bytes, head: tuple, epoch: int) -> VehicleState:
@@ -298,7 +311,8 @@ def _vehicle_state(head: tuple, epoch: int, x: float, y: float, th: float, v: fl
         _vehicle_id(name, "leader", leader)
     if health >= len(HEALTH_CODES):
         raise MessageError(name, "health", f"unknown health code {health}")
-    return VehicleState(*head, x, y, th, v, w, leader, health, epoch)
+    # VehicleState(...) without the named tuple's Python-level __new__ (which is this tuple.__new__): decoded every tick
+    return tuple.__new__(VehicleState, (*head, x, y, th, v, w, leader, health, epoch))
 
 
 def _decode_formation(buf: bytes, head: tuple, epoch: int) -> FormationCommand:

@@ -59,8 +59,8 @@ from fleetctl.core.fleet import VEHICLE_FACTORS, FleetBrain, FleetPlan, Formatio
 from fleetctl.core.follower import FollowerCommand, FollowerController
 from fleetctl.core.interfaces import HealthState, MotionDriver, PoseEstimate, PoseSource, RangeScan, RangeSource
 from fleetctl.core.messages import (
-    HEALTH_CODE, FormationCommand, Message, MessageError, PilotOrder, PilotReport, ScanMessage, VehicleState, decode,
-    encode_formation, encode_order, encode_report, encode_scan, encode_vehicle_state,
+    HEALTH_CODE, STAMP_FIELD, FormationCommand, Message, MessageError, PilotOrder, PilotReport, ScanMessage, VehicleState, decode,
+    encode_formation, encode_order, encode_report, encode_scan, encode_state_fields,
 )
 from fleetctl.core.pilot import SubFleetPilot
 from fleetctl.core.prediction import predict_leader_one
@@ -72,6 +72,7 @@ from fleetctl.transport.keys import FleetKeys
 log = logging.getLogger(__name__)
 
 _CAN_MOVE = (HealthState.OK, HealthState.DEGRADED)
+_NOT_WATCHING = (None, False)  # VehicleNode._watching of a vehicle that watches no decision-maker
 STOP = FollowerCommand(0.0, 0.0, stale=True, saturated=False)
 
 
@@ -269,17 +270,20 @@ class VehicleNode:
 
     def _keep_newest(self, msg, store: dict, what: str) -> None:
         """Keep ``msg`` as its sender's newest in ``store`` (not our own, not an unknown vehicle, not older)."""
-        if msg is None or msg.sender == self.vehicle_id:
+        if msg is None:
             return
-        if msg.sender >= self.fleet_size:
+        sender, stamp = msg[0], msg[STAMP_FIELD]  # msg.sender, msg.stamp_s without the class lookups (states: every tick)
+        if sender == self.vehicle_id:
+            return
+        if sender >= self.fleet_size:
             self._count(f"{what}_unknown_vehicle")
             return
         with self._lock:
-            old = store.get(msg.sender)
-            if old is not None and msg.stamp_s <= old.stamp_s:
+            old = store.get(sender)
+            if old is not None and stamp <= old[STAMP_FIELD]:
                 self.counters[f"{what}_out_of_order"] += 1
                 return
-            store[msg.sender] = msg
+            store[sender] = msg
             self.counters[f"{what}_accepted"] += 1
 
     def _decode(self, payload: bytes, kind: type, what: str):
@@ -294,7 +298,7 @@ class VehicleNode:
         if not isinstance(msg, kind):
             self._reject(f"{what}_wrong_type", type(msg).__name__)
             return None
-        if msg.stamp_s > self.clock() + self.timings.max_clock_skew_s:
+        if msg[STAMP_FIELD] > self.clock() + self.timings.max_clock_skew_s:  # msg.stamp_s, without the class lookup
             # from the future: a forged or a wrong clock; kept, it would outrank every true message after it
             self._reject(f"{what}_future_stamp", f"{msg.stamp_s - self.clock():.3f} s ahead")
             return None
@@ -311,19 +315,26 @@ class VehicleNode:
         now = self.clock() if now is None else now
         self.counters["ticks"] += 1
         pose = self._raw_pose = self._read_pose(now)
-        self._pose = self._predicted(pose, now)
-        if pose is None or pose.stamp_s <= self._last_state_stamp:
+        if pose is None:
+            self._pose = None
             return
-        self._last_state_stamp = pose.stamp_s
-        v = pose.v if math.isfinite(pose.v) else self.last_command[0]
-        w = pose.w if math.isfinite(pose.w) else self.last_command[1]
+        stamp, x, y, theta, v, w = pose  # unpacked: a named tuple's attributes are each a lookup on its class
+        # a pose stamped now needs no prediction (the lockstep sim driver's, every tick): _predicted would return it as it is
+        self._pose = pose if now <= stamp else self._predicted(pose, now)
+        if stamp <= self._last_state_stamp:
+            return
+        self._last_state_stamp = stamp
+        if not math.isfinite(v):
+            v = self.last_command[0]
+        if not math.isfinite(w):
+            w = self.last_command[1]
         if now >= self._next_health_s:  # health is polled at a few Hz: a driver's is not free to build
             self._health_code = HEALTH_CODE[self.driver.health().state.value]
             self._next_health_s = now + self.timings.health_period_s
-        health = self._health_code
-        msg = VehicleState(self.vehicle_id, self._next_seq("state"), pose.stamp_s, pose.x, pose.y, pose.theta, v, w, self.leader_id, health,
-                           self.authority.epoch)
-        self.bus.publish(self._state_key, encode_vehicle_state(msg))
+        # the VehicleState's fields encoded as they are: a message built only to be taken apart costs about as much as the encoding
+        payload = encode_state_fields(self.vehicle_id, self._next_seq("state"), stamp, x, y, theta, v, w,
+                                      self.leader_id, self._health_code, self.authority.epoch)
+        self.bus.publish(self._state_key, payload)
 
     def act(self, now: float | None = None) -> tuple[float, float]:
         """Decide and command by role, with the pose :meth:`publish_state` read. Returns (v, w)."""
@@ -333,7 +344,7 @@ class VehicleNode:
             self._follow(self._wanted_leader)
         if self.brain is not None:
             v, w = self._decide(now)
-        elif self.leads:
+        elif self.leader_id == self.vehicle_id:  # self.leads, without the property's call
             v, w = self._pilot(now)
         else:
             v, w = self._follow_leader(now)
@@ -346,6 +357,9 @@ class VehicleNode:
         successor and the decision-maker fell silent; keep the successor's ear on it."""
         me, authority = self.vehicle_id, self.authority
         successor = authority.successor == me and self.brain is None  # every tick: the cheap tests first
+        if not successor and self._watching == _NOT_WATCHING and (self.brain is None or authority.decision_maker == me):
+            self._withheld = False  # what the rest would do for a vehicle with nothing to settle and nobody to watch (most, most ticks)
+            return
         if self.brain is not None and authority.decision_maker != me:
             self._step_down(now)
         elif successor and authority.lost(now):
@@ -444,12 +458,15 @@ class VehicleNode:
         self.last_command = (0.0, 0.0)
 
     def _command(self, v: float, w: float, now: float) -> tuple[float, float]:
-        if self._stopped_why is not None and self._commanded:
-            self._event(now, "watchdog-resume", f"after: {self._stopped_why}")
-        self._stopped_why, self._commanded = None, True
+        if self._stopped_why is not None:
+            if self._commanded:
+                self._event(now, "watchdog-resume", f"after: {self._stopped_why}")
+            self._stopped_why = None
+        self._commanded = True
         lim = self.limits
-        v = min(max(v, lim.v_min_mps), lim.v_max_mps)
-        w = min(max(w, -lim.w_max_radps), lim.w_max_radps)
+        # min(max(v, lo), hi) by comparisons (the same for every v, NaN included): every vehicle commands every tick
+        v = lim.v_min_mps if v < lim.v_min_mps else lim.v_max_mps if v > lim.v_max_mps else v
+        w = -lim.w_max_radps if w < -lim.w_max_radps else lim.w_max_radps if w > lim.w_max_radps else w
         self.driver.command(v, w, now)
         self.counters["commands"] += 1
         return v, w
@@ -511,9 +528,13 @@ class VehicleNode:
         hold = self._wreck_hold
         if hold is None:
             return False
+        if not self._states and not hold.holding:
+            return False  # nobody heard, so nobody silent, and no hold: update() would find no hazard and give no event
         horizon = now - self.timings.leader_lease_s
         with self._lock:
             wrecks = {i: (st.x, st.y) for i, st in self._states.items() if st.stamp_s < horizon}
+        if not wrecks and not hold.holding:
+            return False  # nobody silent and no hold: the same
         for kind, vehicle, detail in hold.update(poses, speeds, wrecks):
             self._event(now, kind, detail, vehicle=vehicle)
         return hold.holding
@@ -526,12 +547,14 @@ class VehicleNode:
             states = [s for s in self._states.values() if s.stamp_s >= horizon]
             reports = {m.sender: m.report for m in self._reports.values() if m.stamp_s >= horizon}
         for s in states:
-            poses[s.sender] = (s.x, s.y, s.theta)
-            speeds[s.sender] = (s.v, s.w)
+            sender, _, _, x, y, theta, v, w, _, _, _ = s  # every field unpacked: a named tuple's attributes are class lookups
+            poses[sender] = (x, y, theta)
+            speeds[sender] = (v, w)
         pose = self._raw_pose
         if pose is not None:
-            poses[self.vehicle_id] = (pose.x, pose.y, pose.theta)
-            speeds[self.vehicle_id] = (pose.v, pose.w)
+            _, x, y, theta, v, w = pose
+            poses[self.vehicle_id] = (x, y, theta)
+            speeds[self.vehicle_id] = (v, w)
         own = self._new_own_scan()
         if own is None:
             return poses, speeds, {}, reports
@@ -542,7 +565,8 @@ class VehicleNode:
         # brains hand out new arrays when roles or slots change (FleetPlan's contract): identity first, values second
         current = (plan.leader_of, plan.slots, plan.slot_rate, plan.in_transition)
         last = self._published
-        same = last is not None and all(a is b for a, b in zip(current, last))
+        # spelled out, not all() over a generator: ten times cheaper, and the decision-maker asks every tick
+        same = last is not None and current[0] is last[0] and current[1] is last[1] and current[2] is last[2] and current[3] is last[3]
         if not same and last is not None:
             same = current[3] == last[3] and all(np.array_equal(a, b) for a, b in zip(current[:3], last[:3]))
         if same and now < self._next_formation_s:
@@ -617,12 +641,15 @@ class VehicleNode:
         own = self._pose
         with self._lock:
             cmd = STOP if own is None else self.controller.step(now, own)
-        if cmd.stale:
+        v, w, stale, saturated = cmd  # unpacked: a named tuple's attributes are class lookups
+        if stale:
             if own is None:
                 return self._stop("no_pose", now, "no fresh own pose")
             return self._stop("stale", now, self._stale_reason(now))
-        self.counters["saturated"] += int(cmd.saturated)
-        return self._command(cmd.v, cmd.w, now)
+        counters = self.counters
+        if saturated or "saturated" not in counters:  # adding 0 to a count there changes nothing (and a Counter's write is slow)
+            counters["saturated"] += saturated  # 0 + False is the int 0
+        return self._command(v, w, now)
 
     def _stale_reason(self, now: float) -> str:
         lead, slot = self.controller.leader, self.controller.slot
@@ -647,9 +674,12 @@ class VehicleNode:
 
     def _read_pose(self, now: float) -> PoseEstimate | None:
         p = self.pose_source.pose()
-        if p is None or now - p.stamp_s > self.timings.own_pose_timeout_s:
+        if p is None:
             return None
-        if not (math.isfinite(p.x) and math.isfinite(p.y) and math.isfinite(p.theta)):
+        stamp, x, y, theta, _, _ = p
+        if now - stamp > self.timings.own_pose_timeout_s:
+            return None
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)):
             self.counters["pose_invalid"] += 1
             return None
         return p

@@ -238,7 +238,19 @@ def test_a_slow_leader_turns_no_faster_than_its_followers_beside_it_can_follow()
     pilot = SubFleetPilot(Route(np.array([[0.0, 0.0], [500.0, 0.0]])), DecisionSettings(), PAPER_GEOMETRY)
     half = 0.5 * PAPER_GEOMETRY.vehicle_width_m
     wide = (11.0 + half, half)  # a follower 11 m to the left
-    assert pilot.spread_cap(wide, 0.0) == pytest.approx(SPREAD_TURN_SLACK_MPS / 11.0)
-    assert pilot.spread_cap(wide, 0.3) == pytest.approx((0.3 + SPREAD_TURN_SLACK_MPS) / 11.0)
-    assert pilot.spread_cap(wide, SPREAD_CAP_SPEED_MPS) == math.inf  # at speed: the steering's own limits
-    assert pilot.spread_cap((half, half), 0.0) == math.inf  # a column has nobody beside it
+    assert pilot.spread_cap(wide, 0.0, 0.0) == pytest.approx(SPREAD_TURN_SLACK_MPS / 11.0)
+    assert pilot.spread_cap(wide, 0.0, 0.3) == pytest.approx((0.3 + SPREAD_TURN_SLACK_MPS) / 11.0)
+    assert pilot.spread_cap(wide, 0.0, SPREAD_CAP_SPEED_MPS) == math.inf  # at speed: the steering's own limits
+    assert pilot.spread_cap((half, half), 0.0, 0.0) == math.inf  # alone: nobody beside or behind
+    assert pilot.spread_cap((half, half), 10.0, 0.0) == pytest.approx(SPREAD_TURN_SLACK_MPS / 10.0)  # a column's tail 10 m behind
+
+
+def test_the_remaining_path_of_a_staged_change_adds_its_stages():
+    """remaining_path_m: each stage as long as its longest remaining path, stages one after another."""
+    from fleetctl.core.formations import SlotTransition, remaining_path_m
+
+    start = np.array([[0.0, -4.0], [0.0, 4.0], [0.0, -8.0]])
+    target = np.array([[-4.0, 0.0], [-8.0, 0.0], [-12.0, 0.0]])
+    tr = SlotTransition(start=start, target=target, stages=((0,), (1, 2)), path="x_then_y")
+    assert remaining_path_m(start, tr) == pytest.approx(8.0 + max(8.0 + 4.0, 12.0 + 8.0))
+    assert remaining_path_m(target, tr) == 0.0

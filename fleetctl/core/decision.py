@@ -49,7 +49,7 @@ import numpy as np
 
 from fleetctl.core.decision_settings import DecisionSettings, FleetGeometry, resolve_lengths
 from fleetctl.core.fleet import VEHICLE_FACTORS, FleetPlan, FormationChange
-from fleetctl.core.formations import FormationLibrary, SlotTransition, step_slots
+from fleetctl.core.formations import FormationLibrary, SlotTransition, remaining_path_m, step_slots
 from fleetctl.core.frenet import Route
 from fleetctl.core.geometry import relative_state, slots_where_they_stand
 from fleetctl.core.influence import alpha_limit, calibrated_spacing_gain, dynamic_spacing, influence_distance
@@ -194,7 +194,8 @@ class DecisionBrain:
                 orders[g.leader] = SubFleetOrder(g.formation, g.spacing, g.side, *footprint, g.n_pref, gap, self._fit_width(g))
             else:
                 steer_fp = footprint if g.make_room is None else (max(footprint[0], g.make_room[0]), max(footprint[1], g.make_room[1]))
-                cmds[g.leader] = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap, self._depth(g))
+                v, w = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap, self._depth(g))
+                cmds[g.leader] = (min(v, self._change_cap(g)), w)
             names = self._telemetry_names.get(g.leader)
             if names is None:
                 names = self._telemetry_names[g.leader] = {}
@@ -226,6 +227,21 @@ class DecisionBrain:
     def _footprint(self, g: SubFleet) -> tuple[float, float]:
         """(w_l, w_r): half-widths of the group as it is now and will be (the larger)."""
         return self._extent(g)[0]
+
+    def _change_cap(self, g: SubFleet) -> float:
+        """The fastest the whole fleet's leader may drive, while a change is under
+        way and a surface lies in its strip, and still have the change done by
+        its stop point: the room left over the time the slots still take.  An
+        8-vehicle fleet reshaping into a column at 1.3 m/s reached the stop point
+        with its followers still beside the leader, and stood there 150 s (a
+        stopped leader leaves them nowhere to drop back to; sweep seed 1, world 0021)."""
+        if self.tr is None or len(self.groups) != 1 or not isinstance(g.pilot, SubFleetPilot):
+            return math.inf
+        room = g.pilot.clear_ahead_m - self.s.stop_margin_m
+        if not math.isfinite(room):
+            return math.inf
+        left = remaining_path_m(self.slots, self.tr)
+        return math.inf if left <= 0.0 else max(room, 0.0) * self.s.slot_speed_mps / left
 
     def _fit_width(self, g: SubFleet) -> float:
         """The free width the group's target formation needs, margins included: what

@@ -422,6 +422,19 @@ def step_slots(current: np.ndarray, tr: SlotTransition, dt: float, max_speed: fl
     return cur, rate, True
 
 
+def remaining_path_m(current: np.ndarray, tr: SlotTransition) -> float:
+    """How far the slots still move along ``tr``, stage after stage (each stage
+    as long as its longest remaining path): at the slot speed, the time the
+    change still takes is this over the speed."""
+    cur = np.asarray(current, dtype=float)
+    tgt = np.asarray(tr.target, dtype=float)
+    total = 0.0
+    for stage in tr.all_stages():
+        lengths = [sum(math.hypot(*leg) for leg in _legs(cur[r], tgt[r], tr.path)) for r in stage]
+        total += max(lengths, default=0.0)
+    return total
+
+
 def transition_paths(tr: SlotTransition) -> list[np.ndarray]:
     """Waypoints (k, 2) of each follower's path from start to target."""
     out = []

@@ -170,19 +170,21 @@ class SubFleetPilot:
         it bounds how sharply the leader turns (:meth:`turn_cap`)."""
         v, w = self._steer(pose, footprint, spacing, gap_m)
         v, w = self.smoother(v, w, dt, float(speed[0]), float(speed[1]))
-        cap = min(self.turn_cap(footprint, depth_m, v), self.spread_cap(footprint, v))
+        cap = min(self.turn_cap(footprint, depth_m, v), self.spread_cap(footprint, depth_m, v))
         return v, min(max(w, -cap), cap)
 
-    def spread_cap(self, footprint: tuple[float, float], v: float) -> float:
+    def spread_cap(self, footprint: tuple[float, float], depth_m: float, v: float) -> float:
         """The largest yaw rate of a slow leader whose followers stand l metres to
-        its side: turning at w, one drives l * w faster than it and the one
-        opposite l * w slower, and neither can drive backwards.  Below
-        ``SPREAD_CAP_SPEED_MPS`` no follower is asked for more than
-        ``SPREAD_TURN_SLACK_MPS`` beyond the leader's speed.  A leader stopped
+        its side or behind it: turning at w, a slot l metres out moves at l * w
+        (one beside drives that much faster or slower than the leader, one
+        behind is swung sideways), and no follower drives backwards or sideways.
+        Below ``SPREAD_CAP_SPEED_MPS`` no slot is moved by the turn at more than
+        the leader's speed plus ``SPREAD_TURN_SLACK_MPS``.  A leader stopped
         before a blockage kept turning towards its lane at 0.03 rad/s: its
         follower 11 m out drove forward at 0.33 m/s into the obstacle's face
-        (sweep seed 1, world 0064)."""
-        spread = max(footprint) - 0.5 * self.geometry.vehicle_width_m
+        (sweep seed 1, world 0064); one turning at 0.1 rad/s swung the tail of
+        its column, 10 m behind, into the wall 14 times (world 0127)."""
+        spread = max(max(footprint) - 0.5 * self.geometry.vehicle_width_m, depth_m)
         if v >= SPREAD_CAP_SPEED_MPS or spread <= self.geometry.vehicle_width_m:
             return math.inf
         return (max(v, 0.0) + SPREAD_TURN_SLACK_MPS) / spread

@@ -153,7 +153,7 @@ def test_turn_cap_holds_a_deep_formation_to_the_room_where_its_followers_are():
     assert pilot.turn_cap(fp, 20.0, 2.0) == pytest.approx(2.0 * 2.0 * room / 20.0**2, rel=0.03)
     assert pilot.turn_cap(fp, 1.0, 2.0) == math.inf  # a formation without depth is not limited
     # the followers still in a wide stretch behind a channel's entrance: hardly limited
-    pilot._stretch.clear()
+    pilot = SubFleetPilot(Route(np.array([[0.0, 0.0], [500.0, 0.0]])), DecisionSettings(), PAPER_GEOMETRY)
     for s in np.arange(80.0, 100.01, 0.2):
         pilot._stretch.append(float(s), 4.0 if s > 97.0 else 20.0)
     assert pilot.turn_cap(fp, 20.0, 2.0) > 10.0 * 2.0 * 2.0 * room / 20.0**2

@@ -138,7 +138,7 @@ class DecisionBrain:
         self.groups = [SubFleet(0, list(range(1, n)), base.name, base.spec.spacing, None, pilot or self.new_pilot(), math.nan)]
         self._resume_in = resume_in
         self._telemetry_names: dict[int, dict[str, str]] = {}  # leader -> pilot telemetry key -> plan telemetry key
-        self._extent_key: tuple | None = None  # (slots, target, members, (footprint, depth)) of the last _extent
+        self._extent_key: tuple | None = None  # (slots, target, members, (footprint, depth, fit)) of the last _extent
         self.tan_theta = math.tan(math.radians(settings.estimator.theta_deg))
         ist = settings.influence
         # eq. 32 with the one l_0 = w + d (steering.boundary_distances): at the
@@ -249,16 +249,14 @@ class DecisionBrain:
         followers still stand where they were, wider than the channel the split
         was judged to fit at its spacing, and judged on that width a sub-fleet
         took the other sub-fleet's channel instead of its own."""
-        then = self.target[:, 1].tolist()
-        ly = [then[i] for i in g.members]
-        return max(max(ly, default=0.0), 0.0) + max(-min(ly, default=0.0), 0.0) + self.e + 2.0 * self.lib.spec.width_margin_m
+        return self._extent(g)[2]
 
     def _depth(self, g: SubFleet) -> float:
         """How far behind its leader the group's deepest slot is, now or after its change."""
         return self._extent(g)[1]
 
-    def _extent(self, g: SubFleet) -> tuple[tuple[float, float], float]:
-        """(footprint, depth) of ``g``, kept while the slot arrays and the
+    def _extent(self, g: SubFleet) -> tuple[tuple[float, float], float, float]:
+        """(footprint, depth, fit width) of ``g``, kept while the slot arrays and the
         members are the same: asked for several times a tick, and the slot
         arrays are replaced, never written in place (see :meth:`plan`)."""
         key = self._extent_key
@@ -270,8 +268,10 @@ class DecisionBrain:
         e2 = 0.5 * self.e
         footprint = max(max(ly, default=0.0), 0.0) + e2, max(-min(ly, default=0.0), 0.0) + e2
         depth = max([-now[i][0] for i in g.members] + [-then[i][0] for i in g.members] + [0.0])
-        self._extent_key = (self.slots, self.target, list(g.members), (footprint, depth))
-        return footprint, depth
+        target_ly = ly[len(g.members):]
+        fit = max(max(target_ly, default=0.0), 0.0) + max(-min(target_ly, default=0.0), 0.0) + self.e + 2.0 * self.lib.spec.width_margin_m
+        self._extent_key = (self.slots, self.target, list(g.members), (footprint, depth, fit))
+        return footprint, depth, fit
 
     def _along_gaps(self, poses: np.ndarray) -> dict[int, float]:
         """While split: metres each sub-leader is behind (> 0) or ahead (< 0)

@@ -276,22 +276,3 @@ def nearest_ray_offsets(scan: RangeScan, fraction: float, road_bearing_rad: floa
             beam = scan.first_bearing_rad + scan.increment_rad * np.flatnonzero(both)
             out[both] = half * np.sign(np.sin(2.0 * (beam - road_bearing_rad)))
     return out
-    full = scan.increment_rad * n >= 2.0 * math.pi - 1e-9
-    with np.errstate(invalid="ignore"):
-        ok = np.isfinite(r) & (r >= scan.min_range_m) & (r <= scan.max_range_m)
-        rr = np.where(ok, r, np.inf)  # no return: never the nearer neighbour
-        prev, nxt = np.roll(rr, 1), np.roll(rr, -1)
-        if not full:
-            prev[0] = nxt[-1] = np.inf
-        steep = GRAZING_TAN * rr * scan.increment_rad  # a range step above this: incidence above atan(GRAZING_TAN)
-        up = ok & (nxt < prev) & (rr - nxt > steep)  # nearer towards higher bearings
-        down = ok & (prev < nxt) & (rr - prev > steep)
-    half = 0.5 * scan.increment_rad * fraction
-    out[up] = half
-    out[down] = -half
-    if road_bearing_rad is not None:
-        with np.errstate(invalid="ignore"):
-            both = ok & (rr - nxt > steep) & (rr - prev > steep)
-        beam = scan.first_bearing_rad + scan.increment_rad * np.flatnonzero(both)
-        out[both] = half * np.sign(np.sin(2.0 * (beam - road_bearing_rad)))
-    return out

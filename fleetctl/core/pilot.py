@@ -98,10 +98,9 @@ class SubFleetPilot:
         the whole fleet), and how far ahead the strip of ``footprint`` (the
         fleet now and after its change) is clear."""
         s_now, n_now, _ = self.route.heading_error(pose)
-        fit = fit_m
         pref = n_pref if side is not None else n_now if lane_hint is None else lane_hint
         self.home_n = n_pref if side is not None and math.isfinite(n_pref) else None
-        self.perception.update(scan, pose, pref, side, self.settings.lane_min_width_m, fit)
+        self.perception.update(scan, pose, pref, side, self.settings.lane_min_width_m, fit_m)
         self.scan_stamp_s = scan.stamp_s
         self.clear_ahead_m = self._clear_ahead(scan, pose, s_now, n_now, footprint)
         if math.isfinite(self.perception.width_here):
@@ -336,7 +335,7 @@ class DrivenStretch:
         self._w = np.empty(64)
         self._lo = 0  # first live entry
         self._hi = 0  # one past the last
-        self.version = 0  # changes with every append / clear
+        self.version = 0  # changes with every append
 
     def __len__(self) -> int:
         return self._hi - self._lo
@@ -354,10 +353,6 @@ class DrivenStretch:
         self.version += 1
         while self._hi - self._lo > 1 and self._s[self._lo] < s - STRETCH_MEMORY_M:
             self._lo += 1
-
-    def clear(self) -> None:
-        self._lo = self._hi = 0
-        self.version += 1
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """(s, width) of the live entries, oldest first (views: not to be kept)."""

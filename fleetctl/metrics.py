@@ -13,6 +13,8 @@ from typing import Any
 
 import numpy as np
 
+from fleetctl.core.trail import slots_along_path
+
 
 def settling_time(t: np.ndarray, err: np.ndarray, tol: float, in_transition: np.ndarray | None = None) -> float | None:
     """First time after which every follower's error stays within ``tol``,
@@ -135,7 +137,15 @@ def target_slot_error(result: Any) -> np.ndarray:
     """(K, n) true distance of each follower from its *target* slot (the
     formation the fleet is changing to, not the slot on its way there); NaN
     for leaders."""
-    err = np.hypot(result.target_slots[..., 0] - result.lx, result.target_slots[..., 1] - result.ly)
+    target = result.target_slots
+    if result.scenario.controller.slot_frame == "trail":  # a slot behind its leader is read along the leader's path
+        target = target.copy()
+        for j in np.unique(result.leader_of[result.leader_of >= 0]):
+            ticks, who = np.nonzero((result.leader_of == j) & (target[..., 0] < 0.0))
+            if ticks.size:
+                target[ticks, who, 0], target[ticks, who, 1] = slots_along_path(
+                    result.pose[:, j], ticks, target[ticks, who, 0], target[ticks, who, 1])
+    err = np.hypot(target[..., 0] - result.lx, target[..., 1] - result.ly)
     err[result.lost] = np.nan  # a vehicle whose program is dead follows nothing
     return err
 

@@ -32,6 +32,8 @@ from fleetctl.settings import field
 class ControllerGains:
     k1: float = field(1.0, gt=0.0, le=50.0, doc="longitudinal slot-error gain (1/s)")
     k2: float = field(1.0, gt=0.0, le=50.0, doc="lateral slot-error gain (1/s)")
+    slot_frame: str = field("trail", choices=("trail", "rigid"),
+                            doc="a slot behind the leader: along the leader's trail (core/trail.py), or rigid in its frame (the paper)")
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from fleetctl.core.control import ControllerGains, VehicleLimits, follower_law_o
 from fleetctl.core.interfaces import PoseEstimate
 from fleetctl.core.messages import STAMP_FIELD, FormationCommand, VehicleState
 from fleetctl.core.prediction import predict_leader_one
+from fleetctl.core.trail import LeaderTrail
 
 
 LEADER_STATE_TIMEOUT_S = 0.3  # the runtime's command watchdog
@@ -64,6 +65,7 @@ class FollowerController:
         self._max_state_age_s = leader_timeout_s - command_period_s  # at the tick that commands
         self.catch_up_mps = catch_up_mps  # never faster than the leader by more: a follower rejoining after a stop closes in gently
         self.leader: VehicleState | None = None
+        self.trail = LeaderTrail() if gains.slot_frame == "trail" else None
         self.slot: FormationCommand | None = None
         self.rejected_out_of_order = 0
 
@@ -73,6 +75,14 @@ class FollowerController:
             self.rejected_out_of_order += 1
             return
         self.leader = msg
+        if self.trail is not None:
+            self.trail.add(msg[3], msg[4], msg[5])  # x, y, theta by position (LEADER_MOTION)
+
+    def new_leader(self) -> None:
+        """Another leader from now on: its predecessor's state and trail are no reference."""
+        self.leader = None
+        if self.trail is not None:
+            self.trail.clear()
 
     def on_slot(self, slot: FormationCommand) -> None:
         self.slot = slot
@@ -88,6 +98,8 @@ class FollowerController:
         if self.compensate_latency:
             lpose = predict_leader_one(lpose, vl, wl, stamp, now_s, self.leader_timeout_s)
         lx, ly, rate_x, rate_y = slot[SLOT_TARGET]
+        if self.trail is not None and lx < 0.0:
+            lx, ly = self.trail.slot(lpose, lx, ly)
         v, w, sat = follower_law_one(own[OWN_POSE], lpose, vl, wl, (lx, ly), self.gains, self.limits, (rate_x, rate_y))
         cap = vl + self.catch_up_mps
         if v > cap:

@@ -666,7 +666,7 @@ class VehicleNode:
             self._leader_sub = None
         with self._lock:
             self.leader_id = self._wanted_leader = leader
-            self.controller.leader = None  # the old leader's state is no reference for the new slot
+            self.controller.new_leader()  # the old leader's state and trail are no reference for the new slot
         self.pilot = None  # a new role: a new pilot if it leads (orders are judged by their age)
         if leader != self.vehicle_id:
             self._leader_sub = self.bus.subscribe(self.keys.state(leader), self.on_leader_payload)

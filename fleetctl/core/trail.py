@@ -1,0 +1,123 @@
+"""A leader's trail: where a follower's slot behind its leader lies on a curve.
+
+The paper's slots (l_x*, l_y*) are rigid in the leader's frame.  On a curve of
+curvature k that puts a column's follower x metres back about x^2 k / 2 inside
+the leader's path: in a curved channel with half a metre a side, into the wall.
+A follower of ``slot_frame = "trail"`` reads a slot behind its leader along the
+leader's trail instead: the point |l_x*| metres of path back, offset l_y*
+across the leader's heading *there*, expressed in the leader's frame now.  The
+control law (eqs. 23-24) then tracks that point as it would any slot.
+
+- On a straight trail it is the rigid slot; a slot beside or ahead of the
+  leader (l_x* >= 0) stays rigid, so the two agree where they meet.
+- A leader turning on the spot leaves its column standing (the trail does not
+  move), where rigid slots swing the tail around.
+- Where the trail is shorter than the slot is deep (a new leader, the start),
+  it is extended straight back from its oldest point along the heading there:
+  rigid, until the leader has driven that far.
+
+Pure: the follower feeds it the leader states it accepts, in order.
+"""
+
+from __future__ import annotations
+
+import math
+from bisect import bisect_left
+
+import numpy as np
+
+
+MIN_STEP_M = 0.2  # a trail point per this much path: 200 points cover a 40 m column
+MIN_SPAN_M = 60.0  # path always kept: a slot that moves back in a reshape finds the trail already there
+SPAN_MARGIN_M = 5.0  # path kept beyond the deepest slot asked for
+
+
+class LeaderTrail:
+    def __init__(self) -> None:
+        self.clear()
+
+    def clear(self) -> None:
+        self._x: list[float] = []
+        self._y: list[float] = []
+        self._th: list[float] = []
+        self._s: list[float] = []  # path length at each point (grows from 0)
+        self._span = MIN_SPAN_M  # path to keep: at least the deepest slot asked for, plus the margin
+
+    def __len__(self) -> int:
+        return len(self._s)
+
+    def add(self, x: float, y: float, theta: float) -> None:
+        """A leader pose, in the order the leader reported them."""
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(theta)):
+            return  # a pose that is no place: the trail goes on from the last good one
+        xs, ys, ss = self._x, self._y, self._s
+        if xs:
+            step = math.hypot(x - xs[-1], y - ys[-1])
+            if step < MIN_STEP_M:
+                return  # standing or creeping: the heading it turns to now is the head's (see slot)
+            s = ss[-1] + step
+        else:
+            s = 0.0
+        xs.append(x)
+        ys.append(y)
+        self._th.append(theta)
+        ss.append(s)
+        if s - ss[0] > 2.0 * self._span:  # drop the far tail in one slice, not a point a tick
+            keep = bisect_left(ss, s - self._span)
+            del xs[:keep], ys[:keep], self._th[:keep], ss[:keep]
+
+    def slot(self, leader: tuple[float, float, float], lx: float, ly: float) -> tuple[float, float]:
+        """The slot (l_x*, l_y*) read along the trail, in the frame of ``leader``
+        (the leader's pose now: predicted past its last report)."""
+        if lx >= 0.0 or not self._s:
+            return lx, ly
+        depth = -lx
+        if depth + SPAN_MARGIN_M > self._span:
+            self._span = depth + SPAN_MARGIN_M
+        xl, yl, thl = leader
+        xs, ys, ths, ss = self._x, self._y, self._th, self._s
+        head = math.hypot(xl - xs[-1], yl - ys[-1])  # the path from the last point to the leader now
+        s_now = ss[-1] + head
+        want = s_now - depth
+        if want >= ss[-1]:  # between the last point and the leader now
+            f = (want - ss[-1]) / head if head > 1e-9 else 0.0
+            px, py = xs[-1] + f * (xl - xs[-1]), ys[-1] + f * (yl - ys[-1])
+            th = _lerp_angle(ths[-1], thl, f)
+        elif want <= ss[0]:  # past the oldest point: straight back along its heading
+            back = ss[0] - want
+            th = ths[0]
+            px, py = xs[0] - back * math.cos(th), ys[0] - back * math.sin(th)
+        else:
+            j = bisect_left(ss, want)  # ss[j-1] < want <= ss[j]
+            f = (want - ss[j - 1]) / (ss[j] - ss[j - 1])
+            px, py = xs[j - 1] + f * (xs[j] - xs[j - 1]), ys[j - 1] + f * (ys[j] - ys[j - 1])
+            th = _lerp_angle(ths[j - 1], ths[j], f)
+        # the slot's point: l_y* across the heading there; then into the leader's frame now
+        qx, qy = px - ly * math.sin(th) - xl, py + ly * math.cos(th) - yl
+        cl, sl = math.cos(thl), math.sin(thl)
+        return qx * cl + qy * sl, -qx * sl + qy * cl
+
+
+def _lerp_angle(a: float, b: float, f: float) -> float:
+    return a + f * ((b - a + math.pi) % (2.0 * math.pi) - math.pi)
+
+
+def slots_along_path(path: np.ndarray, ticks: np.ndarray, lx: np.ndarray, ly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:meth:`LeaderTrail.slot` over a recorded path at once: the slots (``lx``, ``ly``)
+    asked at ``ticks`` of the leader's poses ``path[K, 3]``, read along the path
+    driven up to each tick.  What the metrics measure a follower of
+    ``slot_frame = "trail"`` against (on the true path, not the reported one)."""
+    path = np.asarray(path, dtype=float)
+    ticks = np.asarray(ticks, dtype=int)
+    lx, ly = np.asarray(lx, dtype=float), np.asarray(ly, dtype=float)
+    s = np.concatenate(([0.0], np.cumsum(np.hypot(np.diff(path[:, 0]), np.diff(path[:, 1])))))
+    heading = np.unwrap(path[:, 2])
+    want = s[ticks] + np.minimum(lx, 0.0)
+    before = np.minimum(want, 0.0)  # past the first pose: straight back along its heading
+    px = np.interp(want, s, path[:, 0]) + before * math.cos(heading[0])
+    py = np.interp(want, s, path[:, 1]) + before * math.sin(heading[0])
+    th = np.interp(want, s, heading)
+    qx, qy = px - ly * np.sin(th) - path[ticks, 0], py + ly * np.cos(th) - path[ticks, 1]
+    cl, sl = np.cos(path[ticks, 2]), np.sin(path[ticks, 2])
+    ahead = lx >= 0.0
+    return np.where(ahead, lx, qx * cl + qy * sl), np.where(ahead, ly, -qx * sl + qy * cl)

@@ -1,0 +1,166 @@
+"""A slot behind the leader read along its trail (core/trail.py): rigid on a
+straight trail, on the leader's own path on a curve, still while it turns on the spot."""
+
+import math
+
+import numpy as np
+
+from hypothesis import given, settings, strategies as st
+
+from fleetctl.core.control import ControllerGains, VehicleLimits
+from fleetctl.core.follower import FollowerController
+from fleetctl.core.interfaces import PoseEstimate
+from fleetctl.core.messages import FormationCommand, VehicleState
+from fleetctl.core.prediction import integrate_unicycle_one
+from fleetctl.core.trail import MIN_SPAN_M, MIN_STEP_M, LeaderTrail, slots_along_path
+
+
+def world_point(leader, slot):
+    x, y, th = leader
+    return x + slot[0] * math.cos(th) - slot[1] * math.sin(th), y + slot[0] * math.sin(th) + slot[1] * math.cos(th)
+
+
+def drive_arc(radius, arc_m, step_m=0.05):
+    """A leader on a left-hand circle about (0, radius) from the origin, heading +x: its poses."""
+    poses, s = [], 0.0
+    while s <= arc_m + 1e-9:
+        a = s / radius
+        poses.append((radius * math.sin(a), radius * (1.0 - math.cos(a)), a))
+        s += step_m
+    return poses
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(-math.pi, math.pi), st.floats(0.5, 30.0), st.floats(-10.0, 10.0), st.floats(0.05, 1.0))
+def test_on_a_straight_trail_the_slot_is_rigid(heading, depth, ly, step):
+    trail = LeaderTrail()
+    c, s = math.cos(heading), math.sin(heading)
+    d = 0.0
+    while d < depth + 10.0:
+        trail.add(d * c, d * s, heading)
+        d += step
+    here = (d * c, d * s, heading)
+    lx2, ly2 = trail.slot(here, -depth, ly)
+    assert math.isclose(lx2, -depth, abs_tol=1e-6) and math.isclose(ly2, ly, abs_tol=1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.floats(8.0, 80.0), st.floats(1.0, 20.0), st.floats(-3.0, 3.0))
+def test_on_a_circle_the_slot_lies_on_the_leader_path(radius, depth, ly):
+    """|l_x*| back along the arc, l_y* across it: (radius - l_y*) from the centre, |l_x*| of arc behind."""
+    trail = LeaderTrail()
+    poses = drive_arc(radius, depth + 15.0)
+    for p in poses:
+        trail.add(*p)
+    here = poses[-1]
+    px, py = world_point(here, trail.slot(here, -depth, ly))
+    assert math.isclose(math.hypot(px, py - radius), radius - ly, abs_tol=0.02)
+    back = here[2] - depth / radius  # the angle on the circle |l_x*| of arc back
+    assert math.isclose(math.atan2(px, radius - py), back, abs_tol=0.02 / radius + 1e-3)
+    # the rigid slot is on the tangent, about depth^2 / (2 radius) off the path: what the trail removes
+    rx, ry = world_point(here, (-depth, 0.0))
+    assert math.isclose(math.hypot(rx, ry - radius) - radius, math.hypot(radius, depth) - radius, rel_tol=1e-6)
+
+
+def test_a_leader_turning_on_the_spot_leaves_its_column_standing():
+    trail = LeaderTrail()
+    for k in range(200):
+        trail.add(0.1 * k, 0.0, 0.0)
+    at = (19.9, 0.0)
+    before = world_point((*at, 0.0), trail.slot((*at, 0.0), -8.0, 0.0))
+    for th in (0.3, 0.9, 1.6, -2.5):
+        trail.add(*at, th)  # reported while standing: not a new point
+        after = world_point((*at, th), trail.slot((*at, th), -8.0, 0.0))
+        assert math.dist(before, after) < 1e-9
+    assert math.isclose(before[0], 11.9, abs_tol=1e-9)
+
+
+def test_a_short_trail_reads_straight_back_from_its_first_pose():
+    trail = LeaderTrail()
+    trail.add(3.0, 4.0, 0.5)
+    assert all(math.isclose(a, b, abs_tol=1e-12) for a, b in zip(trail.slot((3.0, 4.0, 0.5), -6.0, 2.0), (-6.0, 2.0)))
+    assert trail.slot((9.0, 9.0, 1.0), 0.0, -5.0) == (0.0, -5.0)  # beside the leader: rigid
+    assert trail.slot((9.0, 9.0, 1.0), 2.5, 1.0) == (2.5, 1.0)  # ahead of it: rigid
+
+
+def test_a_pose_that_is_no_place_is_not_a_point():
+    trail = LeaderTrail()
+    trail.add(0.0, 0.0, 0.0)
+    for bad in ((math.nan, 1.0, 0.0), (1.0, math.inf, 0.0), (1.0, 1.0, math.nan)):
+        trail.add(*bad)
+    assert len(trail) == 1
+
+
+def test_the_trail_keeps_only_what_the_deepest_slot_needs():
+    trail = LeaderTrail()
+    x = 0.0
+    for _ in range(20000):
+        x += 0.05
+        trail.add(x, 0.0, 0.0)
+        trail.slot((x, 0.0, 0.0), -80.0, 0.0)
+    kept = len(trail)
+    assert 80.0 <= kept * MIN_STEP_M <= 2.0 * (80.0 + 5.0) + 1.0  # the span and its margin, dropped in slices of one span
+    short = LeaderTrail()
+    for k in range(20000):
+        short.add(0.05 * k, 0.0, 0.0)
+    assert len(short) * MIN_STEP_M <= 2.0 * MIN_SPAN_M + 1.0
+
+
+def column_on_a_curve(slot_frame):
+    """A leader on a 25 m circle, a follower 10 m behind it: the follower's worst distance off the leader's path."""
+    limits = VehicleLimits(guide_offset_m=0.5, v_max_mps=5.0, w_max_radps=2.0)
+    fc = FollowerController(ControllerGains(k1=1.0, k2=1.0, slot_frame=slot_frame), limits, leader_timeout_s=0.3)
+    fc.on_slot(FormationCommand(0, 1, 0.0, 1, 0, -10.0, 0.0))
+    radius, v, dt = 25.0, 1.5, 0.05
+    lead = (0.0, 0.0, 0.0)
+    own = (-10.5, 0.0, 0.0)  # its guide point on the slot, on the straight approach
+    for k in range(int(12.0 / dt)):  # straight first
+        lead = integrate_unicycle_one(*lead, v, 0.0, dt)
+        own = _follow(fc, k * dt, lead, v, 0.0, own, dt)
+    centre = (lead[0], lead[1] + radius)
+    worst, t0 = 0.0, 12.0
+    for k in range(int(40.0 / dt)):
+        t = t0 + k * dt
+        lead = integrate_unicycle_one(*lead, v, v / radius, dt)
+        own = _follow(fc, t, lead, v, v / radius, own, dt)
+        if k * dt > 10.0:  # the tail is on the circle too by then
+            gx, gy = own[0] + 0.5 * math.cos(own[2]), own[1] + 0.5 * math.sin(own[2])
+            worst = max(worst, abs(math.hypot(gx - centre[0], gy - centre[1]) - radius))
+    return worst
+
+
+def _follow(fc, t, lead, v, w, own, dt):
+    fc.on_leader_state(VehicleState(0, int(t / dt) + 1, t, *lead, v, w))
+    cmd = fc.step(t, PoseEstimate(t, *own, 0.0, 0.0))
+    assert not cmd.stale
+    return integrate_unicycle_one(*own, cmd.v, cmd.w, dt)
+
+
+def test_a_column_follower_drives_in_its_leader_tracks_on_a_curve():
+    """Rigid, 10 m back on a 25 m circle is on the tangent, sqrt(25^2 + 10^2) - 25 = 1.9 m off the path
+    (outside it; inside where the leader leaves the curve); along the trail it is on the path."""
+    assert column_on_a_curve("trail") < 0.1
+    assert column_on_a_curve("rigid") > 1.5
+
+
+def test_a_new_leader_starts_a_new_trail():
+    fc = FollowerController(ControllerGains(), VehicleLimits(), leader_timeout_s=0.3)
+    for k in range(50):
+        fc.on_leader_state(VehicleState(0, k + 1, 0.1 * k, 0.5 * k, 0.0, 0.0, 5.0, 0.0))
+    assert len(fc.trail) > 10
+    fc.new_leader()
+    assert fc.leader is None and len(fc.trail) == 0
+    assert FollowerController(ControllerGains(slot_frame="rigid"), VehicleLimits()).trail is None
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.floats(8.0, 80.0), st.floats(-20.0, 3.0), st.floats(-3.0, 3.0), st.floats(5.0, 40.0))
+def test_the_metrics_read_the_recorded_path_as_the_follower_reads_its_trail(radius, lx, ly, arc):
+    """slots_along_path (metrics, ground truth) and LeaderTrail.slot (the follower, live) agree."""
+    poses = drive_arc(radius, arc, step_m=0.05)
+    trail = LeaderTrail()
+    for p in poses:
+        trail.add(*p)
+    live = trail.slot(poses[-1], lx, ly)
+    bx, by = slots_along_path(np.array(poses), np.array([len(poses) - 1]), np.array([lx]), np.array([ly]))
+    assert math.isclose(bx[0], live[0], abs_tol=0.01) and math.isclose(by[0], live[1], abs_tol=0.01)

@@ -164,3 +164,38 @@ def test_the_metrics_read_the_recorded_path_as_the_follower_reads_its_trail(radi
     live = trail.slot(poses[-1], lx, ly)
     bx, by = slots_along_path(np.array(poses), np.array([len(poses) - 1]), np.array([lx]), np.array([ly]))
     assert math.isclose(bx[0], live[0], abs_tol=0.01) and math.isclose(by[0], live[1], abs_tol=0.01)
+
+
+def test_the_rate_is_the_slot_s_own_motion_in_the_leader_frame():
+    """Fed forward, the rate must be d/dt of the slot the trail gives: checked against a finite
+    difference where the leader has turned into a curve and the slot is still on the straight."""
+    v, radius, dt = 2.0, 20.0, 0.01
+    trail, lead, t = LeaderTrail(), (0.0, 0.0, 0.0), 0.0
+    series = []
+    while t < 18.0:
+        w = 0.0 if t < 10.0 else v / radius
+        lead = integrate_unicycle_one(*lead, v, w, dt)
+        trail.add(*lead)
+        t += dt
+        if t > 12.0:
+            series.append((trail.slot_and_rate(lead, v, w, -10.0, 1.5, 0.0, 0.0)))
+    for a, b in zip(series[100:-100:50], series[101:-99:50]):
+        fd = ((b[0] - a[0]) / dt, (b[1] - a[1]) / dt)
+        assert math.isclose(a[2], fd[0], abs_tol=0.03) and math.isclose(a[3], fd[1], abs_tol=0.03)
+    assert max(abs(r[3]) for r in series) > 0.2  # the check saw a moving slot
+    # on the steady curve (the slot on the arc too) and on a straight trail the slot holds still in the leader's frame
+    assert abs(series[-1][2]) < 0.02 and abs(series[-1][3]) < 0.02
+    straight = LeaderTrail()
+    for k in range(200):
+        straight.add(0.1 * k, 0.0, 0.0)
+    assert straight.slot_and_rate((19.9, 0.0, 0.0), v, 0.0, -8.0, 2.0, 0.0, 0.0)[2:] == (0.0, 0.0)
+
+
+def test_a_moving_slot_moves_along_and_across_the_trail_there():
+    trail = LeaderTrail()
+    for p in drive_arc(15.0, 30.0):
+        trail.add(*p)
+    here = drive_arc(15.0, 30.0)[-1]
+    lx, ly, rx, ry = trail.slot_and_rate(here, 0.0, 0.0, -10.0, 0.0, -0.5, 0.0)  # the slot dropping back
+    delta = -10.0 / 15.0  # the trail's heading 10 m back, less the leader's
+    assert math.isclose(rx, -0.5 * math.cos(delta), abs_tol=0.01) and math.isclose(ry, -0.5 * math.sin(delta), abs_tol=0.01)

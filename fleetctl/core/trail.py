@@ -69,8 +69,27 @@ class LeaderTrail:
     def slot(self, leader: tuple[float, float, float], lx: float, ly: float) -> tuple[float, float]:
         """The slot (l_x*, l_y*) read along the trail, in the frame of ``leader``
         (the leader's pose now: predicted past its last report)."""
+        return self.slot_and_rate(leader, 0.0, 0.0, lx, ly, 0.0, 0.0)[:2]
+
+    def slot_and_rate(self, leader: tuple[float, float, float], v_l: float, w_l: float, lx: float, ly: float,
+                      rate_x: float, rate_y: float) -> tuple[float, float, float, float]:
+        """(l_x*, l_y*, their rates) read along the trail, in the frame of ``leader``
+        (its pose now, predicted past its last report) moving at (``v_l``, ``w_l``).
+
+        The rate is what the law feeds forward.  The law's own terms move a slot
+        with the leader's frame (rigidly: turning at w, a slot l_y* beside the
+        leader drives l_y* w faster or slower); a point on the trail moves along
+        the trail at the leader's speed instead (v_p = v_l (1 - l_y* k) where it
+        is l_y* across a trail of curvature k).  With Delta the trail's heading
+        there less the leader's and q the point in the leader's frame, its rate
+        in that frame is (v_p cos Delta - v_l + w_l q_y, v_p sin Delta - w_l q_x),
+        zero on a straight trail and on a steady curve, and it cancels the law's
+        rigid turn where the leader turns on the spot.  The slot's own rate (a
+        change under way) moves the point along and across the trail there:
+        rotated by Delta.  Without this a column's tail at a 1.3 rad bend drove
+        at the catch-up limit and cut the corner (sweep world 0023)."""
         if lx >= 0.0 or not self._s:
-            return lx, ly
+            return lx, ly, rate_x, rate_y
         depth = -lx
         if depth + SPAN_MARGIN_M > self._span:
             self._span = depth + SPAN_MARGIN_M
@@ -79,27 +98,38 @@ class LeaderTrail:
         head = math.hypot(xl - xs[-1], yl - ys[-1])  # the path from the last point to the leader now
         s_now = ss[-1] + head
         want = s_now - depth
+        curvature = 0.0  # the trail's, where the slot is: a point l_y* across it moves at v_l (1 - l_y* k)
         if want >= ss[-1]:  # between the last point and the leader now
             f = (want - ss[-1]) / head if head > 1e-9 else 0.0
             px, py = xs[-1] + f * (xl - xs[-1]), ys[-1] + f * (yl - ys[-1])
-            th = _lerp_angle(ths[-1], thl, f)
+            turn = _wrap(thl - ths[-1])
+            th = ths[-1] + f * turn
+            if head >= MIN_STEP_M:  # (a leader turning on the spot has no path to bend)
+                curvature = turn / head
         elif want <= ss[0]:  # past the oldest point: straight back along its heading
             back = ss[0] - want
             th = ths[0]
             px, py = xs[0] - back * math.cos(th), ys[0] - back * math.sin(th)
         else:
             j = bisect_left(ss, want)  # ss[j-1] < want <= ss[j]
-            f = (want - ss[j - 1]) / (ss[j] - ss[j - 1])
+            step = ss[j] - ss[j - 1]
+            f = (want - ss[j - 1]) / step
             px, py = xs[j - 1] + f * (xs[j] - xs[j - 1]), ys[j - 1] + f * (ys[j] - ys[j - 1])
-            th = _lerp_angle(ths[j - 1], ths[j], f)
+            turn = _wrap(ths[j] - ths[j - 1])
+            th = ths[j - 1] + f * turn
+            curvature = turn / step
         # the slot's point: l_y* across the heading there; then into the leader's frame now
         qx, qy = px - ly * math.sin(th) - xl, py + ly * math.cos(th) - yl
         cl, sl = math.cos(thl), math.sin(thl)
-        return qx * cl + qy * sl, -qx * sl + qy * cl
+        qx, qy = qx * cl + qy * sl, -qx * sl + qy * cl
+        cd, sd = math.cos(th - thl), math.sin(th - thl)
+        v_p = v_l * (1.0 - ly * curvature)
+        return (qx, qy, v_p * cd - v_l + w_l * qy + rate_x * cd - rate_y * sd,
+                v_p * sd - w_l * qx + rate_x * sd + rate_y * cd)
 
 
-def _lerp_angle(a: float, b: float, f: float) -> float:
-    return a + f * ((b - a + math.pi) % (2.0 * math.pi) - math.pi)
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def slots_along_path(path: np.ndarray, ticks: np.ndarray, lx: np.ndarray, ly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

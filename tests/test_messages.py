@@ -29,9 +29,9 @@ def test_vehicle_state_round_trip(sender, seq, stamp, x, y, th, v, w, leader, he
     assert decode(encode_vehicle_state(m)) == m
 
 
-@given(ids, seqs, stamps, ids, ids, fin, fin, st.floats(-10, 10), st.floats(-10, 10), names, st.booleans(), ids, stamps, seqs)
-def test_formation_round_trip(sender, seq, stamp, vehicle, leader, lx, ly, rx, ry, name, moving, successor, mission_t, epoch):
-    m = FormationCommand(sender, seq, stamp, vehicle, leader, lx, ly, rx, ry, name, moving, successor, mission_t, epoch)
+@given(ids, seqs, stamps, ids, ids, fin, fin, st.floats(-10, 10), st.floats(-10, 10), names, st.booleans(), ids, stamps, seqs, st.booleans())
+def test_formation_round_trip(sender, seq, stamp, vehicle, leader, lx, ly, rx, ry, name, moving, successor, mission_t, epoch, held):
+    m = FormationCommand(sender, seq, stamp, vehicle, leader, lx, ly, rx, ry, name, moving, successor, mission_t, epoch, held)
     assert decode(encode_formation(m)) == m
 
 

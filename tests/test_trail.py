@@ -199,3 +199,20 @@ def test_a_moving_slot_moves_along_and_across_the_trail_there():
     lx, ly, rx, ry = trail.slot_and_rate(here, 0.0, 0.0, -10.0, 0.0, -0.5, 0.0)  # the slot dropping back
     delta = -10.0 / 15.0  # the trail's heading 10 m back, less the leader's
     assert math.isclose(rx, -0.5 * math.cos(delta), abs_tol=0.01) and math.isclose(ry, -0.5 * math.sin(delta), abs_tol=0.01)
+
+
+def test_a_held_slot_is_read_where_the_vehicle_stands():
+    """A hold freezes each follower's slot where it stands in the leader's frame: read along a
+    bent trail that is another place, and two followers drove into each other (a leader killed
+    during the narrowing's restore)."""
+    def command(held):
+        fc = FollowerController(ControllerGains(), VehicleLimits(), leader_timeout_s=0.3)
+        for k, p in enumerate(drive_arc(15.0, 30.0)):
+            fc.on_leader_state(VehicleState(0, k + 1, 0.01 * k, *p, 0.0, 0.0))
+        fc.on_slot(FormationCommand(0, 1, 0.0, 1, 0, -8.0, 0.0, held=held))
+        lead = fc.leader
+        stand = world_point((lead.x, lead.y, lead.theta), (-8.0, 0.0))  # its guide point on the rigid slot
+        own = PoseEstimate(lead.stamp_s, stand[0] - 0.5 * math.cos(lead.theta), stand[1] - 0.5 * math.sin(lead.theta), lead.theta, 0.0, 0.0)
+        return fc.step(lead.stamp_s, own)
+    assert abs(command(True).v) < 1e-9 and abs(command(True).w) < 1e-9  # it stays where it stands
+    assert abs(command(False).v) + abs(command(False).w) > 0.1  # along the trail it would drive off

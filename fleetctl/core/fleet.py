@@ -44,6 +44,7 @@ class FleetPlan:
     orders: Mapping[int, SubFleetOrder] = field(default_factory=dict)  # every other sub-fleet leader: what to pilot
     formation: str = ""
     in_transition: bool = False  # slots are moving: excluded from steady-state error metrics
+    held: bool = False  # slots are where the followers stand (a hold): rigid in the leader's frame, not read along its trail
     changes: tuple[FormationChange, ...] = ()
     telemetry: Mapping[str, float] = field(default_factory=dict)  # factors, spacing, ... for plots
 

@@ -98,7 +98,7 @@ class FollowerController:
         if self.compensate_latency:
             lpose = predict_leader_one(lpose, vl, wl, stamp, now_s, self.leader_timeout_s)
         lx, ly, rate_x, rate_y = slot[SLOT_TARGET]
-        if self.trail is not None and lx < 0.0:
+        if self.trail is not None and lx < 0.0 and not slot.held:
             lx, ly, rate_x, rate_y = self.trail.slot_and_rate(lpose, vl, wl, lx, ly, rate_x, rate_y)
         v, w, sat = follower_law_one(own[OWN_POSE], lpose, vl, wl, (lx, ly), self.gains, self.limits, (rate_x, rate_y))
         cap = vl + self.catch_up_mps

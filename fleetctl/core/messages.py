@@ -21,7 +21,7 @@ from typing import NamedTuple
 from fleetctl.core.pilot import SubFleetOrder, SubFleetReport
 
 MAGIC = b"FC"
-VERSION = 3  # 3: PilotOrder carries fit_m
+VERSION = 4  # 3: PilotOrder carries fit_m; 4: FormationCommand's held flag
 
 _HEADER = struct.Struct("<2sBBHIId")  # magic, version, type, sender, epoch, seq, stamp
 _VEHICLE_STATE = struct.Struct("<5dHB")  # x, y, theta, v, w, leader, health
@@ -44,6 +44,7 @@ MAX_COORD_M = 1.0e6  # a fleet frame larger than 1000 km is a corrupted value
 MAX_SPEED = 100.0
 MAX_STAMP_S = 1.0e12
 FLAG_IN_TRANSITION = 1
+FLAG_HELD = 2  # FormationCommand: the slot is where the vehicle stands, rigid in the leader's frame
 FLAG_OBSTACLE_AHEAD = 1
 SIDES = (None, "left", "right")  # side byte of a PilotOrder
 MAX_FACTOR = 1.0e6  # influence factors are unbounded in principle; beyond this they are corrupted values
@@ -115,6 +116,7 @@ class FormationCommand(NamedTuple):
     successor: int = 0
     mission_t_s: float = 0.0
     epoch: int = 0
+    held: bool = False  # the slot is where the vehicle stands (a hold): rigid in the leader's frame, never read along its trail
 
 
 class ScanMessage(NamedTuple):
@@ -204,7 +206,7 @@ def _name(message: str, text: str) -> bytes:
 
 def encode_formation(m: FormationCommand) -> bytes:
     name = _name("FormationCommand", m.formation)
-    flags = FLAG_IN_TRANSITION if m.in_transition else 0
+    flags = (FLAG_IN_TRANSITION if m.in_transition else 0) | (FLAG_HELD if m.held else 0)
     return _header(TYPE_FORMATION, m) + _FORMATION.pack(m.vehicle, m.leader, m.lx, m.ly, m.rate_x, m.rate_y, name, flags, m.successor, m.mission_t_s)
 
 
@@ -326,13 +328,14 @@ def _decode_formation(buf: bytes, head: tuple, epoch: int) -> FormationCommand:
     _finite(name, "mission_t_s", mission_t, MAX_STAMP_S)
     for fld, val, bound in (("lx", lx, MAX_COORD_M), ("ly", ly, MAX_COORD_M), ("rate_x", rx, MAX_SPEED), ("rate_y", ry, MAX_SPEED)):
         _finite(name, fld, val, bound)
-    if flags & ~FLAG_IN_TRANSITION:
+    if flags & ~(FLAG_IN_TRANSITION | FLAG_HELD):
         raise MessageError(name, "flags", f"unknown flags 0x{flags:02x}")
     try:
         formation = raw_name.rstrip(b"\0").decode("utf-8")
     except UnicodeDecodeError:
         raise MessageError(name, "formation", "not UTF-8") from None
-    return FormationCommand(*head, vehicle, leader, lx, ly, rx, ry, formation, bool(flags & FLAG_IN_TRANSITION), successor, mission_t, epoch)
+    return FormationCommand(*head, vehicle, leader, lx, ly, rx, ry, formation, bool(flags & FLAG_IN_TRANSITION), successor, mission_t, epoch,
+                            bool(flags & FLAG_HELD))
 
 
 def _decode_scan(buf: bytes, head: tuple, epoch: int) -> ScanMessage:

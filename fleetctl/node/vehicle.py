@@ -580,7 +580,8 @@ class VehicleNode:
         self.authority.name_successor(successor, now)
         for i in range(len(leader_of)):
             msg = FormationCommand(self.vehicle_id, seq, now, i, int(leader_of[i]), float(plan.slots[i, 0]), float(plan.slots[i, 1]),
-                                   float(rates[i, 0]), float(rates[i, 1]), plan.formation, plan.in_transition, successor, mission_t, epoch)
+                                   float(rates[i, 0]), float(rates[i, 1]), plan.formation, plan.in_transition, successor, mission_t, epoch,
+                                   plan.held)
             try:
                 payload = encode_formation(msg)
             except MessageError as exc:  # a brain bug (a long formation name): counted, not fatal

@@ -84,9 +84,10 @@ OSC_TARGET_MOVE_M = 0.5  # a lateral target that moved this much in OSC_ENTRY_S 
 
 def leader_oscillation(t: np.ndarray, pose: np.ndarray, leader_of: np.ndarray, telemetry: dict, changing: np.ndarray) -> dict[int, float]:
     """Peak-to-peak lateral deviation of each (sub-)leader from its own smoothed path
-    inside a narrow section: where a road boundary influences it (alpha_l or
-    alpha_r > 0, the paper's own definition of "narrow"), outside formation
-    changes, after an entry transient of OSC_ENTRY_S."""
+    inside a narrow section: where a road boundary is within l_0 = w + d of its
+    fleet with d the fleet's spacing (the paper's own definition of "narrow":
+    telemetry ``narrow``, or alpha_l, alpha_r > 0), outside formation changes,
+    after an entry transient of OSC_ENTRY_S."""
     if len(t) < 3:
         return {}
     dt = float(t[1] - t[0])
@@ -97,7 +98,7 @@ def leader_oscillation(t: np.ndarray, pose: np.ndarray, leader_of: np.ndarray, t
         a_l, a_r = telemetry.get(f"alpha_l[{i}]"), telemetry.get(f"alpha_r[{i}]")
         if a_l is None or a_r is None:
             continue
-        narrow = (np.nan_to_num(a_l) > 0.0) | (np.nan_to_num(a_r) > 0.0)
+        narrow = (np.nan_to_num(a_l) > 0.0) | (np.nan_to_num(a_r) > 0.0) | (np.nan_to_num(telemetry.get(f"narrow[{i}]", 0.0)) > 0.0)
         mask = narrow & ~changing & (leader_of[:, i] < 0)
         target = telemetry.get(f"n_target[{i}]")
         if target is not None:

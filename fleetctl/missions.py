@@ -31,7 +31,7 @@ def mission_monitor(scenario: Scenario) -> MissionMonitor:
         leader_of[0] = -1
         slots = np.vstack([np.zeros((1, 2)), scenario.fleet.slots()])
     if scenario.mission is not None:
-        end = RouteEnd(np.asarray(scenario.mission.waypoints, dtype=float))
+        end = RouteEnd(np.asarray(scenario.mission.waypoints, dtype=float), tol)
     else:
         t_end = scenario.sim.duration_s
         length = build_brain(scenario).distance(t_end)

@@ -18,10 +18,9 @@ left and a right channel.
 Feasibility is decided here, from the geometry, never from a run: a
 cross-section *admits* a formation of the library if its free width is at
 least the formation's width at its smallest spacing, plus the library's
-``width_margin_m`` on each side, plus on a curve the offtracking of a rigid
-formation (slots are fixed in the leader's frame, so a follower ``D`` metres
-behind sits ``D^2 / 2R`` off the arc) and the sag of the sampled edges'
-chords.  A world is feasible if its
+``width_margin_m`` on each side, plus on a curve the sag of the sampled
+edges' chords.  No offtracking: a follower behind its leader drives in the
+leader's tracks (its slot is read along the leader's trail, core/trail.py).  A world is feasible if its
 narrowing admits some formation of ``reshape_order`` and, at its obstacle,
 at least one channel admits the narrowest one (every vehicle through one
 side).  Whether the split's sub-fleets fit both channels is reported as
@@ -45,6 +44,7 @@ CRUISE_MPS = 2.0
 WIDTH_MARGIN_M = 0.5  # the shipped libraries' margin, used by the generated ones too
 ARC_STEP_M = 10.0  # sampling of curved edges and routes: chord error < 9 cm at R >= 150 m; each segment costs every ray of every scan
 START_S = 5.0  # the leader starts this far along the road
+END_WIDEN_M = 15.0  # the taper of the last stretch's widening (see generate_world)
 TIER_GAP_M = 0.2  # a chosen width stays this far from the edge of its fit class
 
 
@@ -132,13 +132,12 @@ def generated_library(vehicles: int, width_m: float) -> dict:
 
 
 def _formation_need(f: Formation, margin: float, radius: float) -> float:
-    """Free width ``f`` needs at its smallest spacing: width, margins, offtracking."""
+    """Free width ``f`` needs at its smallest spacing: width, margins, the chords' sag on a curve."""
     s = f.min_spacing
-    depth = max(0.0, -float(np.min(f.slots(s)[:, 0]))) if len(f.spec.lx) else 0.0
     if not math.isfinite(radius):
         return f.width(s) + 2.0 * margin
-    # offtracking, and the sag of the sampled edges' chords (each side of a channel may cut in)
-    return f.width(s) + 2.0 * margin + depth**2 / (2.0 * radius) + 2.0 * ARC_STEP_M**2 / (8.0 * radius)
+    # the sag of the sampled edges' chords (each side of a channel may cut in)
+    return f.width(s) + 2.0 * margin + 2.0 * ARC_STEP_M**2 / (8.0 * radius)
 
 
 def formation_needs(lib: FormationLibrary, radius: float = math.inf) -> list[tuple[str, float]]:
@@ -222,7 +221,6 @@ class _Road:
 
     centre: CentreLine
     half_width: float
-    depth: float  # deepest slot behind the leader of any formation (offtracking on a curve)
     s: float = 60.0  # where the next feature may start
     knots_l: list[tuple[float, float]] = dc_field(default_factory=list)  # (s, lateral offset) of the left edge
     knots_r: list[tuple[float, float]] = dc_field(default_factory=list)
@@ -250,7 +248,7 @@ def _add_narrowing(rng, road: _Road, lib: FormationLibrary, kind: str, e: float)
     taper, length, reopen = _uniform(rng, 40.0, 80.0), _uniform(rng, 40.0, 80.0), _uniform(rng, 20.0, 40.0)
     a, b = road.s, road.s + taper
     c, d = b + length, b + length + reopen
-    radius = road.centre.radius_over(b - road.depth, c)
+    radius = road.centre.radius_over(b, c)
     needs = formation_needs(lib, radius)
     # widths of the fit classes: [column, narrowed), [narrowed, line) ..., [line, 2H); below the column nothing
     bounds = sorted([max(0.5 * e, min(n for _, n in needs) - 3.0), *(n for _, n in needs), 2 * H])
@@ -272,7 +270,7 @@ def _add_obstacle(rng, road: _Road, lib: FormationLibrary) -> tuple[str, bool, t
     H, margin = road.half_width, lib.spec.width_margin_m
     length = _uniform(rng, 8.0, 40.0)
     a, b = road.s, road.s + length
-    need = min(n for _, n in formation_needs(lib, road.centre.radius_over(a - road.depth, b)))
+    need = min(n for _, n in formation_needs(lib, road.centre.radius_over(a, b)))
     W = 2 * H
     channels = str(rng.choice(["both", "one", "none"], p=[0.45, 0.4, 0.15]))
     small = (max(0.3, need - 3.0), need)  # a channel that does not admit a column
@@ -319,16 +317,24 @@ def generate_world(seed: int, index: int) -> GeneratedWorld:
         R = float(rng.uniform(150.0, 400.0)) * (1 if rng.random() < 0.5 else -1)
         angle = math.radians(float(rng.uniform(20.0, 60.0)))
         centre = CentreLine(arc_start=_uniform(rng, 30.0, 100.0), arc_length=round(abs(R) * angle, 2), radius=round(R, 2))
-    depth = max(0.0, *(-float(np.min(lib.get(n).slots(lib.get(n).min_spacing)[:, 0])) for n in lib.spec.reshape_order))
-    road = _Road(centre, H, depth)
+    road = _Road(centre, H)
     narrowing = str(rng.choice(["none", "symmetric", "one-sided"]))
     narrow_fits, narrow_width = _add_narrowing(rng, road, lib, narrowing, e) if narrowing != "none" else ("", None)
     obstacle = rng.random() < 0.6
     channels, split_fits, channel_widths, obstacle_poly = _add_obstacle(rng, road, lib) if obstacle else ("", False, None, None)
     knots_l, knots_r, why, s = road.knots_l, road.knots_r, road.why, road.s
     end = s + 40.0  # room to restore and settle before the route ends
-    knots_l.append((end + 40.0, H))
-    knots_r.append((end + 40.0, -H))
+    # The last stretch lets the base formation stand at its nominal spacing: no
+    # boundary within l_0 = w + d (eqs. 25-26, so eq. 31 restores the spacing
+    # fully), plus the margin.  On a road narrower than that eq. 31 holds the
+    # spacing below nominal for as long as the road goes on, and the mission
+    # (which ends in the base formation at nominal spacing) could not end.
+    H_end = max(H, round(max(base.half_widths()) + base.spec.spacing + margin + 0.5, 2))
+    if H_end > H:
+        knots_l += [(s, H), (s + END_WIDEN_M, H_end)]
+        knots_r += [(s, -H), (s + END_WIDEN_M, -H_end)]
+    knots_l.append((end + 40.0, H_end))
+    knots_r.append((end + 40.0, -H_end))
 
     # --- sampled edges and mission route
     kl, kr = np.array(knots_l), np.array(knots_r)

@@ -127,7 +127,7 @@ def _paper_brain():
 
 def test_a_column_runs_at_its_smallest_spacing_and_is_not_rescaled():
     """A column's width does not depend on its spacing; its depth does (and with
-    it offtracking and tail swing): it is entered at min_spacing and stays there
+    it the time it takes to pass and fold out): it is entered at min_spacing and stays there
     while the width it is given moves about."""
     brain, lib = _paper_brain()
     g = brain.groups[0]
@@ -138,25 +138,6 @@ def test_a_column_runs_at_its_smallest_spacing_and_is_not_rescaled():
     assert brain.target[:, 0].min() == -4 * column.min_spacing  # 12 m deep, not 20
     for i, width in enumerate((4.5, 4.2, 4.8, 4.1)):
         assert brain._formation_change(20.0 + i, g, width) == [] and g.spacing == column.min_spacing
-
-
-def test_turn_cap_holds_a_deep_formation_to_the_room_where_its_followers_are():
-    from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings
-    from fleetctl.core.pilot import SubFleetPilot
-
-    pilot = SubFleetPilot(Route(np.array([[0.0, 0.0], [500.0, 0.0]])), DecisionSettings(), PAPER_GEOMETRY)
-    fp = (1.0, 1.0)  # a column of 2 m vehicles
-    assert pilot.turn_cap(fp, 20.0, 2.0) == math.inf  # nothing driven through yet
-    for s in np.arange(80.0, 100.01, 0.2):  # a 4 m channel over the last 20 m
-        pilot._stretch.append(float(s), 4.0)
-    room = 0.5 * (4.0 - 2.0) - 0.5 * PAPER_GEOMETRY.width_margin_m
-    assert pilot.turn_cap(fp, 20.0, 2.0) == pytest.approx(2.0 * 2.0 * room / 20.0**2, rel=0.03)
-    assert pilot.turn_cap(fp, 1.0, 2.0) == math.inf  # a formation without depth is not limited
-    # the followers still in a wide stretch behind a channel's entrance: hardly limited
-    pilot = SubFleetPilot(Route(np.array([[0.0, 0.0], [500.0, 0.0]])), DecisionSettings(), PAPER_GEOMETRY)
-    for s in np.arange(80.0, 100.01, 0.2):
-        pilot._stretch.append(float(s), 4.0 if s > 97.0 else 20.0)
-    assert pilot.turn_cap(fp, 20.0, 2.0) > 10.0 * 2.0 * 2.0 * room / 20.0**2
 
 
 def test_a_sub_fleet_ahead_of_its_place_waits_and_one_behind_catches_up_bounded():
@@ -185,47 +166,6 @@ def test_a_sub_fleet_ahead_of_its_place_waits_and_one_behind_catches_up_bounded(
     assert speed(50.0) == pytest.approx(v0 + up, abs=0.05)  # behind: bounded catch-up
     assert speed(-1.0) == pytest.approx(v0 - settings.catch_up_gain, abs=0.05)  # a little ahead: eases off
     assert speed(-50.0) == pytest.approx(0.0, abs=1e-6)  # far ahead: it waits
-
-
-@given(
-    st.lists(st.tuples(st.floats(-5.0, 3.0), st.floats(0.0, 30.0)), min_size=1, max_size=400),
-    st.floats(0.5, 40.0),
-    st.floats(1.0, 6.0),
-)
-def test_turn_cap_equals_the_loop_over_the_driven_stretch(steps, depth, used):
-    """The array form of turn_cap gives exactly what a loop over the (s, width)
-    history kept by the old deque rule gives, whatever the history (s going back
-    and forth, gaps longer than the memory)."""
-    from collections import deque
-
-    from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings
-    from fleetctl.core.pilot import STRETCH_MEMORY_M, TURN_CAP_MIN_SPEED_MPS, TURN_ROOM_FLOOR_M, SubFleetPilot
-
-    route = Route(np.array([[0.0, 0.0], [300.0, 0.0], [600.0, 80.0]]))
-    pilot = SubFleetPilot(route, DecisionSettings(), PAPER_GEOMETRY)
-    ref: deque = deque()
-    s = 0.0
-    for ds, width in steps:
-        s += ds
-        pilot._stretch.append(s, width)
-        ref.append((s, width))
-        while len(ref) > 1 and ref[0][0] < s - STRETCH_MEMORY_M:
-            ref.popleft()
-    assert [tuple(map(float, p)) for p in zip(*pilot._stretch.arrays())] == list(ref)
-    vw, margin = PAPER_GEOMETRY.vehicle_width_m, PAPER_GEOMETRY.width_margin_m
-    k = math.inf
-    for s_i, w_i in ref:
-        x = s - s_i
-        if vw <= x <= depth:
-            k = min(k, 2.0 * max(0.5 * (w_i - used) - 0.5 * margin, TURN_ROOM_FLOOR_M) / (x * x))
-    fp = (0.5 * used, 0.5 * used)
-    got = pilot.turn_cap(fp, depth, 1.0)
-    if depth <= vw or not math.isfinite(k):
-        assert got == math.inf
-    else:
-        span = 2.0 * depth
-        bend = abs((route.heading_at(s + span) - route.heading_at(s) + math.pi) % (2 * math.pi) - math.pi) / span
-        assert got == max(1.0, TURN_CAP_MIN_SPEED_MPS) * max(k, bend)
 
 
 def test_a_slow_leader_turns_no_faster_than_its_followers_beside_it_can_follow():

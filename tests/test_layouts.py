@@ -241,3 +241,22 @@ def test_small_robots_pass_a_1_m_doorway_with_derived_lengths():
     x0, x1 = _obstacle_x(result)
     through = (result.pose[:, :, 0] > x0) & (result.pose[:, :, 0] < x1)
     assert through[:, 1:].any(axis=0).all(), "every follower went through the doorway"
+
+
+@pytest.mark.slow
+def test_the_fleet_stops_at_the_mission_end_and_stays_complete():
+    """Past its last waypoint a leader would follow whatever road it sees, off the mission's map:
+    it stops at the end, and the fleet stands there in its base formation."""
+    name = "one-channel-fits"
+    done = _run(name)[1]["time_to_complete_s"]
+    sc = load_scenario(str(LAYOUTS / f"{name}.toml"))
+    res = simulate(sc, 0, until=lambda t, *_: t >= done + 20.0)
+    mon = mission_monitor(sc)
+    route, tol = mon.end.route, mon.tolerance_m
+    after = np.flatnonzero(res.t >= done)
+    s_end = np.array([route.project_point(*res.pose[k, 0, :2])[0] for k in after])
+    assert np.all(s_end >= route.total - tol) and np.all(s_end <= route.total + 0.1), (s_end.min(), s_end.max(), route.total)
+    assert abs(res.v[-1, 0]) < 0.02 and np.abs(res.v[-1]).max() < 0.05  # the whole fleet stands
+    followers = res.leader_of[-1] >= 0
+    err = np.hypot(res.target_slots[-1, followers, 0] - res.lx[-1, followers], res.target_slots[-1, followers, 1] - res.ly[-1, followers])
+    assert res.formation[-1] == "line_abreast" and err.max() <= tol, err

@@ -268,20 +268,20 @@ def test_a_takeover_keeps_every_vehicle_where_it_is_in_a_split(chain):
 
 
 def test_the_fleet_stops_short_of_a_dead_leader_in_a_followers_path():
-    """Killed at 153 s, as the narrowed fleet restores: the dead leader stands in the lanes
+    """Killed at 116 s, as the narrowed fleet restores: the dead leader stands in the lanes
     of followers 2 and 4 behind it, which drove into it (two contacts).  Now the successor
     stops the fleet within their stopping distance and says why; the run ends blocked."""
     sc = load_scenario("narrowing")
-    res, m = _run(dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, duration_s=175.0)), "kill-leader@153")
+    res, m = _run(dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, duration_s=140.0)), "kill-leader@116")
     assert m["collisions"] == 0 and not m["mission_completed"]
     stop = _events(res, "wreck-stop")
     assert len(stop) == 1 and stop[0]["vehicle"] == 0 and "within its stopping distance" in stop[0]["detail"], stop
     assert np.abs(res.v[-1]).max() < 0.05 and m["min_vehicle_distance_m"] > 2.0
 
 
-@pytest.mark.parametrize("fault", ["kill-leader@44", "kill-leader@155.5"])
+@pytest.mark.parametrize("fault", ["kill-leader@44", "kill-leader@118.5"])
 def test_a_takeover_mid_change_finishes_it_in_the_librarys_stages(fault):
-    """Killed during the reshape to narrowed (44 s) or the restore to line abreast (155.5 s):
+    """Killed during the reshape to narrowed (44 s) or the restore to line abreast (118.5 s):
     the successor finishes the change staged as the library stages it.  Moving every follower
     straight to its slot, two drove into each other or into the dead leader; at 44 s the
     mission completes."""

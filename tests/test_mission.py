@@ -64,6 +64,15 @@ def test_leader_that_stops_early_never_completes_and_is_reported_blocked():
     assert "leader 0" in mon.blocked["why"]
 
 
+def test_a_leader_waiting_at_the_end_for_its_fleet_is_not_blocked():
+    mon = monitor(stall_s=10.0)
+    out = ((0.0, -2.0), (0.0, 0.0))  # a follower 2 m out
+    assert not drive(mon, np.linspace(80.0, 100.2, 41), offsets=out)
+    assert not drive(mon, [100.2] * 60, offsets=out)  # 30 s standing at the end
+    assert mon.completed_at is None and mon.blocked is None and mon.last.leaders_at_end
+    assert drive(mon, [100.2] * 4)  # in its slot at last
+
+
 def test_half_reformed_fleet_at_the_end_fails():
     xs = np.linspace(100.0, 120.0, 41)
     # a follower 4.2 m off its slot (restore in progress)
@@ -80,6 +89,13 @@ def test_half_reformed_fleet_at_the_end_fails():
     # just outside the tolerance
     assert not drive(monitor(), xs, offsets=((0.51, 0.0), (0.0, 0.0)))
     assert drive(monitor(), xs, offsets=((0.49, 0.0), (0.0, 0.0)))
+
+
+def test_a_route_end_is_reached_within_its_slack():
+    """The leaders stop at the last waypoint (braking onto it, they may stand a few cm short)."""
+    end = RouteEnd(np.array([[0.0, 0.0], [100.0, 0.0]]), slack_m=0.5)
+    assert end.reached(0.0, np.array([99.6, 3.0]), 0.0) and not end.reached(0.0, np.array([99.4, 0.0]), 0.0)
+    assert not RouteEnd(np.array([[0.0, 0.0], [100.0, 0.0]])).reached(0.0, np.array([99.9, 0.0]), 0.0)
 
 
 def test_script_end_needs_the_time_and_the_distance():

@@ -115,3 +115,40 @@ def test_obstruction_channels_within_half_a_sector_when_the_split_is_decided(obs
                    "end of the obstacle's face anywhere in ~3.9 m (seed 0: W_2 16.8 m for 15 m), see docs/decision-layer.md")
 def test_obstruction_channels_within_half_a_metre_when_the_split_is_decided(obstruction):
     assert abs(obstruction.W_1 - obstruction.true_W_1) <= 0.5 and abs(obstruction.W_2 - obstruction.true_W_2) <= 0.5, obstruction
+
+
+def test_the_road_past_the_mission_end_is_not_the_fleet_s_road():
+    """A fleet that stops at the end of its route does not read a narrowing beyond it (sweep seed 1, world 0024)."""
+    h, corridor = 10.0, resolve_lengths(DecisionSettings(), PAPER_GEOMETRY).corridor
+    narrows = World(WorldSpec(boundaries=(Polyline(((-200.0, h), (110.0, h), (125.0, 3.0), (400.0, 3.0))),
+                                          Polyline(((-200.0, -h), (400.0, -h))))))
+    sensor = RangeSensor(RangeSensorSpec(noise_sigma_m=0.05))
+    widths = {}
+    for end in (100.0, 300.0):
+        p = LeaderPerception(Route(np.array([[-200.0, 0.0], [end, 0.0]])), corridor, EstimatorSettings())
+        rng = np.random.default_rng(0)
+        for i, x in enumerate(np.arange(70.0, 100.0, 0.5)):
+            p.update(sensor.scan(np.array([x, 0.0, 0.0]), narrows, 0.1 * i, rng), np.array([x, 0.0, 0.0]), 0.0, None, 2.5)
+        widths[end] = p.lane.width
+    assert widths[100.0] >= 2 * h - 0.5  # up to its end the road is 20 m wide
+    assert widths[300.0] <= 13.0 + 0.5  # a route going on sees the narrowing 10-25 m ahead
+
+
+def test_a_narrow_channel_seen_down_its_axis_reads_open():
+    """Approaching a 3.6 m channel on a road that kinks into it, the two walls' far returns meet in one
+    or two sectors: placed at an edge or joined, they were a face across the channel 25-35 m ahead,
+    all the way to the entrance (sweep seed 1, world 0126)."""
+    corridor = resolve_lengths(DecisionSettings(), PAPER_GEOMETRY).corridor
+    route = Route(np.array([[-60.0, 16.0], [0.0, 0.0], [400.0, 0.0]]))  # 15 degrees into the channel's axis
+    channel = World(WorldSpec(boundaries=(Polyline(((-60.0, 30.0), (0.0, 1.8), (400.0, 1.8))),
+                                          Polyline(((-60.0, 12.0), (-6.0, -1.8), (400.0, -1.8))))))
+    sensor = RangeSensor(RangeSensorSpec(noise_sigma_m=0.05))
+    heading = math.atan2(-16.0, 60.0)
+    for seed in range(3):
+        p, rng = LeaderPerception(route, corridor, EstimatorSettings()), np.random.default_rng(seed)
+        seen = []
+        for i, d in enumerate(np.arange(-20.0, -3.0, 0.25)):  # along the kinked approach, up to the entrance
+            pose = np.array([d * math.cos(heading), d * math.sin(heading), heading])
+            p.update(sensor.scan(pose, channel, 0.1 * i, rng), pose, 0.0, None, 2.5)
+            seen.append(max((g.width for g in p.gaps), default=0.0))
+        assert np.mean(np.array(seen) >= 3.0) > 0.9, (seed, np.round(seen, 2))  # 3.6 m of channel, seen open

@@ -38,6 +38,11 @@ from fleetctl.core.interfaces import RangeScan
 from fleetctl.settings import field
 
 
+# tan of the incidence above which a surface counts as seen at grazing incidence:
+# road edges up to ~63 deg off the heading, obstacle faces seen within ~27 deg of square-on not
+GRAZING_TAN = 0.5
+
+
 @dataclass(frozen=True)
 class CorridorSettings:
     """Lengths left out are derived from the fleet's size (vehicle width, base spacing, sensor range)."""
@@ -199,13 +204,17 @@ def scan_surfaces(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: flo
     """The scan's surfaces relative to the leader in the route frame: segments
     (s0, n0) -> (s1, n1), a single return being a segment of length 0; None
     without any valid return.  With ``bearing_offsets`` every return is placed
-    at its sector's nearest ray; without, wall returns at the sector's steeper edge."""
+    at its sector's nearest ray (a NaN offset leaves the return out); without,
+    wall returns at the sector's steeper edge."""
     # ~70 points: the cost is the number of numpy calls, not their size, so
     # every step below is a handful of whole-array operations
     r = np.asarray(scan.ranges_m, dtype=float)
     n_sect = len(r)
     # NaN fails both comparisons and inf the second: no isfinite needed
-    idx = np.flatnonzero((r >= scan.min_range_m) & (r <= scan.max_range_m))
+    placed = (r >= scan.min_range_m) & (r <= scan.max_range_m)
+    if bearing_offsets is not None:
+        placed &= np.isfinite(bearing_offsets)  # NaN: a return down a passage, on one wall or the other
+    idx = np.flatnonzero(placed)
     m = len(idx)
     if m == 0:
         return None
@@ -242,11 +251,27 @@ def scan_surfaces(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: flo
     # similar ranges a sector or two apart, were joined into a fake face across
     # the road.
     chord = np.hypot(px[nxt] - px, py[nxt] - py)
+    # Two neighbouring returns whose outer neighbours are both steeply nearer
+    # look down a passage: the far ends of its two walls as likely as a face
+    # across it.  They are joined only as close as a face seen square-on puts
+    # returns (r * dphi), without the slack an oblique face needs: with it, a
+    # 3.6 m channel read as closed 25 m ahead, all the way along it (the fake
+    # face moves on with the fleet), and a fleet that fits it stopped blocked
+    # (sweep seed 1, world 0126).  A real face there is joined once the fleet
+    # is near enough for three sectors to see it.
+    slack = np.full(m, 1.5)
+    outer = np.where((r >= scan.min_range_m) & (r <= scan.max_range_m), r, np.inf)
+    steep = GRAZING_TAN * scan.increment_rad
+    before, after = outer[(idx - 1) % n_sect], outer[(idx[nxt] + 1) % n_sect]
+    passage = (gaps == 1) & (before < rng * (1.0 - steep)) & (after < rng_n * (1.0 - steep))
+    if not full:
+        passage &= (idx > 0) & (idx[nxt] < n_sect - 1)
+    slack[passage] = 1.0
     join = (
         (gaps >= 1)
         & (gaps <= cfg.max_missing_sectors + 1)
         & (np.abs(rng_n - rng) <= near * cfg.join_range_ratio + cfg.join_min_m)
-        & (chord <= near * (scan.increment_rad * 1.5) * gaps + cfg.join_min_m)
+        & (chord <= near * (scan.increment_rad * slack) * gaps + cfg.join_min_m)
     )
     if not full:
         join[-1] = False

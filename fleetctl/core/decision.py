@@ -194,8 +194,10 @@ class DecisionBrain:
                 orders[g.leader] = SubFleetOrder(g.formation, g.spacing, g.side, *footprint, g.n_pref, gap, self._fit_width(g))
             else:
                 steer_fp = footprint if g.make_room is None else (max(footprint[0], g.make_room[0]), max(footprint[1], g.make_room[1]))
-                v, w = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap, self._depth(g))
-                cmds[g.leader] = (min(v, self._change_cap(g)), w)
+                # within a step of its smallest spacing a formation has nothing left to give
+                v, w = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap, self._depth(g),
+                                       self.lib.get(g.formation).min_spacing + SPACING_STEP_M)
+                cmds[g.leader] = (min(v, self._change_cap(g, poses[g.leader])), w)
             names = self._telemetry_names.get(g.leader)
             if names is None:
                 names = self._telemetry_names[g.leader] = {}
@@ -228,16 +230,18 @@ class DecisionBrain:
         """(w_l, w_r): half-widths of the group as it is now and will be (the larger)."""
         return self._extent(g)[0]
 
-    def _change_cap(self, g: SubFleet) -> float:
+    def _change_cap(self, g: SubFleet, pose: np.ndarray) -> float:
         """The fastest the whole fleet's leader may drive, while a change is under
-        way and a surface lies in its strip, and still have the change done by
-        its stop point: the room left over the time the slots still take.  An
-        8-vehicle fleet reshaping into a column at 1.3 m/s reached the stop point
-        with its followers still beside the leader, and stood there 150 s (a
-        stopped leader leaves them nowhere to drop back to; sweep seed 1, world 0021)."""
+        way and a surface lies in its strip or the mission's end is ahead, and
+        still have the change done by its stop point (or the end): the room left
+        over the time the slots still take.  An 8-vehicle fleet reshaping into a
+        column at 1.3 m/s reached the stop point with its followers still beside
+        the leader, and stood there 150 s (a stopped leader leaves them nowhere
+        to drop back to; sweep seed 1, world 0021)."""
         if self.tr is None or len(self.groups) != 1 or not isinstance(g.pilot, SubFleetPilot):
             return math.inf
-        room = g.pilot.clear_ahead_m - self.s.stop_margin_m
+        to_end = self.route.total - self.route.project_point(float(pose[0]), float(pose[1]))[0]
+        room = min(g.pilot.clear_ahead_m - self.s.stop_margin_m, to_end)
         if not math.isfinite(room):
             return math.inf
         left = remaining_path_m(self.slots, self.tr)
@@ -404,12 +408,11 @@ class DecisionBrain:
             spacing = self._eq31_in(g, f, spacing)
         if f.width_range[0] >= f.width_range[1] - 1e-9:
             # a formation whose width does not depend on its spacing (a column)
-            # gains nothing from spacing out and pays in depth: slots are rigid in
-            # the leader's frame, so a follower D behind is D^2 / 2R off a curve
-            # and swings D sin(turn) at a kink of the road.  It runs at its
-            # smallest spacing, the depth worlds.py judges feasibility with
-            # (a column of 8 at 4.5 m was 31.5 m deep, and eq. 31 scaled it
-            # between 2.7 and 4.5 m as the factors came and went)
+            # gains nothing from spacing out and pays in depth: a longer column
+            # takes longer to pass a narrow stretch and to fold back out of it.
+            # It runs at its smallest spacing, the depth worlds.py judges
+            # feasibility with (a column of 8 at 4.5 m was 31.5 m deep, and
+            # eq. 31 scaled it between 2.7 and 4.5 m as the factors came and went)
             spacing = f.min_spacing
         spacing = f.clamp_spacing(spacing)
         if dec.formation == g.formation:

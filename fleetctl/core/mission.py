@@ -44,18 +44,20 @@ def slot_tolerance(vehicle_width_m: float, vehicle_length_m: float | None = None
 
 
 class RouteEnd:
-    """The end of a mission route: its last waypoint."""
+    """The end of a mission route: its last waypoint, reached within ``slack_m``
+    along the route (the leaders stop there: :meth:`SubFleetPilot.end_cap`)."""
 
-    def __init__(self, waypoints: np.ndarray):
+    def __init__(self, waypoints: np.ndarray, slack_m: float = 0.0):
         self.route = Route(waypoints)
         self.end_s = self.route.total
+        self.slack_m = slack_m
 
     def progress(self, t: float, xy: np.ndarray, travelled_m: float) -> float:
         s, _, _ = self.route.project_point(float(xy[0]), float(xy[1]))
         return min(max(s / self.end_s, 0.0), 1.0)
 
     def reached(self, t: float, xy: np.ndarray, travelled_m: float) -> bool:
-        return self.route.project_point(float(xy[0]), float(xy[1]))[0] >= self.end_s
+        return self.route.project_point(float(xy[0]), float(xy[1]))[0] >= self.end_s - self.slack_m
 
 
 class ScriptEnd:
@@ -157,7 +159,8 @@ class MissionMonitor:
         if inside and st.leaders_at_end and t - self._inside_since >= self.hold_s - 1e-9:
             self.completed_at = t
             return True
-        self._watch_stalls(t, poses, leaders, st.progress)
+        if not st.leaders_at_end:  # a leader standing at the end waits for its fleet: not blocked
+            self._watch_stalls(t, poses, leaders, st.progress)
         return False
 
     def _rebase(self, leader: int) -> None:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fleetctl.core.corridor import CorridorSettings, Gap, gaps_of_surfaces, scan_surfaces
+from fleetctl.core.corridor import GRAZING_TAN, CorridorSettings, Gap, gaps_of_surfaces, scan_surfaces
 from fleetctl.core.estimation import EstimatorSettings, RoadEstimate, RoadEstimator
 from fleetctl.core.frenet import Route
 from fleetctl.core.interfaces import RangeScan
@@ -40,9 +40,6 @@ GATE_CHI2_2DOF = 13.8  # 99.9 % of a chi-square with 2 degrees of freedom
 # gate (a taper, an obstacle entering the window) re-seeds the filter within
 # two scans instead of being tracked slowly.
 LANE_DRIFT_M2_PER_S = 0.02
-# tan of the incidence above which a surface counts as seen at grazing incidence:
-# road edges up to ~63 deg off the heading, obstacle faces seen within ~27 deg of square-on not
-GRAZING_TAN = 0.5
 # consecutive scans a blockage must be seen in before its channels are reported
 CHANNEL_CONFIRM_SCANS = 5
 
@@ -75,13 +72,11 @@ class LeaderPerception:
         self.road: RoadEstimate | None = None
         self.gaps: list[Gap] = []
         self.lane: Lane | None = None
-        self.width_here = math.nan  # free width of the stretch beside the leader, +/- near_ahead_m along the road
-        near = corridor.near_ahead_m
-        self._beside = dataclasses.replace(corridor, lookahead_m=near, behind_m=near) if near else corridor
         self._blocked_scans = (-2, -2)  # first and last scan in which channels() found the footprint blocked
         self.blockage_pending = False  # channels() found a blockage in this scan that is not confirmed yet
         self._side: str | None = None  # the channel side of the last scan's lane (a split sub-fleet's)
         self._chosen: Gap | None = None  # the free gap the last scan's lane was measured on
+        self._end_window: CorridorSettings | None = None  # the look-ahead cut at the mission's end (_ahead_window)
 
     def update(self, scan: RangeScan, pose: np.ndarray, n_pref: float, side: str | None, min_width: float, fit_width: float = 0.0) -> None:
         """Digest one scan. ``n_pref``: where in the road the fleet wants to be
@@ -91,16 +86,10 @@ class LeaderPerception:
         self.blockage_pending = False
         self.road = self.estimator.update(scan)
         s, n, _ = self.route.project_point(float(pose[0]), float(pose[1]))
-        # the road's direction in the scanner's frame: where a sector looks down a passage
-        road = self.route.heading_at(s) - float(pose[2])
-        offsets = nearest_ray_offsets(scan, self.estimator.s.nearest_ray_fraction, road)
-        # one set of surfaces for both windows, the look-ahead and beside the leader (they differ in their lengths only)
+        offsets = nearest_ray_offsets(scan, self.estimator.s.nearest_ray_fraction)
         surf = scan_surfaces(scan, pose, self.route, s, n, self.cfg, offsets)
-        ahead, local = gaps_of_surfaces(surf, n, (self.cfg, self._beside))
+        ahead = gaps_of_surfaces(surf, n, (self._ahead_window(s),))[0]
         self.gaps = [g for g in ahead if g.width >= min_width]
-        # the free width of the stretch the leader is in (beside it, not the whole look-ahead)
-        here = next((g for g in local if g.n_lo <= n <= g.n_hi), None)
-        self.width_here = here.width if here is not None else 0.0
         gap = self._own_channel() if side is not None and side == self._side else None
         if gap is None:
             gap = choose_gap(self.gaps, n_pref, side, fit_width)
@@ -109,6 +98,21 @@ class LeaderPerception:
             self.counters["no_gap"] += 1
             return
         self._filter(scan.stamp_s, (gap.n_lo, gap.n_hi))
+
+    def _ahead_window(self, s: float) -> CorridorSettings:
+        """The look-ahead window, ending ``near_ahead_m`` past the mission's end:
+        the fleet stops there, and the road beyond is not its road.  Taken past
+        the end, the route's last segment runs on straight while the road
+        curved away: its inner edge read as a narrowing, and a fleet stopped at
+        the end held its spacing below nominal for it (sweep seed 1, world 0024)."""
+        cfg = self.cfg
+        left = self.route.total - s + (cfg.near_ahead_m or 0.0)
+        if left >= cfg.lookahead_m:
+            return cfg
+        left = max(round(left, 1), cfg.near_ahead_m or 0.1)  # decimetres: one window object per 0.1 m, not per scan
+        if self._end_window is None or self._end_window.lookahead_m != left:
+            self._end_window = dataclasses.replace(cfg, lookahead_m=left)
+        return self._end_window
 
     def _own_channel(self) -> Gap | None:
         """While split: the gap that overlaps the last scan's gap most.  A sub-fleet
@@ -215,7 +219,7 @@ def choose_gap(gaps: list[Gap], n_pref: float, side: str | None, fit_width: floa
     return min(gaps, key=lambda g: min(abs(g.n_lo - n_pref), abs(g.n_hi - n_pref)))
 
 
-def nearest_ray_offsets(scan: RangeScan, fraction: float, road_bearing_rad: float | None = None) -> np.ndarray:
+def nearest_ray_offsets(scan: RangeScan, fraction: float) -> np.ndarray:
     """Per sector, the bearing (rad, relative to the sector's centre) of the ray that
     gave its nearest return, as far as the scan tells.
 
@@ -233,14 +237,16 @@ def nearest_ray_offsets(scan: RangeScan, fraction: float, road_bearing_rad: floa
     for a dense one (2/3 then errs on the narrow side).
 
     A sector whose *both* neighbours are steeply nearer looks down a passage
-    (a channel seen along its axis): its nearest ray is at one edge or the
-    other, and the nearer neighbour does not say which.  With
-    ``road_bearing_rad`` (the road's direction in the scanner's frame) it is the
-    edge steeper to the road, the one that meets a wall along the road first
-    (the rule of :func:`fleetctl.core.corridor.scan_surfaces`); the nearer-neighbour
-    rule put the return of the sector straight down a 3.1 m channel on the
-    wrong edge, a phantom point 27 m ahead in the channel's middle that read
-    the channel as 1.3-1.5 m and the fleet as blocked."""
+    (a channel seen along its axis): its nearest ray met one wall or the other
+    far down it, or a back face too narrow for two sectors, and the scan does
+    not say which.  Its offset is NaN: the return is placed nowhere
+    (:func:`fleetctl.core.corridor.scan_surfaces` leaves it out).  Placed at
+    the nearer neighbour's edge it was a phantom point 27 m ahead in the middle
+    of a 3.1 m channel, which read the channel as 1.3-1.5 m and the fleet as
+    blocked; at the edge steeper to the road at the leader it was one 35 m
+    down a 3.6 m channel beyond a kink of the road (sweep seed 1, worlds 0039,
+    0126).  A face that closes the passage is seen by more sectors as the
+    fleet comes nearer, long before its stop point."""
     r = np.asarray(scan.ranges_m, dtype=float)
     n = len(r)
     out = np.zeros(n)
@@ -270,9 +276,5 @@ def nearest_ray_offsets(scan: RangeScan, fraction: float, road_bearing_rad: floa
     half = 0.5 * scan.increment_rad * fraction
     out[up] = half
     out[down] = -half
-    if road_bearing_rad is not None:
-        both = steep_next & steep_prev
-        if both.any():
-            beam = scan.first_bearing_rad + scan.increment_rad * np.flatnonzero(both)
-            out[both] = half * np.sign(np.sin(2.0 * (beam - road_bearing_rad)))
+    out[steep_next & steep_prev] = math.nan
     return out

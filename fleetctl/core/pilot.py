@@ -37,11 +37,8 @@ MAX_STEEP_HEADING_DEG = 45.0  # the steepest a (sub-)leader heads off the route 
 BETA_REPORT_FLOOR = -1.0e3
 LANE_STALE_S = 0.5  # a lane not confirmed by a scan for this long is not steered by
 STEEP_TURN_SLACK_MPS = 0.5  # in a steep turn no follower drives more than this faster or slower than its leader for the turn
-STRETCH_MEMORY_M = 100.0  # how far back the free widths the leader drove through are kept (deeper than any formation)
-TURN_ROOM_FLOOR_M = 0.1  # a deep formation may always turn as if it had this much room (a squeezed reading must not freeze its heading)
 SPREAD_CAP_SPEED_MPS = 0.5  # below this speed a leader's yaw rate is bounded by its followers' lateral spread (spread_cap)
 SPREAD_TURN_SLACK_MPS = 0.1  # the most a follower beside a slow leader drives beyond the leader's speed for its turn
-TURN_CAP_MIN_SPEED_MPS = 0.5  # the yaw cap of a deep formation as if it drove at least this fast (turning while slow or stopped)
 
 
 class SubFleetOrder(NamedTuple):
@@ -84,11 +81,10 @@ class SubFleetPilot:
         self.smoother = CommandSmoother(settings.steering)
         self.telemetry: dict[str, float] = {}
         self.clear_ahead_m = math.inf  # along the road to the first surface in the strip the fleet sweeps
-        self.home_n: float | None = None  # a split sub-fleet's lateral place in the formation (route frame)
+        self.home_n: float | None = None  # the lateral place it returns to where the lane allows (route frame; 0: the route)
+        self.split = False  # it leads a split sub-fleet (else the whole fleet)
+        self._spacing_floor_m = 0.0  # at or below it, its formation has no spacing left to give (last command's)
         self.scan_stamp_s = -math.inf  # of the newest scan sensed
-        self._stretch = DrivenStretch()  # (s, free width beside the leader) it drove through
-        self._turn_key: tuple | None = None  # (stretch version, width, depth) of _turn_curvature
-        self._turn_curvature = math.inf
 
     def sense(self, scan: RangeScan, pose: np.ndarray, footprint: tuple[float, float], side: str | None, n_pref: float,
               fit_m: float, lane_hint: float | None = None) -> None:
@@ -99,12 +95,17 @@ class SubFleetPilot:
         fleet now and after its change) is clear."""
         s_now, n_now, _ = self.route.heading_error(pose)
         pref = n_pref if side is not None else n_now if lane_hint is None else lane_hint
-        self.home_n = n_pref if side is not None and math.isfinite(n_pref) else None
+        # home: a split sub-fleet's place in the formation; the whole fleet's is
+        # the mission's route.  Holding its lateral position instead, a fleet
+        # pushed off by a boundary (or merged beside the route) stayed there,
+        # a boundary's factor flickering with the noise and eq. 31 holding the
+        # spacing below nominal: stopped at the mission's end it could move
+        # neither back nor out (sweep seed 1, worlds 0001, 0198)
+        self.split = side is not None
+        self.home_n = (n_pref if math.isfinite(n_pref) else None) if self.split else 0.0
         self.perception.update(scan, pose, pref, side, self.settings.lane_min_width_m, fit_m)
         self.scan_stamp_s = scan.stamp_s
         self.clear_ahead_m = self._clear_ahead(scan, pose, s_now, n_now, footprint)
-        if math.isfinite(self.perception.width_here):
-            self._stretch.append(s_now, self.perception.width_here)
 
     def _clear_ahead(self, scan: RangeScan, pose: np.ndarray, s_now: float, n_now: float, footprint: tuple[float, float]) -> float:
         """Metres ahead to the first surface in the strip the fleet sweeps driving
@@ -125,6 +126,14 @@ class SubFleetPilot:
         if not math.isfinite(room):
             return math.inf
         return math.sqrt(2.0 * 0.8 * self.settings.steering.accel_mps2 * max(room, 0.0))
+
+    def end_cap(self, s_now: float) -> float:
+        """The fastest the leader may drive and still stop at the mission's end
+        (the route's last waypoint), braking as :meth:`stop_cap` does.  A fleet
+        whose leaders drove on past the end followed whatever road it saw,
+        off the mission's map; stopped there, its followers settle into their
+        slots around the leader and the mission completes."""
+        return math.sqrt(2.0 * 0.8 * self.settings.steering.accel_mps2 * max(self.route.total - s_now, 0.0))
 
     def _steeper_turn(self, lateral_err: float) -> SteeringSettings | None:
         """Steering settings with a larger heading offset when the lateral move
@@ -157,19 +166,26 @@ class SubFleetPilot:
         split was decided on that fit): a boundary slows it only inside the
         margin.  Held at d = spacing, a two-vehicle sub-fleet fitted to a 7.4 m
         channel crawled through it at v_min and ended 80 m behind the other,
-        never to merge."""
-        if self.home_n is not None and footprint[0] + footprint[1] + 2.0 * self.width_margin_m <= lane_width:
+        never to merge.  The same holds for the whole fleet once its spacing has
+        no step left to give (``spacing_floor_m`` of :meth:`command`): a fleet
+        narrowed to 3.6 m with a metre a side in a 5.5 m stretch crawled
+        through it at v_min for 250 s (sweep seed 1, world 0013)."""
+        squeezed = self.split or spacing <= self._spacing_floor_m + 1e-9
+        if squeezed and footprint[0] + footprint[1] + 2.0 * self.width_margin_m <= lane_width:
             return self.width_margin_m
         return self.lateral_keep(footprint, spacing)
 
     def command(self, pose: np.ndarray, speed: tuple[float, float], dt: float, footprint: tuple[float, float], spacing: float, gap_m: float,
-                depth_m: float = 0.0) -> tuple[float, float]:
+                depth_m: float = 0.0, spacing_floor_m: float = 0.0) -> tuple[float, float]:
         """(v, w) along the route between the perceived lane's bounds, smoothed.
         ``depth_m``: how far behind the leader its (sub-)fleet's deepest slot is;
-        it bounds how sharply the leader turns (:meth:`turn_cap`)."""
+        it bounds how fast a slow leader turns (:meth:`spread_cap`).  ``spacing_floor_m``:
+        the spacing at or below which its formation has no step of spacing left
+        to give (:meth:`squeeze_keep`)."""
+        self._spacing_floor_m = spacing_floor_m
         v, w = self._steer(pose, footprint, spacing, gap_m)
         v, w = self.smoother(v, w, dt, float(speed[0]), float(speed[1]))
-        cap = min(self.turn_cap(footprint, depth_m, v), self.spread_cap(footprint, depth_m, v))
+        cap = self.spread_cap(footprint, depth_m, v)
         return v, min(max(w, -cap), cap)
 
     def spread_cap(self, footprint: tuple[float, float], depth_m: float, v: float) -> float:
@@ -188,49 +204,6 @@ class SubFleetPilot:
             return math.inf
         return (max(v, 0.0) + SPREAD_TURN_SLACK_MPS) / spread
 
-    def turn_cap(self, footprint: tuple[float, float], depth_m: float, v: float) -> float:
-        """The largest yaw rate at which a formation ``depth_m`` deep keeps every
-        follower inside the stretch of road it is in.
-
-        Slots are rigid in the leader's frame: a leader that starts turning at
-        curvature k swings a slot x behind it up to x^2 k / 2 to the outside of
-        the turn (and on a steady curve holds it that far inside); at the
-        route's kink where a one-sided narrowing ends (0.3-0.6 rad) the tail of
-        a column was whipped into the wall it was still beside.  The room a
-        follower x behind has is half the spare width of the road where it is,
-        as the leader measured it passing there (``width_here``), less half a
-        margin: the curvature is held to the smallest 2 room(s - x) / x^2 over
-        the formation's depth, but never below the route's own curvature over
-        twice that depth (an arc of the road is followed; a kink is smoothed
-        over it).  inf: no limit."""
-        if depth_m <= self.geometry.vehicle_width_m or not self._stretch:
-            return math.inf
-        # the curvature bound changes only with the stretch (a scan) and the
-        # formation: ticks between scans reuse it
-        key = (self._stretch.version, footprint[0] + footprint[1], depth_m)
-        if self._turn_key != key:
-            self._turn_key, self._turn_curvature = key, self._turn_curvature_of(key[1], depth_m)
-        if not math.isfinite(self._turn_curvature):
-            return math.inf
-        return max(v, TURN_CAP_MIN_SPEED_MPS) * self._turn_curvature
-
-    def _turn_curvature_of(self, used: float, depth_m: float) -> float:
-        """The curvature :meth:`turn_cap` holds a formation ``used`` wide, ``depth_m`` deep to (inf: none)."""
-        s_all, widths = self._stretch.arrays()
-        s_now = float(s_all[-1])
-        # the whole memory (hundreds of scans) at once: elementwise the same
-        # arithmetic as a loop over it, and the minimum of the same values
-        x = s_now - s_all
-        near = (x >= self.geometry.vehicle_width_m) & (x <= depth_m)
-        if not near.any():
-            return math.inf
-        xn = x[near]
-        room = 0.5 * (widths[near] - used) - 0.5 * self.width_margin_m
-        k = float((2.0 * np.maximum(room, TURN_ROOM_FLOOR_M) / (xn * xn)).min())
-        span = 2.0 * depth_m
-        bend = abs((self.route.heading_at(s_now + span) - self.route.heading_at(s_now) + math.pi) % (2 * math.pi) - math.pi) / span
-        return max(k, bend)
-
     def _steer(self, pose: np.ndarray, footprint: tuple[float, float], spacing: float, gap_m: float) -> tuple[float, float]:
         s = self.settings
         s_now, n_now, psi = self.route.heading_error(pose)
@@ -245,7 +218,7 @@ class SubFleetPilot:
             # no perception (baseline, before the first scan, or no lane lately): hold the lateral position
             out = steer(n_now, psi, route_w, n_now - 1e3, n_now + 1e3, 1.0, 1.0, 1.0, v0, 0.0, s.influence, s.steering, self.tan_theta)
             self.telemetry = {"n": n_now}
-            return (out.v if self.baseline else min(out.v, self.stop_cap())), out.w
+            return min(out.v if self.baseline else min(out.v, self.stop_cap()), self.end_cap(s_now)), out.w
         w_l, w_r = footprint
         beta1 = 0.0
         road = self.perception.road
@@ -274,8 +247,12 @@ class SubFleetPilot:
         # a stop: it waits for a stalled partner instead of driving on without
         # it (bounded at -catch_up_mps, one ran 170 m past the mission's end)
         dv = min(max(s.catch_up_gain * gap_m, -v0), s.catch_up_mps)
-        v = min(out.v * (v0 + dv) / v0, self.stop_cap())
+        v = min(out.v * (v0 + dv) / v0, self.stop_cap(), self.end_cap(s_now))
+        # narrow: a boundary within l_0 = w + d of the fleet with d its lateral keep, whether or
+        # not it slows the fleet (squeeze_keep): where the metrics look for weaving
+        l_l, l_r, l_keep = boundary_distances(n_now, lo, hi, w_l, w_r, keep)
         self.telemetry = {
+            "narrow": 1.0 if (l_l < l_keep or l_r < l_keep) else 0.0,
             "alpha_l": out.alpha_l, "alpha_r": out.alpha_r, "beta": max(out.beta, BETA_REPORT_FLOOR), "spacing": spacing,
             "lane_width": lane.width, "n": n_now, "n_target": out.n_target, "gap": gap_m,
             "clear_ahead": self.clear_ahead_m if math.isfinite(self.clear_ahead_m) else math.nan,
@@ -321,42 +298,6 @@ class SubFleetPilot:
             tel.get("n", nan), tel.get("n_target", nan), tel.get("alpha_l", nan), tel.get("alpha_r", nan),
             tel.get("beta", nan), tel.get("W_1", nan), tel.get("W_2", nan),
         )
-
-
-class DrivenStretch:
-    """The free widths beside the leader at the route positions s it drove
-    through, oldest first, the last ``STRETCH_MEMORY_M`` of them (the oldest
-    one is kept however far back it is).  Held in two growing arrays rather
-    than a deque of pairs, so :meth:`SubFleetPilot.turn_cap` reads them every
-    tick without a Python loop over hundreds of scans."""
-
-    def __init__(self) -> None:
-        self._s = np.empty(64)
-        self._w = np.empty(64)
-        self._lo = 0  # first live entry
-        self._hi = 0  # one past the last
-        self.version = 0  # changes with every append
-
-    def __len__(self) -> int:
-        return self._hi - self._lo
-
-    def append(self, s: float, width: float) -> None:
-        if self._hi == len(self._s):  # full: drop the dead head, grow if still more than half full
-            live = self._hi - self._lo
-            cap = len(self._s) * 2 if 2 * live > len(self._s) else len(self._s)
-            s_new, w_new = np.empty(cap), np.empty(cap)
-            s_new[:live], w_new[:live] = self._s[self._lo : self._hi], self._w[self._lo : self._hi]
-            self._s, self._w, self._lo, self._hi = s_new, w_new, 0, live
-        self._s[self._hi] = s
-        self._w[self._hi] = width
-        self._hi += 1
-        self.version += 1
-        while self._hi - self._lo > 1 and self._s[self._lo] < s - STRETCH_MEMORY_M:
-            self._lo += 1
-
-    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        """(s, width) of the live entries, oldest first (views: not to be kept)."""
-        return self._s[self._lo : self._hi], self._w[self._lo : self._hi]
 
 
 class RemotePerception:

@@ -85,7 +85,7 @@ OSC_TARGET_MOVE_M = 0.5  # a lateral target that moved this much in OSC_ENTRY_S 
 def leader_oscillation(t: np.ndarray, pose: np.ndarray, leader_of: np.ndarray, telemetry: dict, changing: np.ndarray) -> dict[int, float]:
     """Peak-to-peak lateral deviation of each (sub-)leader from its own smoothed path
     inside a narrow section: where a road boundary is within l_0 = w + d of its
-    fleet with d the fleet's spacing (the paper's own definition of "narrow":
+    fleet with d its lateral keep (its spacing; the margin for a column) (the paper's own definition of "narrow":
     telemetry ``narrow``, or alpha_l, alpha_r > 0), outside formation changes,
     after an entry transient of OSC_ENTRY_S."""
     if len(t) < 3:

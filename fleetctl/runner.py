@@ -77,7 +77,10 @@ class SimResult:
 
     @property
     def slot_error(self) -> np.ndarray:
-        """(K, n) true slot error of followers, NaN for leaders."""
+        """(K, n) true slot error of followers against their commanded slots, rigid in
+        the leader's frame, NaN for leaders.  A follower of ``slot_frame = "trail"``
+        reads a slot behind its leader along the leader's path: on a curve this
+        counts the bend as error (the metrics read along the path: metrics.target_slot_error)."""
         return np.hypot(self.slots[..., 0] - self.lx, self.slots[..., 1] - self.ly)
 
 

@@ -216,3 +216,23 @@ def test_a_held_slot_is_read_where_the_vehicle_stands():
         return fc.step(lead.stamp_s, own)
     assert abs(command(True).v) < 1e-9 and abs(command(True).w) < 1e-9  # it stays where it stands
     assert abs(command(False).v) + abs(command(False).w) > 0.1  # along the trail it would drive off
+
+
+def test_a_leader_that_backs_up_starts_a_new_trail():
+    """Its old track is ahead of the slot, not behind it: re-read, a slot 8 m back came out 2 m ahead."""
+    trail = LeaderTrail()
+    for k in range(100):
+        trail.add(0.2 * k, 0.0, 0.0)
+    for k in range(1, 26):
+        trail.add(19.8 - 0.2 * k, 0.0, 0.0)  # backing up 5 m, heading still +x
+    lx, ly = trail.slot((14.8, 0.0, 0.0), -8.0, 0.0)
+    assert math.isclose(lx, -8.0, abs_tol=1e-9) and math.isclose(ly, 0.0, abs_tol=1e-9)
+
+
+def test_a_pivot_does_not_spike_the_fed_forward_rate():
+    trail = LeaderTrail()
+    for k in range(100):
+        trail.add(0.1 * k, 0.0, 0.0)
+    trail.add(9.9 + 0.21 * math.cos(1.0), 0.21 * math.sin(1.0), 1.0)  # a 1 rad pivot, then 0.21 m on
+    _, _, rx, ry = trail.slot_and_rate((9.9 + 0.25 * math.cos(1.0), 0.25 * math.sin(1.0), 1.0), 1.0, 0.0, -0.1, 2.0, 0.0, 0.0)
+    assert math.hypot(rx, ry) <= 3.0  # the point moves at most twice the leader's speed, plus the frame's turn

@@ -139,7 +139,8 @@ class MissionMonitor:
         self._prev_xy = poses[self._leader, :2].copy()
         st = TickStatus(t=t)
         st.progress = min(self.end.progress(t, poses[i, :2], self._travelled) for i in leaders)
-        st.leaders_at_end = all(self.end.reached(t, poses[i, :2], self._travelled) for i in leaders)
+        at_end = [self.end.reached(t, poses[i, :2], self._travelled) for i in leaders]
+        st.leaders_at_end = all(at_end)
         st.in_base = (
             not in_transition
             and np.array_equal(leader_of, self.base_leader_of)
@@ -159,8 +160,7 @@ class MissionMonitor:
         if inside and st.leaders_at_end and t - self._inside_since >= self.hold_s - 1e-9:
             self.completed_at = t
             return True
-        if not st.leaders_at_end:  # a leader standing at the end waits for its fleet: not blocked
-            self._watch_stalls(t, poses, leaders, st.progress)
+        self._watch_stalls(t, poses, leaders, st.progress, at_end)
         return False
 
     def _rebase(self, leader: int) -> None:
@@ -172,14 +172,16 @@ class MissionMonitor:
         self.base_slots[leader] = 0.0
         self._prev_xy = None
 
-    def _watch_stalls(self, t: float, poses: np.ndarray, leaders: np.ndarray, progress: float) -> None:
+    def _watch_stalls(self, t: float, poses: np.ndarray, leaders: np.ndarray, progress: float, at_end: list[bool]) -> None:
+        """A (sub-)leader that stands still is blocked, unless it stands at the end
+        waiting for its fleet (its anchor then moves with it)."""
         for i in list(self._anchor):
             if i not in leaders:
                 del self._anchor[i]
-        for i in leaders.tolist():
+        for i, done in zip(leaders.tolist(), at_end):
             x, y = float(poses[i, 0]), float(poses[i, 1])
             t0, x0, y0 = self._anchor.get(i, (t, x, y))
-            if i not in self._anchor or math.hypot(x - x0, y - y0) > self.tolerance_m:
+            if done or i not in self._anchor or math.hypot(x - x0, y - y0) > self.tolerance_m:
                 self._anchor[i] = (t, x, y)
             elif self.blocked is None and t - t0 >= self.stall_s - 1e-9:
                 self.blocked = {

@@ -109,7 +109,7 @@ class LeaderPerception:
         left = self.route.total - s + (cfg.near_ahead_m or 0.0)
         if left >= cfg.lookahead_m:
             return cfg
-        left = max(round(left, 1), cfg.near_ahead_m or 0.1)  # decimetres: one window object per 0.1 m, not per scan
+        left = max(round(left, 1), cfg.near_ahead_m or 0.1)  # to the decimetre: a window kept while it does not change
         if self._end_window is None or self._end_window.lookahead_m != left:
             self._end_window = dataclasses.replace(cfg, lookahead_m=left)
         return self._end_window

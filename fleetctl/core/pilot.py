@@ -229,9 +229,9 @@ class SubFleetPilot:
             beta1 = min(obstacle_forward_factor(road.S_1, road.theta_1, s.influence.K2), obstacle_forward_factor(road.S_2, road.theta_2, s.influence.K2))
         lo, hi = self._bounds(lane, n_now)
         keep, squeeze = self.lateral_keep(footprint, spacing), self.squeeze_keep(footprint, spacing, hi - lo)
-        # a split sub-fleet goes back to its place in the formation where its lane
-        # allows (past a wide block it would otherwise hold a place tens of metres
-        # off, beyond the other sub-fleet's sight, and never merge)
+        # home where the lane allows: the route for the whole fleet, its place in the
+        # formation for a split sub-fleet (past a wide block it would otherwise hold
+        # a place tens of metres off, beyond the other sub-fleet's sight, and never merge)
         out = steer(n_now, psi, route_w, lo, hi, w_l, w_r, keep, v0, beta1, s.influence, s.steering, self.tan_theta, self.home_n, squeeze)
         steep = self._steeper_turn(out.n_target - n_now)
         if steep is not None:

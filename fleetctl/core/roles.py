@@ -68,6 +68,7 @@ class RolePermutedBrain:
             orders={int(vehicle[r]): o for r, o in p.orders.items()},
             formation=p.formation,
             in_transition=p.in_transition,
+            held=p.held,
             changes=tuple(self._change(c) for c in p.changes),
             telemetry={self._key(k): v for k, v in p.telemetry.items()},
         )

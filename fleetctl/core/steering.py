@@ -10,7 +10,9 @@ damped law instead:
 * the equilibrium: the fleet's footprint (half-widths w_l, w_r) keeps at
   least ``spacing`` (the paper's d in l_0 = w + d) from each boundary; if the
   lane is too narrow for that, the footprint is centred.  Where no boundary is
-  within reach, the fleet holds its lateral position (alpha = 0: no influence);
+  within reach, the fleet goes to its preferred place (the pilot's: the route
+  for the whole fleet, its place in the formation for a split sub-fleet), or
+  holds its lateral position without one;
 * the law: a desired heading relative to the route, atan(k_n (n* - n) / v),
   clipped, tracked by a proportional yaw-rate loop on top of the route's own
   turning.  With k_psi well above k_n the lateral error decays like exp(-k_n t)
@@ -122,8 +124,9 @@ def steer(
 ) -> SteeringOutput:
     """(v, w) of a leader at lateral ``n`` with heading error ``heading_err`` (rad,
     relative to the route) in lane [n_lo, n_hi].  ``n_pref``: the lateral
-    place it returns to where the lane allows (a split sub-fleet's place in the
-    formation); None: it holds its lateral position.  ``spacing`` is the d the
+    place it returns to where the lane allows (the route, 0, for the whole
+    fleet; a split sub-fleet's place in the formation); None: it holds its
+    lateral position.  ``spacing`` is the d the
     lateral equilibrium keeps from a boundary; ``squeeze_m`` the d of the
     factors' l_0 = W + d (None: ``spacing``)."""
     l_l, l_r, l0 = boundary_distances(n, n_lo, n_hi, w_l, w_r, spacing if squeeze_m is None else squeeze_m)

@@ -1,8 +1,9 @@
 """A leader's trail: where a follower's slot behind its leader lies on a curve.
 
 The paper's slots (l_x*, l_y*) are rigid in the leader's frame.  On a curve of
-curvature k that puts a column's follower x metres back about x^2 k / 2 inside
-the leader's path: in a curved channel with half a metre a side, into the wall.
+curvature k that puts a column's follower x metres back on the tangent, about
+x^2 k / 2 off the leader's path (outside it on the curve, inside where the
+leader leaves it): in a curved channel with half a metre a side, into the wall.
 A follower of ``slot_frame = "trail"`` reads a slot behind its leader along the
 leader's trail instead: the point |l_x*| metres of path back, offset l_y*
 across the leader's heading *there*, expressed in the leader's frame now.  The
@@ -14,7 +15,8 @@ control law (eqs. 23-24) then tracks that point as it would any slot.
   move), where rigid slots swing the tail around.
 - Where the trail is shorter than the slot is deep (a new leader, the start),
   it is extended straight back from its oldest point along the heading there:
-  rigid, until the leader has driven that far.
+  rigid, until the leader has driven that far.  A leader that backs up (a
+  step against its heading) starts a new trail: its old track is not behind it.
 
 Pure: the follower feeds it the leader states it accepts, in order.
 """
@@ -55,6 +57,9 @@ class LeaderTrail:
             step = math.hypot(x - xs[-1], y - ys[-1])
             if step < MIN_STEP_M:
                 return  # standing or creeping: the heading it turns to now is the head's (see slot)
+            if (x - xs[-1]) * math.cos(theta) + (y - ys[-1]) * math.sin(theta) < 0.0:
+                self.clear()  # reversing: re-read, its old track would put the slot ahead of it
+                return self.add(x, y, theta)
             s = ss[-1] + step
         else:
             s = 0.0
@@ -123,7 +128,8 @@ class LeaderTrail:
         cl, sl = math.cos(thl), math.sin(thl)
         qx, qy = qx * cl + qy * sl, -qx * sl + qy * cl
         cd, sd = math.cos(th - thl), math.sin(th - thl)
-        v_p = v_l * (1.0 - ly * curvature)
+        # clamped: a pivot leaves a 0.2 m segment of a radian's turn, whose curvature would spike the feed-forward
+        v_p = v_l * min(max(1.0 - ly * curvature, 0.0), 2.0)
         return (qx, qy, v_p * cd - v_l + w_l * qy + rate_x * cd - rate_y * sd,
                 v_p * sd - w_l * qx + rate_x * sd + rate_y * cd)
 

@@ -102,6 +102,6 @@ class WreckHold:
             slots = slots_where_they_stand(plan.leader_of, poses, self.guide_offset_m, plan.slots)[0]
             self._frozen = (slots, np.zeros_like(slots))
         slots, rates = self._frozen
-        # held: read along the leader's trail (core/trail.py), where a follower stands in the leader's
-        # frame is another place wherever the trail bends; two followers drove into each other so
+        # held: read rigidly, not along the leader's trail (core/trail.py): there, where a follower
+        # stands in the leader's frame is another place wherever the trail bends (two drove into each other)
         return dataclasses.replace(plan, slots=slots, slot_rate=rates, in_transition=False, held=True)

@@ -15,9 +15,14 @@ from fleetctl.core.prediction import integrate_unicycle_one
 from fleetctl.core.trail import MIN_SPAN_M, MIN_STEP_M, LeaderTrail, slots_along_path
 
 
-def world_point(leader, slot):
+def slot(trail, leader, lx, ly):
+    """The slot (l_x*, l_y*) the trail gives a follower of ``leader`` (its rate left out)."""
+    return trail.slot_and_rate(leader, 0.0, 0.0, lx, ly, 0.0, 0.0)[:2]
+
+
+def world_point(leader, offset):
     x, y, th = leader
-    return x + slot[0] * math.cos(th) - slot[1] * math.sin(th), y + slot[0] * math.sin(th) + slot[1] * math.cos(th)
+    return x + offset[0] * math.cos(th) - offset[1] * math.sin(th), y + offset[0] * math.sin(th) + offset[1] * math.cos(th)
 
 
 def drive_arc(radius, arc_m, step_m=0.05):
@@ -40,7 +45,7 @@ def test_on_a_straight_trail_the_slot_is_rigid(heading, depth, ly, step):
         trail.add(d * c, d * s, heading)
         d += step
     here = (d * c, d * s, heading)
-    lx2, ly2 = trail.slot(here, -depth, ly)
+    lx2, ly2 = slot(trail, here, -depth, ly)
     assert math.isclose(lx2, -depth, abs_tol=1e-6) and math.isclose(ly2, ly, abs_tol=1e-6)
 
 
@@ -53,7 +58,7 @@ def test_on_a_circle_the_slot_lies_on_the_leader_path(radius, depth, ly):
     for p in poses:
         trail.add(*p)
     here = poses[-1]
-    px, py = world_point(here, trail.slot(here, -depth, ly))
+    px, py = world_point(here, slot(trail, here, -depth, ly))
     assert math.isclose(math.hypot(px, py - radius), radius - ly, abs_tol=0.02)
     back = here[2] - depth / radius  # the angle on the circle |l_x*| of arc back
     assert math.isclose(math.atan2(px, radius - py), back, abs_tol=0.02 / radius + 1e-3)
@@ -67,10 +72,10 @@ def test_a_leader_turning_on_the_spot_leaves_its_column_standing():
     for k in range(200):
         trail.add(0.1 * k, 0.0, 0.0)
     at = (19.9, 0.0)
-    before = world_point((*at, 0.0), trail.slot((*at, 0.0), -8.0, 0.0))
+    before = world_point((*at, 0.0), slot(trail, (*at, 0.0), -8.0, 0.0))
     for th in (0.3, 0.9, 1.6, -2.5):
         trail.add(*at, th)  # reported while standing: not a new point
-        after = world_point((*at, th), trail.slot((*at, th), -8.0, 0.0))
+        after = world_point((*at, th), slot(trail, (*at, th), -8.0, 0.0))
         assert math.dist(before, after) < 1e-9
     assert math.isclose(before[0], 11.9, abs_tol=1e-9)
 
@@ -78,9 +83,9 @@ def test_a_leader_turning_on_the_spot_leaves_its_column_standing():
 def test_a_short_trail_reads_straight_back_from_its_first_pose():
     trail = LeaderTrail()
     trail.add(3.0, 4.0, 0.5)
-    assert all(math.isclose(a, b, abs_tol=1e-12) for a, b in zip(trail.slot((3.0, 4.0, 0.5), -6.0, 2.0), (-6.0, 2.0)))
-    assert trail.slot((9.0, 9.0, 1.0), 0.0, -5.0) == (0.0, -5.0)  # beside the leader: rigid
-    assert trail.slot((9.0, 9.0, 1.0), 2.5, 1.0) == (2.5, 1.0)  # ahead of it: rigid
+    assert all(math.isclose(a, b, abs_tol=1e-12) for a, b in zip(slot(trail, (3.0, 4.0, 0.5), -6.0, 2.0), (-6.0, 2.0)))
+    assert slot(trail, (9.0, 9.0, 1.0), 0.0, -5.0) == (0.0, -5.0)  # beside the leader: rigid
+    assert slot(trail, (9.0, 9.0, 1.0), 2.5, 1.0) == (2.5, 1.0)  # ahead of it: rigid
 
 
 def test_a_pose_that_is_no_place_is_not_a_point():
@@ -97,7 +102,7 @@ def test_the_trail_keeps_only_what_the_deepest_slot_needs():
     for _ in range(20000):
         x += 0.05
         trail.add(x, 0.0, 0.0)
-        trail.slot((x, 0.0, 0.0), -80.0, 0.0)
+        slot(trail, (x, 0.0, 0.0), -80.0, 0.0)
     kept = len(trail)
     assert 80.0 <= kept * MIN_STEP_M <= 2.0 * (80.0 + 5.0) + 1.0  # the span and its margin, dropped in slices of one span
     short = LeaderTrail()
@@ -161,7 +166,7 @@ def test_the_metrics_read_the_recorded_path_as_the_follower_reads_its_trail(radi
     trail = LeaderTrail()
     for p in poses:
         trail.add(*p)
-    live = trail.slot(poses[-1], lx, ly)
+    live = slot(trail, poses[-1], lx, ly)
     bx, by = slots_along_path(np.array(poses), np.array([len(poses) - 1]), np.array([lx]), np.array([ly]))
     assert math.isclose(bx[0], live[0], abs_tol=0.01) and math.isclose(by[0], live[1], abs_tol=0.01)
 
@@ -225,7 +230,7 @@ def test_a_leader_that_backs_up_starts_a_new_trail():
         trail.add(0.2 * k, 0.0, 0.0)
     for k in range(1, 26):
         trail.add(19.8 - 0.2 * k, 0.0, 0.0)  # backing up 5 m, heading still +x
-    lx, ly = trail.slot((14.8, 0.0, 0.0), -8.0, 0.0)
+    lx, ly = slot(trail, (14.8, 0.0, 0.0), -8.0, 0.0)
     assert math.isclose(lx, -8.0, abs_tol=1e-9) and math.isclose(ly, 0.0, abs_tol=1e-9)
 
 

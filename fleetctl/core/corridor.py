@@ -211,10 +211,9 @@ def scan_surfaces(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: flo
     r = np.asarray(scan.ranges_m, dtype=float)
     n_sect = len(r)
     # NaN fails both comparisons and inf the second: no isfinite needed
-    placed = (r >= scan.min_range_m) & (r <= scan.max_range_m)
-    if bearing_offsets is not None:
-        placed &= np.isfinite(bearing_offsets)  # NaN: a return down a passage, on one wall or the other
-    idx = np.flatnonzero(placed)
+    valid = (r >= scan.min_range_m) & (r <= scan.max_range_m)
+    # NaN offset: a return down a passage, on one wall or the other
+    idx = np.flatnonzero(valid if bearing_offsets is None else valid & np.isfinite(bearing_offsets))
     m = len(idx)
     if m == 0:
         return None
@@ -260,7 +259,7 @@ def scan_surfaces(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: flo
     # (sweep seed 1, world 0126).  A real face there is joined once the fleet
     # is near enough for three sectors to see it.
     slack = np.full(m, 1.5)
-    outer = np.where((r >= scan.min_range_m) & (r <= scan.max_range_m), r, np.inf)
+    outer = np.where(valid, r, np.inf)
     steep = GRAZING_TAN * scan.increment_rad
     before, after = outer[(idx - 1) % n_sect], outer[(idx[nxt] + 1) % n_sect]
     passage = (gaps == 1) & (before < rng * (1.0 - steep)) & (after < rng_n * (1.0 - steep))

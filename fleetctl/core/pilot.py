@@ -125,7 +125,12 @@ class SubFleetPilot:
         room = self.clear_ahead_m - self.settings.stop_margin_m
         if not math.isfinite(room):
             return math.inf
-        return math.sqrt(2.0 * 0.8 * self.settings.steering.accel_mps2 * max(room, 0.0))
+        return self._braking_speed(room)
+
+    def _braking_speed(self, room_m: float) -> float:
+        """The fastest speed from which the leader stops within ``room_m``, braking at
+        0.8 of the smoother's acceleration (so the smoothed command follows it)."""
+        return math.sqrt(2.0 * 0.8 * self.settings.steering.accel_mps2 * max(room_m, 0.0))
 
     def end_cap(self, s_now: float) -> float:
         """The fastest the leader may drive and still stop at the mission's end
@@ -133,7 +138,7 @@ class SubFleetPilot:
         whose leaders drove on past the end followed whatever road it saw,
         off the mission's map; stopped there, its followers settle into their
         slots around the leader and the mission completes."""
-        return math.sqrt(2.0 * 0.8 * self.settings.steering.accel_mps2 * max(self.route.total - s_now, 0.0))
+        return self._braking_speed(self.route.total - s_now)
 
     def _steeper_turn(self, lateral_err: float) -> SteeringSettings | None:
         """Steering settings with a larger heading offset when the lateral move

@@ -71,11 +71,6 @@ class LeaderTrail:
             keep = bisect_left(ss, s - self._span)
             del xs[:keep], ys[:keep], self._th[:keep], ss[:keep]
 
-    def slot(self, leader: tuple[float, float, float], lx: float, ly: float) -> tuple[float, float]:
-        """The slot (l_x*, l_y*) read along the trail, in the frame of ``leader``
-        (the leader's pose now: predicted past its last report)."""
-        return self.slot_and_rate(leader, 0.0, 0.0, lx, ly, 0.0, 0.0)[:2]
-
     def slot_and_rate(self, leader: tuple[float, float, float], v_l: float, w_l: float, lx: float, ly: float,
                       rate_x: float, rate_y: float) -> tuple[float, float, float, float]:
         """(l_x*, l_y*, their rates) read along the trail, in the frame of ``leader``
@@ -139,7 +134,7 @@ def _wrap(angle: float) -> float:
 
 
 def slots_along_path(path: np.ndarray, ticks: np.ndarray, lx: np.ndarray, ly: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:meth:`LeaderTrail.slot` over a recorded path at once: the slots (``lx``, ``ly``)
+    """The slots of :meth:`LeaderTrail.slot_and_rate` over a recorded path at once: the slots (``lx``, ``ly``)
     asked at ``ticks`` of the leader's poses ``path[K, 3]``, read along the path
     driven up to each tick.  What the metrics measure a follower of
     ``slot_frame = "trail"`` against (on the true path, not the reported one)."""

@@ -194,3 +194,31 @@ def test_the_remaining_path_of_a_staged_change_adds_its_stages():
     tr = SlotTransition(start=start, target=target, stages=((0,), (1, 2)), path="x_then_y")
     assert remaining_path_m(start, tr) == pytest.approx(8.0 + max(8.0 + 4.0, 12.0 + 8.0))
     assert remaining_path_m(target, tr) == 0.0
+
+
+def test_a_sub_leader_behind_another_sub_fleet_in_its_strip_keeps_its_distance():
+    """_headway_capped: split from a column, sub-leader 1 stands 3 m behind the
+    leader in its strip and is told to close the 3 m to its base place beside
+    it; until it has moved aside it keeps min_spacing_m and the leader's speed
+    (sweep seed 1, world 0193: it drove into the leader's back)."""
+    from fleetctl.core.decision import SubFleet
+
+    brain, lib = _paper_brain()
+    brain.groups = [SubFleet(0, [3, 4], "split", 5.0, "left", brain.groups[0].pilot, 0.0),
+                    SubFleet(1, [2], "split", 5.0, "right", brain.groups[0].pilot, 0.0)]
+    v0, gain, keep = brain.s.cruise_speed_mps, brain.s.catch_up_gain, lib.spec.min_spacing_m
+    speeds = np.full((5, 2), [v0, 0.0])
+    far = [100.0, 50.0, 0.0]
+
+    def told(leader_1_at, leader_speed=v0, leader_1_speed=v0):
+        poses = np.array([[50.0, 0.0, 0.0], leader_1_at, far, far, far], dtype=float)
+        speeds[0, 0], speeds[1, 0] = leader_speed, leader_1_speed
+        gaps = {1: 3.0, 0: -3.0}
+        return brain._headway_capped(gaps, poses, speeds)
+
+    behind = [47.0, 0.0, 0.0]
+    assert told(behind)[1] == pytest.approx(3.0 - keep)  # closes only to min_spacing_m
+    assert told(behind, 0.0)[1] == pytest.approx(-v0 / gain + 3.0 - keep)  # the leader stopped: so does it
+    assert told([47.0, -6.0, 0.0])[1] == 3.0  # moved aside: it closes the gap
+    # the leader, behind a stopped sub-leader 1 in its strip, stops short of it too
+    assert told([55.0, 0.0, 0.0], leader_1_speed=0.0)[0] == pytest.approx(-v0 / gain + 5.0 - keep)

@@ -52,6 +52,7 @@ from fleetctl.core.fleet import VEHICLE_FACTORS, FleetPlan, FormationChange
 from fleetctl.core.formations import FormationLibrary, SlotTransition, remaining_path_m, step_slots
 from fleetctl.core.frenet import Route
 from fleetctl.core.geometry import relative_state, slots_where_they_stand
+from fleetctl.core.staging import clear_transition
 from fleetctl.core.influence import alpha_limit, calibrated_spacing_gain, dynamic_spacing, influence_distance
 from fleetctl.core.interfaces import RangeScan
 from fleetctl.core.pilot import RemotePilot, SubFleetOrder, SubFleetPilot, SubFleetReport
@@ -134,6 +135,7 @@ class DecisionBrain:
         self.base_spacing = base.spec.spacing
         self.gaps: dict[int, float] = {}
         self.tr: SlotTransition | None = None
+        self.poses: np.ndarray | None = None  # the fleet's poses this tick: where a change starts from
         self.t_last: float | None = None
         self.groups = [SubFleet(0, list(range(1, n)), base.name, base.spec.spacing, None, pilot or self.new_pilot(), math.nan)]
         self._resume_in = resume_in
@@ -160,6 +162,7 @@ class DecisionBrain:
         order for every other sub-fleet leader, whose ``reports`` it reads."""
         dt = 0.0 if self.t_last is None else t - self.t_last
         self.t_last = t
+        self.poses = poses
         changes: list[FormationChange] = []
         if self._resume_in is not None:
             self._resume(self._resume_in, poses)
@@ -178,6 +181,7 @@ class DecisionBrain:
                     g.n_pref = self.route.heading_error(poses[g.leader])[1]
                 g.pilot.sense(scan, poses[g.leader], self._footprint(g), g.side, g.n_pref, self._fit_width(g), g.lane_hint)
         self.gaps = self._along_gaps(poses)
+        catch_up = self._headway_capped(self.gaps, poses, speeds)
         if not self.baseline:
             changes += self._decide(t, poses)
         if self.tr is not None:
@@ -189,7 +193,7 @@ class DecisionBrain:
         telemetry: dict[str, float] = {}
         for g in self.groups:
             footprint = self._footprint(g)
-            gap = self.gaps.get(g.leader, 0.0)
+            gap = catch_up.get(g.leader, 0.0)
             if isinstance(g.pilot, RemotePilot):
                 orders[g.leader] = SubFleetOrder(g.formation, g.spacing, g.side, *footprint, g.n_pref, gap, self._fit_width(g))
             else:
@@ -277,6 +281,21 @@ class DecisionBrain:
         self._extent_key = (self.slots, self.target, list(g.members), (footprint, depth, fit))
         return footprint, depth, fit
 
+    def _kept_apart(self, tr: SlotTransition) -> SlotTransition:
+        """``tr``, or a plan between the same slots that keeps every two vehicles
+        ``min_spacing_m`` apart (:func:`staging.clear_transition`), judged with
+        every sub-leader where it stands now relative to the decision-maker."""
+        anchors = np.zeros((self.n, 2))
+        poses = self.poses
+        for lead in np.flatnonzero(self.leader_of < 0).tolist():
+            known = poses is not None and np.isfinite(poses[lead]).all() and np.isfinite(poses[0]).all()
+            if lead and known:
+                lx, ly, _ = relative_state(poses[lead], poses[0], 0.0)
+                anchors[lead] = (float(lx), float(ly))
+            elif lead:
+                anchors[lead] = (0.0, 1e6 * lead)  # not heard: judged as far from everyone
+        return clear_transition(tr, self.leader_of, anchors, self.d, self.lib.spec.min_spacing_m)
+
     def _along_gaps(self, poses: np.ndarray) -> dict[int, float]:
         """While split: metres each sub-leader is behind (> 0) or ahead (< 0)
         of its base-formation place along the road, relative to leader 0.
@@ -288,6 +307,38 @@ class DecisionBrain:
                 for g in self.groups if g.leader != 0 and np.isfinite(poses[g.leader]).all()}  # a silent leader: no gap known
         gaps[0] = -max(gaps.values(), default=0.0)
         return gaps
+
+    def _headway_capped(self, gaps: dict[int, float], poses: np.ndarray, speeds: np.ndarray) -> dict[int, float]:
+        """The gaps the sub-leaders are told to close, capped so that none closes
+        on a vehicle of another sub-fleet ahead of it in its own lane strip
+        (laterally within a vehicle width and the margin): behind it, a
+        sub-leader keeps the library's ``min_spacing_m`` and matches its speed
+        (``catch_up_gain`` per metre of headway; the pilot scales its speed by
+        the gap).  Split from a column, the sub-leader 3 m behind the leader
+        was told to close the 3 m to its base place beside it before it had
+        moved aside, and drove into the leader's back (sweep seed 1, world 0193)."""
+        if not gaps:
+            return gaps
+        s = self.s
+        v0 = s.cruise_speed_mps
+        keep = self.lib.spec.min_spacing_m
+        strip = self.e + self.lib.spec.width_margin_m
+        group_of = {g.leader: g.leader for g in self.groups} | {m: g.leader for g in self.groups for m in g.members}
+        known = [j for j in range(self.n) if j in group_of and np.isfinite(poses[j]).all()]
+        frenet = {j: self.route.heading_error(poses[j])[:2] for j in known}
+        capped = dict(gaps)
+        for g in self.groups:
+            if g.leader not in frenet:
+                continue
+            s_g, n_g = frenet[g.leader]
+            for j in known:
+                s_j, n_j = frenet[j]
+                if group_of[j] == g.leader or s_j <= s_g or abs(n_j - n_g) >= strip:
+                    continue
+                v_j = float(speeds[j][0])
+                v_j = v_j if math.isfinite(v_j) else 0.0  # not heard: as if it stood
+                capped[g.leader] = min(capped.get(g.leader, 0.0), (v_j - v0) / s.catch_up_gain + s_j - s_g - keep)
+        return capped
 
     # -------------------------------------------------------------- decisions
     def _decide(self, t: float, poses: np.ndarray) -> list[FormationChange]:
@@ -498,7 +549,7 @@ class DecisionBrain:
             tr = self.lib.transition(src.name, g.spacing, dst.name, spacing)
             stages, path = tuple(tuple(r + 1 for r in st) for st in tr.stages), tr.path
         self.target = target
-        self.tr = SlotTransition(start=self.slots.copy(), target=target, stages=stages, path=path)
+        self.tr = self._kept_apart(SlotTransition(start=self.slots.copy(), target=target, stages=stages, path=path))
         g.formation, g.spacing = formation, spacing
 
     # ---------------------------------------------------------- split / merge
@@ -537,7 +588,7 @@ class DecisionBrain:
         new_slots[self.leader_of < 0] = 0.0
         self.slots = new_slots
         self.target = f.vehicle_slots(spacing)
-        self.tr = SlotTransition(start=self.slots.copy(), target=self.target, stages=(), path="straight")
+        self.tr = self._kept_apart(SlotTransition(start=self.slots.copy(), target=self.target, stages=(), path="straight"))
         self.groups = []
         for sf in f.spec.subfleet:
             pilot = g.pilot if sf.leader == g.leader else RemotePilot()  # a promoted leader pilots itself
@@ -602,7 +653,7 @@ class DecisionBrain:
         target = self.target.copy()  # handed out in plans: replaced, never written in place
         target[g.members] = np.stack([places[m] - places[g.leader] for m in g.members]) * k
         self.target = target
-        self.tr = SlotTransition(start=self.slots.copy(), target=target, stages=(), path="straight")
+        self.tr = self._kept_apart(SlotTransition(start=self.slots.copy(), target=target, stages=(), path="straight"))
         out = []
         if g.last_scale_spacing is None or abs(spacing - g.last_scale_spacing) >= 1.0:
             out.append(FormationChange(round(t, 3), "scale", f.name, f"sub-fleet {g.leader} lane {width:.1f} m", {"spacing_m": round(spacing, 3)}))
@@ -640,7 +691,7 @@ class DecisionBrain:
         self.target = f.vehicle_slots(spacing)
         # where a vehicle is not heard (a lost one), its place in the base
         self.slots = slots_where_they_stand(self.leader_of, poses, self.d, self.target)[0]
-        self.tr = SlotTransition(start=self.slots.copy(), target=self.target.copy(), stages=(), path="straight")
+        self.tr = self._kept_apart(SlotTransition(start=self.slots.copy(), target=self.target.copy(), stages=(), path="straight"))
         self.groups = [SubFleet(0, list(range(1, self.n)), f.name, spacing, None, main.pilot, math.nan)]
         return FormationChange(round(t, 3), "merge", f.name, f"one lane of {lane.width:.1f} m again", {"lane_width_m": round(lane.width, 3), "spacing_m": round(spacing, 3)})
 
@@ -670,7 +721,7 @@ class DecisionBrain:
         held[lost] = target[lost]  # a vehicle (or leader) not heard: its place as the library has it
         self.leader_of, self.slots, self.target = leader_of, held, target
         stages, path = self._resume_staging(f, held, spacing)
-        self.tr = SlotTransition(start=held.copy(), target=target, stages=stages, path=path)
+        self.tr = self._kept_apart(SlotTransition(start=held.copy(), target=target, stages=stages, path=path))
         own = self.groups[0].pilot
         if f.kind != "split":
             self.groups = [SubFleet(0, list(range(1, self.n)), f.name, spacing, None, own, math.nan)]
@@ -724,7 +775,7 @@ class DecisionBrain:
                 places[new] = 0.0
             self.leader_of, self.slots, self.target = leader_of, slots, target
             if self.tr is not None:
-                self.tr = SlotTransition(start=slots.copy(), target=target, stages=(), path="straight")
+                self.tr = self._kept_apart(SlotTransition(start=slots.copy(), target=target, stages=(), path="straight"))
             g.leader, g.members, g.pilot = new, members, RemotePilot()
             g.n_pref = self.route.heading_error(poses[new])[1]
             g.merge_since = g.widen_since = None

@@ -1,0 +1,164 @@
+"""Slot transitions that keep the vehicles apart, from wherever they stand.
+
+The library stages its own changes (formation to formation, at the spacings
+it was written for) so that no two paths cross.  A change that starts
+elsewhere has no such guarantee: a split or a merge re-anchors every
+follower where it stands, and a change decided while another is under way
+starts from the slots half-way.  Moving everyone straight at once from there,
+two followers of a fleet split in the middle of a restore swapped sides and
+touched (sweep seed 1, world 0000); a column split into two sub-fleets sent
+the last vehicle up the column through the vehicle ahead of it (0193).
+
+:func:`clear_transition` tries the plans in turn (the one asked for, then
+every follower at once straight, sideways first or along first, then one
+stage after another) and keeps the first whose paths never bring two
+vehicles closer than ``clearance_m``, or than they stand at the start or
+will stand at the end when that is closer.  Positions are compared in the
+decision-maker's frame, every sub-leader held where it is now relative to
+it: leaders steer on their own, and what is checked is that the slots, as
+the followers are told them, keep clear of each other and of the leaders.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from fleetctl.core.formations import SlotTransition
+
+# How far the fastest slot moves between two checks of the distances, as a
+# fraction of the clearance asked for (bounded: 0.5 m vehicles to 3 m ones).
+CHECK_STEP_FRACTION = 0.1
+CHECK_STEP_M = (0.02, 0.25)
+# A stage longer than this many steps is checked at this many points.
+MAX_CHECK_STEPS = 2000
+
+
+def clear_transition(
+    tr: SlotTransition, leader_of: np.ndarray, anchors: np.ndarray, guide_offset_m: float, clearance_m: float
+) -> SlotTransition:
+    """``tr`` or another plan between the same slots that keeps the vehicles apart.
+
+    Rows of ``tr`` are vehicles (a leader's row stays at the origin of its own
+    frame); ``anchors[i]`` is where leader ``i``'s axle stands in the common
+    frame (rows of followers are not read).  A slot is a follower's guide
+    point, ``guide_offset_m`` ahead of its axle."""
+    start = np.asarray(tr.start, dtype=float)
+    target = np.asarray(tr.target, dtype=float)
+    follower = np.asarray(leader_of) >= 0
+    if not follower.any():
+        return tr
+    axle = _axle_frame(leader_of, anchors, guide_offset_m)
+    step = min(max(CHECK_STEP_FRACTION * clearance_m, CHECK_STEP_M[0]), CHECK_STEP_M[1])
+    need = min(clearance_m, _closest(axle(start)), _closest(axle(target))) - 1e-6
+    best, best_d = tr, -math.inf
+    for plan in _plans(tr, start, target, follower, axle, need, step):
+        d = _closest_along(plan, axle, step)
+        if d >= need:
+            return plan
+        if d > best_d:
+            best, best_d = plan, d
+    return best
+
+
+# ---------------------------------------------------------------- internals
+def _axle_frame(leader_of: np.ndarray, anchors: np.ndarray, d: float):
+    """slots (..., n, 2) -> every vehicle's axle (..., n, 2) in the common frame."""
+    lead = np.asarray(leader_of)
+    follower = lead >= 0
+    base = np.asarray(anchors, dtype=float).copy()  # a leader's own axle
+    base[follower] = base[lead[follower]] - (d, 0.0)  # a follower's axle is d behind its guide point
+    moves = follower[:, None].astype(float)
+
+    def axle(slots: np.ndarray) -> np.ndarray:
+        return base + slots * moves
+
+    return axle
+
+
+def _closest(points: np.ndarray) -> float:
+    """Smallest distance between two of ``points`` (..., n, 2), over everything."""
+    diff = points[..., :, None, :] - points[..., None, :, :]
+    dist = np.sqrt((diff**2).sum(axis=-1))
+    n = points.shape[-2]
+    dist[..., np.arange(n), np.arange(n)] = math.inf
+    return float(dist.min())
+
+
+def _closest_along(tr: SlotTransition, axle, step: float) -> float:
+    """The smallest distance between two vehicles while ``tr`` runs as
+    ``step_slots`` runs it (stage after stage, the followers of a stage
+    arriving together), sampled every ``step`` metres of the longest path."""
+    cur = np.asarray(tr.start, dtype=float)
+    tgt = np.asarray(tr.target, dtype=float)
+    closest = _closest(axle(cur))
+    for stage in tr.all_stages():
+        rows = [r for r in stage if np.abs(cur[r] - tgt[r]).max() > 1e-9]
+        if not rows:
+            continue
+        first, second = _legs(tgt[rows] - cur[rows], tr.path)
+        l1, l2 = np.hypot(*first.T), np.hypot(*second.T)
+        length = l1 + l2
+        k = min(int(math.ceil(float(length.max()) / step)) + 1, MAX_CHECK_STEPS)
+        along = np.linspace(0.0, 1.0, k)[:, None] * length[None, :]  # (k, rows) metres travelled
+        f1 = np.divide(np.minimum(along, l1), l1, out=np.ones_like(along), where=l1 > 0.0)
+        f2 = np.divide(np.clip(along - l1, 0.0, None), l2, out=np.ones_like(along), where=l2 > 0.0)
+        slots = np.broadcast_to(cur, (k, *cur.shape)).copy()
+        slots[:, rows] = cur[rows] + first * f1[..., None] + second * f2[..., None]
+        closest = min(closest, _closest(axle(slots)))
+        cur = cur.copy()
+        cur[rows] = tgt[rows]
+    return closest
+
+
+def _legs(delta: np.ndarray, path: str) -> tuple[np.ndarray, np.ndarray]:
+    """(first, second) leg of each row's path, as ``formations`` moves slots."""
+    along, across = delta * (1.0, 0.0), delta * (0.0, 1.0)
+    if path == "x_then_y":
+        return along, across
+    if path == "y_then_x":
+        return across, along
+    return delta, np.zeros_like(delta)
+
+
+def _plans(tr: SlotTransition, start: np.ndarray, target: np.ndarray, follower: np.ndarray, axle, need: float, step: float):
+    """The plans to try, in order of preference: the one asked for, everyone at
+    once on each path, then stages built one follower at a time."""
+    yield tr
+    for path in ("straight", "y_then_x", "x_then_y"):
+        if tr.stages or tr.path != path:
+            yield SlotTransition(start=start, target=target, stages=(), path=path)
+    for path in ("y_then_x", "x_then_y", "straight"):
+        yield _greedy_stages(start, target, follower, axle, need, path, step)
+
+
+def _greedy_stages(start: np.ndarray, target: np.ndarray, follower: np.ndarray, axle, need: float, path: str, step: float) -> SlotTransition:
+    """Stages built greedily: the next stage takes every follower still to move
+    that can move together with the others of the stage (everyone else
+    standing where they are, at their start or already arrived) without
+    coming closer than ``need``; the one that keeps the most room when none
+    can.  Shortest paths first: they clear the way soonest."""
+    todo = sorted((int(r) for r in np.flatnonzero(follower) if np.abs(start[r] - target[r]).max() > 1e-9),
+                  key=lambda r: float(np.hypot(*(target[r] - start[r]))))
+    now = start.copy()
+    stages: list[tuple[int, ...]] = []
+    while todo:
+        stage: list[int] = []
+        for r in todo:
+            trial = SlotTransition(start=now, target=_moved(now, target, stage + [r]), stages=(), path=path)
+            if _closest_along(trial, axle, step) >= need:
+                stage.append(r)
+        if not stage:
+            alone = {r: SlotTransition(start=now, target=_moved(now, target, [r]), stages=(), path=path) for r in todo}
+            stage = [max(todo, key=lambda r: _closest_along(alone[r], axle, step))]
+        stages.append(tuple(stage))
+        now = _moved(now, target, stage)
+        todo = [r for r in todo if r not in stage]
+    return SlotTransition(start=start, target=target, stages=tuple(stages), path=path)
+
+
+def _moved(now: np.ndarray, target: np.ndarray, rows: list[int]) -> np.ndarray:
+    out = now.copy()
+    out[rows] = target[rows]
+    return out

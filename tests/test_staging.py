@@ -1,0 +1,96 @@
+"""Slot transitions from wherever the vehicles stand keep them apart.
+
+The distances are measured here on a fine time grid of the transition as the
+decision layer runs it (``step_slots``), independently of the check inside
+``clear_transition``."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fleetctl.core.formations import SlotTransition, step_slots
+from fleetctl.core.staging import clear_transition
+
+D = 0.5  # guide offset, m
+
+
+def _axles(slots, leader_of, anchors):
+    out = np.array(anchors, dtype=float)
+    for i, lead in enumerate(leader_of):
+        if lead >= 0:
+            out[i] = out[lead] + slots[i] - (D, 0.0)
+    return out
+
+
+def closest_while_running(tr, leader_of, anchors, dt=0.01):
+    cur = np.asarray(tr.start, dtype=float)
+    best = math.inf
+    for _ in range(200000):
+        pts = _axles(cur, leader_of, anchors)
+        diff = pts[:, None] - pts[None, :]
+        dist = np.hypot(diff[..., 0], diff[..., 1]) + np.eye(len(pts)) * 1e9
+        best = min(best, float(dist.min()))
+        cur, _, done = step_slots(cur, tr, dt, 1.0)
+        if done:
+            break
+    pts = _axles(cur, leader_of, anchors)
+    assert np.allclose(cur, tr.target), "the transition ends on its target"
+    return best
+
+
+def test_followers_that_swap_sides_are_staged_apart():
+    # a split in the middle of a restore (sweep seed 1, world 0000): vehicle 2
+    # starts right of its new leader, 3 left and further back; 3 ends right of 2
+    leader_of = np.array([-1, -1, 1, 1])
+    anchors = np.array([[0.0, 0.0], [0.0, -3.0], [0.0, 0.0], [0.0, 0.0]])
+    start = np.array([[0.0, 0.0], [0.0, 0.0], [-3.1, -1.2], [-6.2, 1.4]])
+    target = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, -2.4], [0.0, -4.8]])
+    straight = SlotTransition(start=start, target=target, stages=(), path="straight")
+    assert closest_while_running(straight, leader_of, anchors) < 1.5  # vehicles 0.9 m wide touched, lagging their slots
+    planned = clear_transition(straight, leader_of, anchors, D, 2.0)
+    assert planned is not straight
+    assert closest_while_running(planned, leader_of, anchors) >= 2.0 - 0.2
+
+
+def test_column_split_does_not_send_the_tail_through_the_middle():
+    # a 3-vehicle column splits: 1 leads its own sub-fleet, 2 (behind 1) moves up beside 0
+    leader_of = np.array([-1, -1, 0])
+    anchors = np.array([[0.0, 0.0], [-3.5, 0.0], [0.0, 0.0]])
+    start = np.array([[0.0, 0.0], [0.0, 0.0], [-6.5, 0.0]])
+    target = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 2.5]])
+    straight = SlotTransition(start=start, target=target, stages=(), path="straight")
+    assert closest_while_running(straight, leader_of, anchors) < 1.5
+    planned = clear_transition(straight, leader_of, anchors, D, 2.0)
+    assert closest_while_running(planned, leader_of, anchors) >= 2.0 - 0.2
+
+
+def test_a_clear_plan_is_kept_as_asked():
+    leader_of = np.array([-1, 0, 0])
+    anchors = np.zeros((3, 2))
+    start = np.array([[0.0, 0.0], [0.0, -5.0], [0.0, 5.0]])
+    tr = SlotTransition(start=start, target=start * 0.6, stages=((1,),), path="x_then_y")
+    assert clear_transition(tr, leader_of, anchors, D, 2.0) is tr
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(2, 5), st.randoms(use_true_random=False))
+def test_never_closer_than_the_plan_asked_for(followers, rnd):
+    """Whatever the start and target (each a set of places min_spacing apart),
+    the plan chosen keeps the vehicles at least as far apart as the one asked
+    for (give or take the check's step, 0.2 m at 2 m of clearance)."""
+    n = followers + 1
+    leader_of = np.array([-1] + [0] * followers)
+    anchors = np.zeros((n, 2))
+    grid = [(x, y) for x in (-12.0, -9.0, -6.0, -3.0, 0.0) for y in (-6.0, -3.0, 0.0, 3.0, 6.0) if (x, y) != (0.0, 0.0)]
+    start = np.vstack([[0.0, 0.0], rnd.sample(grid, followers)])
+    target = np.vstack([[0.0, 0.0], rnd.sample(grid, followers)])
+    start[1:, 0] += D  # slots are guide points: the axles on the grid, 3 m apart
+    target[1:, 0] += D
+    asked = SlotTransition(start=start, target=target, stages=(), path="straight")
+    planned = clear_transition(asked, leader_of, anchors, D, 2.0)
+    got = closest_while_running(planned, leader_of, anchors, dt=0.02)
+    assert got >= closest_while_running(asked, leader_of, anchors, dt=0.02) - 0.2

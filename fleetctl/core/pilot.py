@@ -36,7 +36,11 @@ MAX_STEEP_HEADING_DEG = 45.0  # the steepest a (sub-)leader heads off the route 
 # short of it the speed is at v_min already (v_0 + B beta), so reports saturate here
 BETA_REPORT_FLOOR = -1.0e3
 LANE_STALE_S = 0.5  # a lane not confirmed by a scan for this long is not steered by
-STEEP_TURN_SLACK_MPS = 0.5  # in a steep turn no follower drives more than this faster or slower than its leader for the turn
+# In a steep turn no follower drives more than this faster or slower than its leader for the turn.
+# Unbounded, the 22 m line abreast turning at the obstacle sped follower 1 to 3.4 m/s; at 0.5 m/s a
+# sub-fleet 17 m wide turned at 0.03 rad/s and reached its channel still off it (sweep seed 1: with
+# 1.0, worlds 0043, 0067, 0076 and 0109 complete, 142 of the 155 feasible worlds against 139).
+STEEP_TURN_SLACK_MPS = 1.0
 SPREAD_CAP_SPEED_MPS = 0.5  # below this speed a leader's yaw rate is bounded by its followers' lateral spread (spread_cap)
 SPREAD_TURN_SLACK_MPS = 0.1  # the most a follower beside a slow leader drives beyond the leader's speed for its turn
 
@@ -83,7 +87,6 @@ class SubFleetPilot:
         self.clear_ahead_m = math.inf  # along the road to the first surface in the strip the fleet sweeps
         self.home_n: float | None = None  # the lateral place it returns to where the lane allows (route frame; 0: the route)
         self.split = False  # it leads a split sub-fleet (else the whole fleet)
-        self._spacing_floor_m = 0.0  # at or below it, its formation has no spacing left to give (last command's)
         self.scan_stamp_s = -math.inf  # of the newest scan sensed
 
     def sense(self, scan: RangeScan, pose: np.ndarray, footprint: tuple[float, float], side: str | None, n_pref: float,
@@ -164,7 +167,7 @@ class SubFleetPilot:
             return self.width_margin_m
         return spacing
 
-    def squeeze_keep(self, footprint: tuple[float, float], spacing: float, lane_width: float) -> float:
+    def squeeze_keep(self, footprint: tuple[float, float], spacing: float, lane_width: float, squeezed: bool) -> float:
         """d of l_0 for the influence factors (the lateral equilibrium keeps
         :meth:`lateral_keep`).  A split sub-fleet that fits its channel with the
         library's margin each side has no spacing left to give either (the
@@ -174,8 +177,8 @@ class SubFleetPilot:
         never to merge.  The same holds for the whole fleet once its spacing has
         no step left to give (``spacing_floor_m`` of :meth:`command`): a fleet
         narrowed to 3.6 m with a metre a side in a 5.5 m stretch crawled
-        through it at v_min for 250 s (sweep seed 1, world 0013)."""
-        squeezed = self.split or spacing <= self._spacing_floor_m + 1e-9
+        through it at v_min for 250 s (sweep seed 1, world 0013).  ``squeezed``:
+        the formation is a split sub-fleet's or has no spacing left to give."""
         if squeezed and footprint[0] + footprint[1] + 2.0 * self.width_margin_m <= lane_width:
             return self.width_margin_m
         return self.lateral_keep(footprint, spacing)
@@ -187,8 +190,7 @@ class SubFleetPilot:
         it bounds how fast a slow leader turns (:meth:`spread_cap`).  ``spacing_floor_m``:
         the spacing at or below which its formation has no step of spacing left
         to give (:meth:`squeeze_keep`)."""
-        self._spacing_floor_m = spacing_floor_m
-        v, w = self._steer(pose, footprint, spacing, gap_m)
+        v, w = self._steer(pose, footprint, spacing, gap_m, spacing_floor_m)
         v, w = self.smoother(v, w, dt, float(speed[0]), float(speed[1]))
         cap = self.spread_cap(footprint, depth_m, v)
         return v, min(max(w, -cap), cap)
@@ -209,7 +211,7 @@ class SubFleetPilot:
             return math.inf
         return (max(v, 0.0) + SPREAD_TURN_SLACK_MPS) / spread
 
-    def _steer(self, pose: np.ndarray, footprint: tuple[float, float], spacing: float, gap_m: float) -> tuple[float, float]:
+    def _steer(self, pose: np.ndarray, footprint: tuple[float, float], spacing: float, gap_m: float, spacing_floor_m: float) -> tuple[float, float]:
         s = self.settings
         s_now, n_now, psi = self.route.heading_error(pose)
         v0 = s.cruise_speed_mps
@@ -233,7 +235,8 @@ class SubFleetPilot:
             # fleet is beside it, in its own channel, it no longer slows it
             beta1 = min(obstacle_forward_factor(road.S_1, road.theta_1, s.influence.K2), obstacle_forward_factor(road.S_2, road.theta_2, s.influence.K2))
         lo, hi = self._bounds(lane, n_now)
-        keep, squeeze = self.lateral_keep(footprint, spacing), self.squeeze_keep(footprint, spacing, hi - lo)
+        squeezed = self.split or spacing <= spacing_floor_m + 1e-9
+        keep, squeeze = self.lateral_keep(footprint, spacing), self.squeeze_keep(footprint, spacing, hi - lo, squeezed)
         # home where the lane allows: the route for the whole fleet, its place in the
         # formation for a split sub-fleet (past a wide block it would otherwise hold
         # a place tens of metres off, beyond the other sub-fleet's sight, and never merge)
@@ -276,7 +279,7 @@ class SubFleetPilot:
         if self.baseline or lane is None or "alpha_l" not in self.telemetry or not math.isfinite(n_now):
             return 0.0, 0.0
         lo, hi = self._bounds(lane, n_now)
-        keep = self.squeeze_keep(footprint, spacing, hi - lo) if split else self.lateral_keep(footprint, spacing)
+        keep = self.squeeze_keep(footprint, spacing, hi - lo, True) if split else self.lateral_keep(footprint, spacing)
         l_l, l_r, l0 = boundary_distances(n_now, lo, hi, *footprint, keep)
         k1 = self.settings.influence.K1
         return influence.lateral_factor(l_l, l0, k1), influence.lateral_factor(l_r, l0, k1)

@@ -261,3 +261,29 @@ def test_project_point_remembering_its_last_answer_answers_as_afresh(route, pts)
         got = route.project_point(x, y)
         fresh = Route(route.p).project_point(x, y)
         assert repr(got) == repr(fresh)
+
+
+def test_a_leader_heading_into_its_channel_is_credited_the_drift_towards_it():
+    """blockage_ahead with a drift: a block's corner overlaps the strip straight
+    along the road 8 m ahead; the leader heads (0.2 rad) for its lane 1.5 m to the
+    right, and along that path its strip passes beside the corner."""
+    from fleetctl.core.corridor import blockage_ahead
+
+    box = Polyline(((8.0, 0.5), (18.0, 0.5), (18.0, 12.0), (8.0, 12.0)))
+    world = road(20.0, 20.0, obstacles=(box,))
+    pose = np.array([0.0, 0.0, -0.2])
+    scan = scan_of(world, pose, sectors=360)
+    band = (-1.0, 1.0)  # the strip: 1 m either side of the leader
+    s_now = float(STRAIGHT.project(pose[None, :2])[0][0])
+
+    def clear(*drift):
+        return blockage_ahead(scan, pose, STRAIGHT, s_now, 0.0, *band, CFG, *drift)
+
+    straight = clear()
+    assert straight == pytest.approx(8.0, abs=0.3)
+    towards = clear(math.tan(-0.2), -1.6)
+    assert towards == math.inf  # 1.6 m right by the face: the strip's left edge at -0.6 < 0.5
+    short = clear(math.tan(-0.2), -0.4)
+    assert short == pytest.approx(8.0, abs=0.3)  # its lane only 0.4 m over: the strip still meets the corner
+    away = clear(math.tan(0.2), -1.6)
+    assert away == straight  # heading away from its lane: no credit

@@ -165,7 +165,7 @@ def gaps_of_surfaces(surf, n_leader: float, windows: tuple[CorridorSettings, ...
 
 
 def blockage_ahead(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, n_leader: float,
-                   band_lo: float, band_hi: float, cfg: CorridorSettings) -> float:
+                   band_lo: float, band_hi: float, cfg: CorridorSettings, drift_tan: float = 0.0, drift_m: float = 0.0) -> float:
     """Metres along the route from the leader to the nearest seen surface inside
     the lateral band [band_lo, band_hi] (route frame) ahead of it, within the
     look-ahead; inf if there is none.
@@ -173,11 +173,23 @@ def blockage_ahead(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: fl
     The band is the strip a (sub-)fleet sweeps if it drives straight on: the
     first surface in it is where it would touch.  Joined faces count along
     their whole length, so a face seen through sparse sectors has no holes a
-    narrow band slips through."""
+    narrow band slips through.  ``drift_tan``, ``drift_m``: the band moves
+    sideways ``|drift_tan|`` metres per metre ahead, up to ``drift_m`` (signed,
+    route frame), the path of a leader heading for a lane ``drift_m`` over; no
+    drift when the heading points away from it.  Each segment end is shifted
+    by the drift where it lies, so a segment is judged on its end points'
+    shift: returns a sector apart, a few tenths of a metre at the ranges that
+    matter."""
     surf = scan_surfaces(scan, pose, route, s_leader, n_leader, cfg)
     if surf is None:
         return math.inf
     s0, n0, s1, n1 = surf
+    if drift_m != 0.0 and drift_tan * drift_m > 0.0:
+        # the band drifts with the leader towards its lane: |drift_tan| metres sideways per metre
+        # ahead, up to drift_m (a point's lateral place relative to where the band is there)
+        reach, side = abs(drift_m), math.copysign(1.0, drift_m)
+        n0 = n0 - side * np.minimum(np.maximum(s0, 0.0) * abs(drift_tan), reach)
+        n1 = n1 - side * np.minimum(np.maximum(s1, 0.0) * abs(drift_tan), reach)
     lo, hi = band_lo - n_leader, band_hi - n_leader
     # the part of each segment (a point is a segment of length 0) inside the band, by linear interpolation in n
     dn = n1 - n0

@@ -31,6 +31,7 @@ from fleetctl.core.perception import Lane, LeaderPerception
 from fleetctl.core.steering import CommandSmoother, SteeringSettings, boundary_distances, steer
 
 
+MAX_DRIFT_HEADING_RAD = 1.2  # a heading further off the route is not driving on along it (_clear_ahead's drift)
 MAX_STEEP_HEADING_DEG = 45.0  # the steepest a (sub-)leader heads off the route to reach its lane before a surface
 # beta of a boundary at the 1 mm floor is -2e6, beyond what a PilotReport may carry; far
 # short of it the speed is at v_min already (v_0 + B beta), so reports saturate here
@@ -114,12 +115,27 @@ class SubFleetPilot:
         """Metres ahead to the first surface in the strip the fleet sweeps driving
         straight on (its footprint plus half the margin a side); inf if clear.
         A free gap that holds the strip over the whole look-ahead answers without
-        looking at the points again (the common case)."""
+        looking at the points again (the common case).
+
+        A leader that would stand (the surface within ``stop_margin_m``) while it
+        heads for its lane is given the strip that drifts with it along its
+        heading, up to the lane (``blockage_ahead``'s drift): a sub-fleet 0.7 m
+        short of its channel, heading for it, stood before the obstacle's corner
+        the straight strip still overlapped, unable to move sideways without
+        moving on (sweep seed 1, world 0020).  Only then: given the drifting
+        strip all the way in, leaders drove at faces they were turning past
+        (180 of the 200 worlds as expected, against 185 without it)."""
         pad = 0.5 * self.width_margin_m
         lo, hi = n_now - footprint[1] - pad, n_now + footprint[0] + pad
         if any(g.n_lo <= lo and hi <= g.n_hi for g in self.perception.gaps):
             return math.inf
-        return blockage_ahead(scan, pose, self.route, s_now, n_now, lo, hi, self.settings.corridor)
+        cfg = self.settings.corridor
+        clear = blockage_ahead(scan, pose, self.route, s_now, n_now, lo, hi, cfg)
+        drift = self.telemetry.get("n_target", n_now) - n_now  # towards the lane, as last steered
+        if clear > self.settings.stop_margin_m or not math.isfinite(drift):
+            return clear
+        psi = max(min(self.route.heading_error(pose)[2], MAX_DRIFT_HEADING_RAD), -MAX_DRIFT_HEADING_RAD)
+        return max(clear, blockage_ahead(scan, pose, self.route, s_now, n_now, lo, hi, cfg, math.tan(psi), drift))
 
     def stop_cap(self) -> float:
         """The fastest the leader may drive and still stop ``stop_margin_m`` before

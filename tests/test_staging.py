@@ -94,3 +94,22 @@ def test_never_closer_than_the_plan_asked_for(followers, rnd):
     planned = clear_transition(asked, leader_of, anchors, D, 2.0)
     got = closest_while_running(planned, leader_of, anchors, dt=0.02)
     assert got >= closest_while_running(asked, leader_of, anchors, dt=0.02) - 0.2
+
+
+def test_the_search_is_bounded_when_no_plan_keeps_them_apart(monkeypatch):
+    """A column of nine reversing its order at a clearance no plan keeps: at most
+    MAX_CHECKS plans and stage trials are checked (unbounded, 0.7 s on the
+    2-core machine), and what comes back still goes from the same slots to the
+    same slots."""
+    import fleetctl.core.staging as staging
+
+    calls = []
+    room = staging._room_along
+    monkeypatch.setattr(staging, "_room_along", lambda *a: calls.append(1) or room(*a))
+    start = np.vstack([[0.0, 0.0], [[-10.0 * (i + 1), 0.0] for i in range(8)]])
+    target = np.vstack([[0.0, 0.0], [[-10.0 * (8 - i), 0.0] for i in range(8)]])
+    asked = SlotTransition(start=start, target=target)
+    planned = staging.clear_transition(asked, np.array([-1] + [0] * 8), np.zeros((9, 2)), D, 0.5)
+    assert 0 < len(calls) <= staging.MAX_CHECKS
+    assert np.array_equal(planned.start, start) and np.array_equal(planned.target, target)
+    assert sorted(r for st in planned.all_stages() for r in st) == list(range(9))

@@ -12,11 +12,12 @@ the last vehicle up the column through the vehicle ahead of it (0193).
 :func:`clear_transition` tries the plans in turn (the one asked for, then
 every follower at once straight, sideways first or along first, then one
 stage after another) and keeps the first whose paths never bring two
-vehicles closer than ``clearance_m``, or than they stand at the start or
-will stand at the end when that is closer.  Positions are compared in the
-decision-maker's frame, every sub-leader held where it is now relative to
-it: leaders steer on their own, and what is checked is that the slots, as
-the followers are told them, keep clear of each other and of the leaders.
+vehicles closer than ``clearance_m``, or than the closest two stand at the
+start or will stand at the end when that is closer.  Positions are compared
+in the decision-maker's frame, every sub-leader held where it is now
+relative to it: leaders steer on their own, and what is checked is that the
+slots, as the followers are told them, keep clear of each other and of the
+leaders.  When no plan keeps them apart, the one that comes nearest is taken.
 """
 
 from __future__ import annotations
@@ -33,6 +34,10 @@ CHECK_STEP_FRACTION = 0.1
 CHECK_STEP_M = (0.02, 0.25)
 # A stage longer than this many steps is checked at this many points.
 MAX_CHECK_STEPS = 2000
+# At most this many plans and stage trials are checked for one change (then the
+# best so far is taken): a reversed column of nine 10 m apart at 0.5 m took
+# 0.69 s with no bound, 0.17 s with this one (on this 2-core machine).
+MAX_CHECKS = 60
 
 
 def clear_transition(
@@ -43,22 +48,35 @@ def clear_transition(
     Rows of ``tr`` are vehicles (a leader's row stays at the origin of its own
     frame); ``anchors[i]`` is where leader ``i``'s axle stands in the common
     frame (rows of followers are not read).  A slot is a follower's guide
-    point, ``guide_offset_m`` ahead of its axle."""
+    point, ``guide_offset_m`` ahead of its axle.  Every pair is held to one
+    threshold: the clearance, or the closest any two stand at the start or
+    will at the end.  Held each to its own (two sub-leaders standing close
+    lowering no one else's), more plans were refused and the staged ones
+    taken instead touched where straight ones had not (sweep seed 1, world
+    0124: 2 contacts); and the sub-leaders' headings are left out: a slot
+    behind is read along its leader's trail, which the heading does not turn
+    (with them, 0148 touched twice).  The check is a model of the motion;
+    the sweep is what judges it."""
     start = np.asarray(tr.start, dtype=float)
     target = np.asarray(tr.target, dtype=float)
     follower = np.asarray(leader_of) >= 0
-    if not follower.any():
-        return tr
+    if not follower.any() or not (np.isfinite(start).all() and np.isfinite(target).all()):
+        return tr  # nothing to move, or slots not known: nothing to judge a plan on
     axle = _axle_frame(leader_of, anchors, guide_offset_m)
     step = min(max(CHECK_STEP_FRACTION * clearance_m, CHECK_STEP_M[0]), CHECK_STEP_M[1])
-    need = min(clearance_m, _closest(axle(start)), _closest(axle(target))) - 1e-6
-    best, best_d = tr, -math.inf
-    for plan in _plans(tr, start, target, follower, axle, need, step):
-        d = _closest_along(plan, axle, step)
-        if d >= need:
+    closest = min(float(_distances(axle(start)).min()), float(_distances(axle(target)).min()))
+    need = np.full((len(start), len(start)), min(clearance_m, closest) - 1e-6)
+    best, best_room = tr, -math.inf
+    budget = [MAX_CHECKS]
+    for plan in _plans(tr, start, target, follower, axle, need, step, budget):
+        if budget[0] <= 0:
+            break
+        budget[0] -= 1
+        room = _room_along(plan, axle, step, need)
+        if room >= 0.0:
             return plan
-        if d > best_d:
-            best, best_d = plan, d
+        if room > best_room:
+            best, best_room = plan, room
     return best
 
 
@@ -77,22 +95,23 @@ def _axle_frame(leader_of: np.ndarray, anchors: np.ndarray, d: float):
     return axle
 
 
-def _closest(points: np.ndarray) -> float:
-    """Smallest distance between two of ``points`` (..., n, 2), over everything."""
+def _distances(points: np.ndarray) -> np.ndarray:
+    """Distances (..., n, n) between the ``points`` (..., n, 2); inf on the diagonal."""
     diff = points[..., :, None, :] - points[..., None, :, :]
     dist = np.sqrt((diff**2).sum(axis=-1))
     n = points.shape[-2]
     dist[..., np.arange(n), np.arange(n)] = math.inf
-    return float(dist.min())
+    return dist
 
 
-def _closest_along(tr: SlotTransition, axle, step: float) -> float:
-    """The smallest distance between two vehicles while ``tr`` runs as
-    ``step_slots`` runs it (stage after stage, the followers of a stage
-    arriving together), sampled every ``step`` metres of the longest path."""
+def _room_along(tr: SlotTransition, axle, step: float, need: np.ndarray) -> float:
+    """The least room, over the pairs and while ``tr`` runs as ``step_slots`` runs
+    it (stage after stage, the followers of a stage arriving together), between
+    a pair's distance and its threshold ``need`` (n, n): >= 0 when every pair
+    keeps it.  Sampled every ``step`` metres of the longest path of a stage."""
     cur = np.asarray(tr.start, dtype=float)
     tgt = np.asarray(tr.target, dtype=float)
-    closest = _closest(axle(cur))
+    room = float((_distances(axle(cur)) - need).min())
     for stage in tr.all_stages():
         rows = [r for r in stage if np.abs(cur[r] - tgt[r]).max() > 1e-9]
         if not rows:
@@ -106,10 +125,10 @@ def _closest_along(tr: SlotTransition, axle, step: float) -> float:
         f2 = np.divide(np.clip(along - l1, 0.0, None), l2, out=np.ones_like(along), where=l2 > 0.0)
         slots = np.broadcast_to(cur, (k, *cur.shape)).copy()
         slots[:, rows] = cur[rows] + first * f1[..., None] + second * f2[..., None]
-        closest = min(closest, _closest(axle(slots)))
+        room = min(room, float((_distances(axle(slots)) - need).min()))
         cur = cur.copy()
         cur[rows] = tgt[rows]
-    return closest
+    return room
 
 
 def _legs(delta: np.ndarray, path: str) -> tuple[np.ndarray, np.ndarray]:
@@ -122,36 +141,45 @@ def _legs(delta: np.ndarray, path: str) -> tuple[np.ndarray, np.ndarray]:
     return delta, np.zeros_like(delta)
 
 
-def _plans(tr: SlotTransition, start: np.ndarray, target: np.ndarray, follower: np.ndarray, axle, need: float, step: float):
+def _plans(tr: SlotTransition, start: np.ndarray, target: np.ndarray, follower: np.ndarray, axle, need: np.ndarray, step: float,
+           budget: list[int]):
     """The plans to try, in order of preference: the one asked for, everyone at
-    once on each path, then stages built one follower at a time."""
+    once on each path, then stages built one follower at a time.  ``budget``:
+    the checks left (each stage trial of the greedy plans spends one)."""
     yield tr
     for path in ("straight", "y_then_x", "x_then_y"):
         if tr.stages or tr.path != path:
             yield SlotTransition(start=start, target=target, stages=(), path=path)
     for path in ("y_then_x", "x_then_y", "straight"):
-        yield _greedy_stages(start, target, follower, axle, need, path, step)
+        yield _greedy_stages(start, target, follower, axle, need, path, step, budget)
 
 
-def _greedy_stages(start: np.ndarray, target: np.ndarray, follower: np.ndarray, axle, need: float, path: str, step: float) -> SlotTransition:
+def _greedy_stages(start: np.ndarray, target: np.ndarray, follower: np.ndarray, axle, need: np.ndarray, path: str, step: float,
+                   budget: list[int]) -> SlotTransition:
     """Stages built greedily: the next stage takes every follower still to move
     that can move together with the others of the stage (everyone else
     standing where they are, at their start or already arrived) without
-    coming closer than ``need``; the one that keeps the most room when none
-    can.  Shortest paths first: they clear the way soonest."""
+    any pair coming closer than its ``need``; the one that keeps the most room when none
+    can.  Shortest paths first: they clear the way soonest.  With the budget
+    spent, whoever is left moves last, together."""
     todo = sorted((int(r) for r in np.flatnonzero(follower) if np.abs(start[r] - target[r]).max() > 1e-9),
                   key=lambda r: float(np.hypot(*(target[r] - start[r]))))
     now = start.copy()
     stages: list[tuple[int, ...]] = []
     while todo:
+        if budget[0] < 2 * len(todo) + 1:  # a round costs up to twice the rows left; the plan's own check one more
+            stages.append(tuple(todo))
+            break
         stage: list[int] = []
         for r in todo:
+            budget[0] -= 1
             trial = SlotTransition(start=now, target=_moved(now, target, stage + [r]), stages=(), path=path)
-            if _closest_along(trial, axle, step) >= need:
+            if _room_along(trial, axle, step, need) >= 0.0:
                 stage.append(r)
         if not stage:
+            budget[0] -= len(todo)
             alone = {r: SlotTransition(start=now, target=_moved(now, target, [r]), stages=(), path=path) for r in todo}
-            stage = [max(todo, key=lambda r: _closest_along(alone[r], axle, step))]
+            stage = [max(todo, key=lambda r: _room_along(alone[r], axle, step, need))]
         stages.append(tuple(stage))
         now = _moved(now, target, stage)
         todo = [r for r in todo if r not in stage]

@@ -64,8 +64,7 @@ def clear_transition(
         return tr  # nothing to move, or slots not known: nothing to judge a plan on
     axle = _axle_frame(leader_of, anchors, guide_offset_m)
     step = min(max(CHECK_STEP_FRACTION * clearance_m, CHECK_STEP_M[0]), CHECK_STEP_M[1])
-    closest = min(float(_distances(axle(start)).min()), float(_distances(axle(target)).min()))
-    need = np.full((len(start), len(start)), min(clearance_m, closest) - 1e-6)
+    need = min(clearance_m, _closest(axle(start)), _closest(axle(target))) - 1e-6
     best, best_room = tr, -math.inf
     budget = [MAX_CHECKS]
     for plan in _plans(tr, start, target, follower, axle, need, step, budget):
@@ -95,23 +94,23 @@ def _axle_frame(leader_of: np.ndarray, anchors: np.ndarray, d: float):
     return axle
 
 
-def _distances(points: np.ndarray) -> np.ndarray:
-    """Distances (..., n, n) between the ``points`` (..., n, 2); inf on the diagonal."""
+def _closest(points: np.ndarray) -> float:
+    """Smallest distance between two of ``points`` (..., n, 2), over everything."""
     diff = points[..., :, None, :] - points[..., None, :, :]
     dist = np.sqrt((diff**2).sum(axis=-1))
     n = points.shape[-2]
     dist[..., np.arange(n), np.arange(n)] = math.inf
-    return dist
+    return float(dist.min())
 
 
-def _room_along(tr: SlotTransition, axle, step: float, need: np.ndarray) -> float:
-    """The least room, over the pairs and while ``tr`` runs as ``step_slots`` runs
-    it (stage after stage, the followers of a stage arriving together), between
-    a pair's distance and its threshold ``need`` (n, n): >= 0 when every pair
-    keeps it.  Sampled every ``step`` metres of the longest path of a stage."""
+def _room_along(tr: SlotTransition, axle, step: float, need: float) -> float:
+    """How much farther apart than ``need`` the two closest vehicles stay while
+    ``tr`` runs as ``step_slots`` runs it (stage after stage, the followers of a
+    stage arriving together): >= 0 when they keep it.  Sampled every ``step``
+    metres of the longest path of a stage."""
     cur = np.asarray(tr.start, dtype=float)
     tgt = np.asarray(tr.target, dtype=float)
-    room = float((_distances(axle(cur)) - need).min())
+    room = _closest(axle(cur)) - need
     for stage in tr.all_stages():
         rows = [r for r in stage if np.abs(cur[r] - tgt[r]).max() > 1e-9]
         if not rows:
@@ -125,7 +124,7 @@ def _room_along(tr: SlotTransition, axle, step: float, need: np.ndarray) -> floa
         f2 = np.divide(np.clip(along - l1, 0.0, None), l2, out=np.ones_like(along), where=l2 > 0.0)
         slots = np.broadcast_to(cur, (k, *cur.shape)).copy()
         slots[:, rows] = cur[rows] + first * f1[..., None] + second * f2[..., None]
-        room = min(room, float((_distances(axle(slots)) - need).min()))
+        room = min(room, _closest(axle(slots)) - need)
         cur = cur.copy()
         cur[rows] = tgt[rows]
     return room
@@ -141,7 +140,7 @@ def _legs(delta: np.ndarray, path: str) -> tuple[np.ndarray, np.ndarray]:
     return delta, np.zeros_like(delta)
 
 
-def _plans(tr: SlotTransition, start: np.ndarray, target: np.ndarray, follower: np.ndarray, axle, need: np.ndarray, step: float,
+def _plans(tr: SlotTransition, start: np.ndarray, target: np.ndarray, follower: np.ndarray, axle, need: float, step: float,
            budget: list[int]):
     """The plans to try, in order of preference: the one asked for, everyone at
     once on each path, then stages built one follower at a time.  ``budget``:
@@ -154,12 +153,12 @@ def _plans(tr: SlotTransition, start: np.ndarray, target: np.ndarray, follower: 
         yield _greedy_stages(start, target, follower, axle, need, path, step, budget)
 
 
-def _greedy_stages(start: np.ndarray, target: np.ndarray, follower: np.ndarray, axle, need: np.ndarray, path: str, step: float,
+def _greedy_stages(start: np.ndarray, target: np.ndarray, follower: np.ndarray, axle, need: float, path: str, step: float,
                    budget: list[int]) -> SlotTransition:
     """Stages built greedily: the next stage takes every follower still to move
     that can move together with the others of the stage (everyone else
     standing where they are, at their start or already arrived) without
-    any pair coming closer than its ``need``; the one that keeps the most room when none
+    two coming closer than ``need``; the one that keeps the most room when none
     can.  Shortest paths first: they clear the way soonest.  With the budget
     spent, whoever is left moves last, together."""
     todo = sorted((int(r) for r in np.flatnonzero(follower) if np.abs(start[r] - target[r]).max() > 1e-9),

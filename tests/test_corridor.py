@@ -264,10 +264,10 @@ def test_project_point_remembering_its_last_answer_answers_as_afresh(route, pts)
 
 
 def test_a_leader_heading_into_its_channel_is_credited_the_drift_towards_it():
-    """blockage_ahead with a drift: a block's corner overlaps the strip straight
+    """band_clearance with a drift: a block's corner overlaps the strip straight
     along the road 8 m ahead; the leader heads (0.2 rad) for its lane 1.5 m to the
     right, and along that path its strip passes beside the corner."""
-    from fleetctl.core.corridor import blockage_ahead
+    from fleetctl.core.corridor import band_clearance
 
     box = Polyline(((8.0, 0.5), (18.0, 0.5), (18.0, 12.0), (8.0, 12.0)))
     world = road(20.0, 20.0, obstacles=(box,))
@@ -276,8 +276,10 @@ def test_a_leader_heading_into_its_channel_is_credited_the_drift_towards_it():
     band = (-1.0, 1.0)  # the strip: 1 m either side of the leader
     s_now = float(STRAIGHT.project(pose[None, :2])[0][0])
 
+    surf = scan_surfaces(scan, pose, STRAIGHT, s_now, 0.0, CFG)
+
     def clear(*drift):
-        return blockage_ahead(scan, pose, STRAIGHT, s_now, 0.0, *band, CFG, *drift)
+        return band_clearance(surf, 0.0, *band, CFG, *drift)
 
     straight = clear()
     assert straight == pytest.approx(8.0, abs=0.3)

@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 from fleetctl.brains import build_brain, build_pilot_factory
-from fleetctl.core.corridor import CorridorSettings, blockage_ahead, free_gaps
+from fleetctl.core.corridor import CorridorSettings, band_clearance, free_gaps, scan_surfaces
 from fleetctl.core.decision_settings import DERIVED, PAPER_GEOMETRY, DecisionSettings, FleetGeometry, is_resolved, resolve_lengths
 from fleetctl.core.fleet import FormationChange
 from fleetctl.core.frenet import Route
@@ -99,11 +99,11 @@ def test_blockage_is_the_face_in_the_strip_and_nothing_beside_it():
     world = World(WorldSpec(boundaries=walls, obstacles=(block,)))
     scan = _scan(world, [0.0, 0.0, 0.0])
     s0 = route.project_point(0.0, 0.0)[0]  # 10 m: the route starts behind the leader
-    assert blockage_ahead(scan, np.zeros(3), route, s0, 0.0, -1.5, 1.5, _cfg()) == pytest.approx(30.0, abs=0.3)
+    assert band_clearance(scan_surfaces(scan, np.zeros(3), route, s0, 0.0, _cfg()), 0.0, -1.5, 1.5, _cfg()) == pytest.approx(30.0, abs=0.3)
     # the strip of a column in the channel beside the block: clear (the walls run alongside, outside it)
-    assert blockage_ahead(scan, np.zeros(3), route, s0, 0.0, 5.0, 8.0, _cfg()) == math.inf
+    assert band_clearance(scan_surfaces(scan, np.zeros(3), route, s0, 0.0, _cfg()), 0.0, 5.0, 8.0, _cfg()) == math.inf
     # a narrow strip between two sparse returns of the face still meets it (the face is joined)
-    assert blockage_ahead(scan, np.zeros(3), route, s0, 0.0, 1.0, 1.5, _cfg()) == pytest.approx(30.0, abs=0.3)
+    assert band_clearance(scan_surfaces(scan, np.zeros(3), route, s0, 0.0, _cfg()), 0.0, 1.0, 1.5, _cfg()) == pytest.approx(30.0, abs=0.3)
 
 
 def test_a_4_m_channel_reads_within_a_bin_a_side():

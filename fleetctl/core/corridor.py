@@ -164,10 +164,11 @@ def gaps_of_surfaces(surf, n_leader: float, windows: tuple[CorridorSettings, ...
     return out
 
 
-def blockage_ahead(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: float, n_leader: float,
-                   band_lo: float, band_hi: float, cfg: CorridorSettings, drift_tan: float = 0.0, drift_m: float = 0.0) -> float:
-    """Metres along the route from the leader to the nearest seen surface inside
-    the lateral band [band_lo, band_hi] (route frame) ahead of it, within the
+def band_clearance(surf, n_leader: float, band_lo: float, band_hi: float, cfg: CorridorSettings,
+                   drift_tan: float = 0.0, drift_m: float = 0.0) -> float:
+    """Metres along the route from the leader to the nearest surface of ``surf``
+    (:func:`scan_surfaces` of a scan, without bearing offsets) inside the
+    lateral band [band_lo, band_hi] (route frame) ahead of it, within the
     look-ahead; inf if there is none.
 
     The band is the strip a (sub-)fleet sweeps if it drives straight on: the
@@ -179,8 +180,7 @@ def blockage_ahead(scan: RangeScan, pose: np.ndarray, route: Route, s_leader: fl
     drift when the heading points away from it.  Each segment end is shifted
     by the drift where it lies, so a segment is judged on its end points'
     shift: returns a sector apart, a few tenths of a metre at the ranges that
-    matter."""
-    surf = scan_surfaces(scan, pose, route, s_leader, n_leader, cfg)
+    matter.  Several bands on one scan share its surfaces."""
     if surf is None:
         return math.inf
     s0, n0, s1, n1 = surf

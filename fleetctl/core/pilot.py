@@ -21,7 +21,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fleetctl.core.corridor import blockage_ahead
+from fleetctl.core.corridor import band_clearance, scan_surfaces
 from fleetctl.core.decision_settings import DecisionSettings, FleetGeometry, resolve_lengths
 from fleetctl.core.frenet import Route
 from fleetctl.core import influence
@@ -97,7 +97,7 @@ class SubFleetPilot:
         ``lane_hint``, route frame, when the decision-maker picked a channel for
         the whole fleet), and how far ahead the strip of ``footprint`` (the
         fleet now and after its change) is clear."""
-        s_now, n_now, _ = self.route.heading_error(pose)
+        s_now, n_now, psi = self.route.heading_error(pose)
         pref = n_pref if side is not None else n_now if lane_hint is None else lane_hint
         # home: a split sub-fleet's place in the formation; the whole fleet's is
         # the mission's route.  Holding its lateral position instead, a fleet
@@ -109,9 +109,10 @@ class SubFleetPilot:
         self.home_n = (n_pref if math.isfinite(n_pref) else None) if self.split else 0.0
         self.perception.update(scan, pose, pref, side, self.settings.lane_min_width_m, fit_m)
         self.scan_stamp_s = scan.stamp_s
-        self.clear_ahead_m = self._clear_ahead(scan, pose, s_now, n_now, footprint)
+        self.clear_ahead_m = self._clear_ahead(scan, pose, s_now, n_now, psi, footprint)
 
-    def _clear_ahead(self, scan: RangeScan, pose: np.ndarray, s_now: float, n_now: float, footprint: tuple[float, float]) -> float:
+    def _clear_ahead(self, scan: RangeScan, pose: np.ndarray, s_now: float, n_now: float, psi: float,
+                     footprint: tuple[float, float]) -> float:
         """Metres ahead to the first surface in the strip the fleet sweeps driving
         straight on (its footprint plus half the margin a side); inf if clear.
         A free gap that holds the strip over the whole look-ahead answers without
@@ -119,7 +120,7 @@ class SubFleetPilot:
 
         A leader that would stand (the surface within ``stop_margin_m``) while it
         heads for its lane is given the strip that drifts with it along its
-        heading, up to the lane (``blockage_ahead``'s drift): a sub-fleet 0.7 m
+        heading, up to the lane (``band_clearance``'s drift): a sub-fleet 0.7 m
         short of its channel, heading for it, stood before the obstacle's corner
         the straight strip still overlapped, unable to move sideways without
         moving on (sweep seed 1, world 0020).  Only then: given the drifting
@@ -130,12 +131,13 @@ class SubFleetPilot:
         if any(g.n_lo <= lo and hi <= g.n_hi for g in self.perception.gaps):
             return math.inf
         cfg = self.settings.corridor
-        clear = blockage_ahead(scan, pose, self.route, s_now, n_now, lo, hi, cfg)
+        surf = scan_surfaces(scan, pose, self.route, s_now, n_now, cfg)
+        clear = band_clearance(surf, n_now, lo, hi, cfg)
         drift = self.telemetry.get("n_target", n_now) - n_now  # towards the lane, as last steered
         if clear > self.settings.stop_margin_m or not math.isfinite(drift):
             return clear
-        psi = max(min(self.route.heading_error(pose)[2], MAX_DRIFT_HEADING_RAD), -MAX_DRIFT_HEADING_RAD)
-        return max(clear, blockage_ahead(scan, pose, self.route, s_now, n_now, lo, hi, cfg, math.tan(psi), drift))
+        psi = max(min(psi, MAX_DRIFT_HEADING_RAD), -MAX_DRIFT_HEADING_RAD)
+        return max(clear, band_clearance(surf, n_now, lo, hi, cfg, math.tan(psi), drift))
 
     def stop_cap(self) -> float:
         """The fastest the leader may drive and still stop ``stop_margin_m`` before

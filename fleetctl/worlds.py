@@ -45,6 +45,7 @@ WIDTH_MARGIN_M = 0.5  # the shipped libraries' margin, used by the generated one
 ARC_STEP_M = 10.0  # sampling of curved edges and routes: chord error < 9 cm at R >= 150 m; each segment costs every ray of every scan
 START_S = 5.0  # the leader starts this far along the road
 END_WIDEN_M = 15.0  # the taper of the last stretch's widening (see generate_world)
+END_SLACK_M = 2.0  # room past l_0 each side of the last stretch's base formation (see generate_world)
 TIER_GAP_M = 0.2  # a chosen width stays this far from the edge of its fit class
 
 
@@ -329,7 +330,10 @@ def generate_world(seed: int, index: int) -> GeneratedWorld:
     # fully), plus the margin.  On a road narrower than that eq. 31 holds the
     # spacing below nominal for as long as the road goes on, and the mission
     # (which ends in the base formation at nominal spacing) could not end.
-    H_end = max(H, round(max(base.half_widths()) + base.spec.spacing + margin + 0.5, 2))
+    # END_SLACK_M is for the leader, which stops at the end up to a metre or
+    # so off the route when it came back from a channel late (a wide fleet's
+    # slow leader turns slowly): 0.5 m held 0074's spacing at 5.8 of 6.0 m.
+    H_end = max(H, round(max(base.half_widths()) + base.spec.spacing + margin + END_SLACK_M, 2))
     if H_end > H:
         knots_l += [(s, H), (s + END_WIDEN_M, H_end)]
         knots_r += [(s, -H), (s + END_WIDEN_M, -H_end)]

@@ -222,3 +222,39 @@ def test_a_sub_leader_behind_another_sub_fleet_in_its_strip_keeps_its_distance()
     assert told([47.0, -6.0, 0.0])[1] == 3.0  # moved aside: it closes the gap
     # the leader, behind a stopped sub-leader 1 in its strip, stops short of it too
     assert told([55.0, 0.0, 0.0], leader_1_speed=0.0)[0] == pytest.approx(-v0 / gain + 5.0 - keep)
+
+
+def test_a_column_restores_only_once_its_slots_read_along_the_trail_fit_the_lane():
+    """_fits_here: the slots behind the leader are read along its trail, so a
+    column whose leader came back 8 m from a channel a moment ago would spread
+    its rear followers across the trail where the leader was, past the wall
+    (sweep seed 1, 0074 and 0196: a follower touched it).  The restore waits
+    until the straight way to the base formation lies inside the lane there."""
+    from fleetctl.core.perception import Lane
+
+    def column_brain(trail_n):
+        brain, lib = _paper_brain()
+        g = brain.groups[0]
+        brain._formation_change(0.0, g, 4.0)  # into the column, 12 m deep
+        brain.slots, brain.tr = brain.target.copy(), None
+        for k in range(400):  # 40 m of trail, lateral offset trail_n(x) (straight heading: small slopes)
+            x = 0.1 * k
+            brain.trail.add(x, trail_n(x), 0.0)
+        brain.poses = np.zeros((lib.spec.vehicles, 3))
+        brain.poses[0] = (40.0, trail_n(40.0), 0.0)
+        g.pilot.perception.lane = Lane(-12.2, 12.2, 0.0)
+        g.pilot.telemetry = {"n": trail_n(40.0)}
+        return brain, g, lib.get("line_abreast")
+
+    brain, g, base = column_brain(lambda x: 0.0)
+    assert brain._fits_here(g, base, base.spec.spacing)  # 11 m a side around a straight trail, 12.2 m of lane
+    # the leader was 9 m left until a metre ago, the column's rear still there:
+    # follower 4, 12 m back, on its straight way to 10 m left, passes 11.5 m left of the route
+    brain, g, base = column_brain(lambda x: 9.0 if x < 39.0 else 9.0 * (40.0 - x))
+    assert not brain._fits_here(g, base, base.spec.spacing)  # its leader standing: the trail stays where it is
+    # driving on at 2 m/s, the leader lays new trail under the rear slots before they spread
+    brain.lead_speed = 2.0
+    assert brain._fits_here(g, base, base.spec.spacing)
+    g.pilot.clear_ahead_m = brain.s.stop_margin_m  # unless it must stop where it is (_change_cap holds it)
+    assert not brain._fits_here(g, base, base.spec.spacing)
+

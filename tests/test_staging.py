@@ -113,3 +113,42 @@ def test_the_search_is_bounded_when_no_plan_keeps_them_apart(monkeypatch):
     assert 0 < len(calls) <= staging.MAX_CHECKS
     assert np.array_equal(planned.start, start) and np.array_equal(planned.target, target)
     assert sorted(r for st in planned.all_stages() for r in st) == list(range(9))
+
+
+def _offset_trail_walls(slots: np.ndarray, tau=None, duration=0.0) -> float:
+    """A lane whose left wall is 11 m from the leader's path, with the path
+    the slots behind are read along lying 0.4 m further left per metre back
+    (the leader came back from a channel on the left, and stands): room to that wall."""
+    lx, ly = slots[:, 1:, 0], slots[:, 1:, 1]
+    n = ly + 0.4 * np.maximum(-lx, 0.0)
+    return float((11.0 - n).min())
+
+
+def test_a_plan_that_leaves_the_lane_is_refused_for_one_that_keeps_inside():
+    # a column follower 20 m back moves up beside its leader: sideways first
+    # takes it across the trail where it is, 18 m left of the path there
+    leader_of = np.array([-1, 0])
+    anchors = np.zeros((2, 2))
+    start, target = np.array([[0.0, 0.0], [-20.0, 0.0]]), np.array([[0.0, 0.0], [0.0, 10.0]])
+    sideways = SlotTransition(start=start, target=target, stages=(), path="y_then_x")
+    assert clear_transition(sideways, leader_of, anchors, D, 2.0) is sideways  # no walls given: kept
+    planned = clear_transition(sideways, leader_of, anchors, D, 2.0, _offset_trail_walls)
+    assert planned.path != "y_then_x"
+    cur, worst = start.copy(), math.inf
+    for _ in range(100000):  # the room, measured on the motion step_slots gives it
+        worst = min(worst, _offset_trail_walls(cur[None]))
+        cur, _, done = step_slots(cur, planned, 0.01, 1.0)
+        if done:
+            break
+    assert worst >= -1e-6
+
+
+def test_walls_already_breached_at_the_start_do_not_refuse_every_plan():
+    # a follower starting past the wall may still move: no plan is judged
+    # worse than where it stands, and the one asked for is kept when it does not get worse
+    leader_of = np.array([-1, 0])
+    anchors = np.zeros((2, 2))
+    start, target = np.array([[0.0, 0.0], [0.0, 12.0]]), np.array([[0.0, 0.0], [0.0, 8.0]])
+    asked = SlotTransition(start=start, target=target, stages=(), path="straight")
+    assert _offset_trail_walls(start[None]) < 0.0
+    assert clear_transition(asked, leader_of, anchors, D, 2.0, _offset_trail_walls) is asked

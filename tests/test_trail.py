@@ -4,6 +4,7 @@ straight trail, on the leader's own path on a curve, still while it turns on the
 import math
 
 import numpy as np
+import pytest
 
 from hypothesis import given, settings, strategies as st
 
@@ -241,3 +242,22 @@ def test_a_pivot_does_not_spike_the_fed_forward_rate():
     trail.add(9.9 + 0.21 * math.cos(1.0), 0.21 * math.sin(1.0), 1.0)  # a 1 rad pivot, then 0.21 m on
     _, _, rx, ry = trail.slot_and_rate((9.9 + 0.25 * math.cos(1.0), 0.25 * math.sin(1.0), 1.0), 1.0, 0.0, -0.1, 2.0, 0.0, 0.0)
     assert math.hypot(rx, ry) <= 3.0  # the point moves at most twice the leader's speed, plus the frame's turn
+
+
+def test_points_back_are_the_slots_behind_read_along_the_trail():
+    # the decision-maker checks slots against the walls where its followers
+    # will read them: points_back plus l_y* across is slot_and_rate's point
+    trail = LeaderTrail()
+    for k in range(200):  # 20 m straight, then 0.05 rad/m to the left
+        x = 0.1 * k
+        trail.add(x, 0.0 if x <= 10.0 else 0.025 * (x - 10.0) ** 2, 0.0 if x <= 10.0 else math.atan(0.05 * (x - 10.0)))
+    leader = (20.0, 2.5, math.atan(0.5))
+    for depth, ly in ((1.0, 0.0), (6.0, 2.0), (14.0, -3.0), (80.0, 1.0)):
+        px, py, th = trail.points_back(leader, np.array([depth]))[0]
+        qx, qy, _, _ = trail.slot_and_rate(leader, 0.0, 0.0, -depth, ly, 0.0, 0.0)
+        c, s = math.cos(leader[2]), math.sin(leader[2])
+        world = (leader[0] + qx * c - qy * s, leader[1] + qx * s + qy * c)
+        assert world == pytest.approx((px - ly * math.sin(th), py + ly * math.cos(th)), abs=1e-9)
+    assert trail.points_back(leader, np.array([0.0]))[0] == pytest.approx(leader)
+    empty = LeaderTrail()  # no trail yet: rigid, straight back along the heading
+    assert empty.points_back((1.0, 2.0, math.pi / 2), np.array([3.0]))[0] == pytest.approx((1.0, -1.0, math.pi / 2))

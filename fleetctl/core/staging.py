@@ -17,16 +17,18 @@ start or will stand at the end when that is closer.  Positions are compared
 in the decision-maker's frame, every sub-leader held where it is now
 relative to it: leaders steer on their own, and what is checked is that the
 slots, as the followers are told them, keep clear of each other and of the
-leaders.  When no plan keeps them apart, the one that comes nearest is taken.
+leaders, and (given the walls) inside the lane.  When no plan keeps them
+apart, the one that comes nearest is taken.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
 
-from fleetctl.core.formations import SlotTransition
+from fleetctl.core.formations import SlotTransition, remaining_path_m
 
 # How far the fastest slot moves between two checks of the distances, as a
 # fraction of the clearance asked for (bounded: 0.5 m vehicles to 3 m ones).
@@ -41,7 +43,8 @@ MAX_CHECKS = 60
 
 
 def clear_transition(
-    tr: SlotTransition, leader_of: np.ndarray, anchors: np.ndarray, guide_offset_m: float, clearance_m: float
+    tr: SlotTransition, leader_of: np.ndarray, anchors: np.ndarray, guide_offset_m: float, clearance_m: float,
+    wall_room: Callable[[np.ndarray, np.ndarray, float], float] | None = None, slot_speed_mps: float = 1.0,
 ) -> SlotTransition:
     """``tr`` or another plan between the same slots that keeps the vehicles apart.
 
@@ -56,7 +59,13 @@ def clear_transition(
     0124: 2 contacts); and the sub-leaders' headings are left out: a slot
     behind is read along its leader's trail, which the heading does not turn
     (with them, 0148 touched twice).  The check is a model of the motion;
-    the sweep is what judges it."""
+    the sweep is what judges it.
+
+    ``wall_room(slots[k, n, 2], tau[k], duration)``, when given, is how far
+    inside its lane the vehicle nearest a wall stays over those slots, asked
+    ``tau`` seconds into a plan that takes ``duration`` (slots moving at
+    ``slot_speed_mps``; the leader drives on meanwhile): metres, < 0 past it.
+    A plan must also keep that >= 0, or no worse than at its start or end."""
     start = np.asarray(tr.start, dtype=float)
     target = np.asarray(tr.target, dtype=float)
     follower = np.asarray(leader_of) >= 0
@@ -65,18 +74,34 @@ def clear_transition(
     axle = _axle_frame(leader_of, anchors, guide_offset_m)
     step = min(max(CHECK_STEP_FRACTION * clearance_m, CHECK_STEP_M[0]), CHECK_STEP_M[1])
     need = min(clearance_m, _closest(axle(start)), _closest(axle(target))) - 1e-6
+
+    zero = np.zeros(1)
+    wall_need = 0.0 if wall_room is None else min(0.0, wall_room(start[None], zero, 0.0), wall_room(target[None], zero, 0.0)) - 1e-6
+
+    def judge(slots: np.ndarray, tau: np.ndarray, duration: float) -> tuple[float, float]:
+        apart = _closest(axle(slots)) - need
+        if wall_room is None:
+            return apart, math.inf
+        return apart, wall_room(slots.reshape(-1, *start.shape), tau, duration) - wall_need
+
     best, best_room = tr, -math.inf
+    apart_best, apart_walls = None, -math.inf  # the plan keeping the vehicles apart that comes nearest to keeping inside
     budget = [MAX_CHECKS]
-    for plan in _plans(tr, start, target, follower, axle, need, step, budget):
+    for plan in _plans(tr, start, target, follower, judge, step, slot_speed_mps, budget):
         if budget[0] <= 0:
             break
         budget[0] -= 1
-        room = _room_along(plan, axle, step, need)
-        if room >= 0.0:
+        apart, walls = _room_along(plan, judge, step, slot_speed_mps)
+        if min(apart, walls) >= 0.0:
             return plan
-        if room > best_room:
-            best, best_room = plan, room
-    return best
+        if apart >= 0.0 and walls > apart_walls:
+            apart_best, apart_walls = plan, walls
+        if min(apart, walls) > best_room:
+            best, best_room = plan, min(apart, walls)
+    # two slots too close is a contact as the followers are told; a wall is
+    # where the leader's lane, measured ahead, puts it: apart comes first
+    # (a restore kept inside by 0.8 m more brought two followers 0.2 m too close, and they touched: 0189)
+    return apart_best if apart_best is not None else best
 
 
 # ---------------------------------------------------------------- internals
@@ -103,14 +128,18 @@ def _closest(points: np.ndarray) -> float:
     return float(dist.min())
 
 
-def _room_along(tr: SlotTransition, axle, step: float, need: float) -> float:
-    """How much farther apart than ``need`` the two closest vehicles stay while
-    ``tr`` runs as ``step_slots`` runs it (stage after stage, the followers of a
-    stage arriving together): >= 0 when they keep it.  Sampled every ``step``
-    metres of the longest path of a stage."""
+def _room_along(tr: SlotTransition, judge, step: float, slot_speed: float) -> tuple[float, float]:
+    """The least room ``judge`` finds while ``tr`` runs as ``step_slots`` runs it
+    (stage after stage, the followers of a stage arriving together): how much
+    farther apart than asked the two closest vehicles stay, and how far inside
+    the lane the one nearest a wall; >= 0 when the plan keeps it.  Sampled
+    every ``step`` metres of the longest path of a stage; the longest path of
+    each stage is run at ``slot_speed``, which gives each sample its time."""
     cur = np.asarray(tr.start, dtype=float)
     tgt = np.asarray(tr.target, dtype=float)
-    room = _closest(axle(cur)) - need
+    duration = remaining_path_m(cur, tr) / slot_speed
+    apart, walls = judge(cur[None], np.zeros(1), duration)
+    clock = 0.0
     for stage in tr.all_stages():
         rows = [r for r in stage if np.abs(cur[r] - tgt[r]).max() > 1e-9]
         if not rows:
@@ -124,10 +153,13 @@ def _room_along(tr: SlotTransition, axle, step: float, need: float) -> float:
         f2 = np.divide(np.clip(along - l1, 0.0, None), l2, out=np.ones_like(along), where=l2 > 0.0)
         slots = np.broadcast_to(cur, (k, *cur.shape)).copy()
         slots[:, rows] = cur[rows] + first * f1[..., None] + second * f2[..., None]
-        room = min(room, _closest(axle(slots)) - need)
+        tau = clock + np.linspace(0.0, 1.0, k) * float(length.max()) / slot_speed
+        clock = float(tau[-1])
+        a, w = judge(slots, tau, duration)
+        apart, walls = min(apart, a), min(walls, w)
         cur = cur.copy()
         cur[rows] = tgt[rows]
-    return room
+    return apart, walls
 
 
 def _legs(delta: np.ndarray, path: str) -> tuple[np.ndarray, np.ndarray]:
@@ -140,8 +172,8 @@ def _legs(delta: np.ndarray, path: str) -> tuple[np.ndarray, np.ndarray]:
     return delta, np.zeros_like(delta)
 
 
-def _plans(tr: SlotTransition, start: np.ndarray, target: np.ndarray, follower: np.ndarray, axle, need: float, step: float,
-           budget: list[int]):
+def _plans(tr: SlotTransition, start: np.ndarray, target: np.ndarray, follower: np.ndarray, judge, step: float,
+           slot_speed: float, budget: list[int]):
     """The plans to try, in order of preference: the one asked for, everyone at
     once on each path, then stages built one follower at a time.  ``budget``:
     the checks left (each stage trial of the greedy plans spends one)."""
@@ -150,15 +182,15 @@ def _plans(tr: SlotTransition, start: np.ndarray, target: np.ndarray, follower: 
         if tr.stages or tr.path != path:
             yield SlotTransition(start=start, target=target, stages=(), path=path)
     for path in ("y_then_x", "x_then_y", "straight"):
-        yield _greedy_stages(start, target, follower, axle, need, path, step, budget)
+        yield _greedy_stages(start, target, follower, judge, path, step, slot_speed, budget)
 
 
-def _greedy_stages(start: np.ndarray, target: np.ndarray, follower: np.ndarray, axle, need: float, path: str, step: float,
-                   budget: list[int]) -> SlotTransition:
+def _greedy_stages(start: np.ndarray, target: np.ndarray, follower: np.ndarray, judge, path: str, step: float,
+                   slot_speed: float, budget: list[int]) -> SlotTransition:
     """Stages built greedily: the next stage takes every follower still to move
     that can move together with the others of the stage (everyone else
     standing where they are, at their start or already arrived) without
-    two coming closer than ``need``; the one that keeps the most room when none
+    two coming closer than asked (or a wall); the one that keeps the most room when none
     can.  Shortest paths first: they clear the way soonest.  With the budget
     spent, whoever is left moves last, together."""
     todo = sorted((int(r) for r in np.flatnonzero(follower) if np.abs(start[r] - target[r]).max() > 1e-9),
@@ -173,12 +205,12 @@ def _greedy_stages(start: np.ndarray, target: np.ndarray, follower: np.ndarray, 
         for r in todo:
             budget[0] -= 1
             trial = SlotTransition(start=now, target=_moved(now, target, stage + [r]), stages=(), path=path)
-            if _room_along(trial, axle, step, need) >= 0.0:
+            if min(_room_along(trial, judge, step, slot_speed)) >= 0.0:
                 stage.append(r)
         if not stage:
             budget[0] -= len(todo)
             alone = {r: SlotTransition(start=now, target=_moved(now, target, [r]), stages=(), path=path) for r in todo}
-            stage = [max(todo, key=lambda r: _room_along(alone[r], axle, step, need))]
+            stage = [max(todo, key=lambda r: min(_room_along(alone[r], judge, step, slot_speed)))]
         stages.append(tuple(stage))
         now = _moved(now, target, stage)
         todo = [r for r in todo if r not in stage]

@@ -94,6 +94,36 @@ class LeaderTrail:
         if depth + SPAN_MARGIN_M > self._span:
             self._span = depth + SPAN_MARGIN_M
         xl, yl, thl = leader
+        px, py, th, curvature = self._point_back(leader, depth)
+        # the slot's point: l_y* across the heading there; then into the leader's frame now
+        qx, qy = px - ly * math.sin(th) - xl, py + ly * math.cos(th) - yl
+        cl, sl = math.cos(thl), math.sin(thl)
+        qx, qy = qx * cl + qy * sl, -qx * sl + qy * cl
+        cd, sd = math.cos(th - thl), math.sin(th - thl)
+        # clamped: a pivot leaves a 0.2 m segment of a radian's turn, whose curvature would spike the feed-forward
+        v_p = v_l * min(max(1.0 - ly * curvature, 0.0), 2.0)
+        return (qx, qy, v_p * cd - v_l + w_l * qy + rate_x * cd - rate_y * sd,
+                v_p * sd - w_l * qx + rate_x * sd + rate_y * cd)
+
+    def points_back(self, leader: tuple[float, float, float], depths: np.ndarray) -> np.ndarray:
+        """(len(depths), 3): the trail's point (x, y, heading there) ``depths``
+        metres of path behind ``leader`` (its pose now), world frame: where a
+        slot that deep lies before its l_y* across.  Read only: what the
+        decision-maker checks a change's slots against (it asks no slot, so the
+        span kept is not changed)."""
+        xl, yl, thl = leader
+        out = np.empty((len(depths), 3))
+        for j, depth in enumerate(np.asarray(depths, dtype=float).tolist()):
+            if depth > 0.0 and self._s:
+                out[j] = self._point_back(leader, depth)[:3]
+            else:  # at the leader, or no trail yet: rigid, straight back
+                back = max(depth, 0.0)
+                out[j] = (xl - back * math.cos(thl), yl - back * math.sin(thl), thl)
+        return out
+
+    def _point_back(self, leader: tuple[float, float, float], depth: float) -> tuple[float, float, float, float]:
+        """(x, y, heading, curvature) of the trail ``depth`` > 0 metres of path behind ``leader``."""
+        xl, yl, thl = leader
         xs, ys, ths, ss = self._x, self._y, self._th, self._s
         head = math.hypot(xl - xs[-1], yl - ys[-1])  # the path from the last point to the leader now
         s_now = ss[-1] + head
@@ -118,15 +148,7 @@ class LeaderTrail:
             turn = _wrap(ths[j] - ths[j - 1])
             th = ths[j - 1] + f * turn
             curvature = turn / step
-        # the slot's point: l_y* across the heading there; then into the leader's frame now
-        qx, qy = px - ly * math.sin(th) - xl, py + ly * math.cos(th) - yl
-        cl, sl = math.cos(thl), math.sin(thl)
-        qx, qy = qx * cl + qy * sl, -qx * sl + qy * cl
-        cd, sd = math.cos(th - thl), math.sin(th - thl)
-        # clamped: a pivot leaves a 0.2 m segment of a radian's turn, whose curvature would spike the feed-forward
-        v_p = v_l * min(max(1.0 - ly * curvature, 0.0), 2.0)
-        return (qx, qy, v_p * cd - v_l + w_l * qy + rate_x * cd - rate_y * sd,
-                v_p * sd - w_l * qx + rate_x * sd + rate_y * cd)
+        return px, py, th, curvature
 
 
 def _wrap(angle: float) -> float:

@@ -258,3 +258,40 @@ def test_a_column_restores_only_once_its_slots_read_along_the_trail_fit_the_lane
     g.pilot.clear_ahead_m = brain.s.stop_margin_m  # unless it must stop where it is (_change_cap holds it)
     assert not brain._fits_here(g, base, base.spec.spacing)
 
+
+def test_a_fleet_settled_at_eq31s_spacing_is_no_longer_squeezed():
+    """_settled: eq. 31 (factors with l_0 = w + spacing) asks no step smaller
+    than the spacing the fleet holds and no change is under way; the pilot then
+    slows it only inside the library's margin (squeeze_keep).  A fleet the walls
+    press further, or one changing formation, is still squeezed."""
+    from fleetctl.core.perception import Lane
+
+    brain, lib = _paper_brain()
+    g = brain.groups[0]
+    g.pilot.telemetry = {"n": 0.0, "alpha_l": 0.0, "alpha_r": 0.0}
+    base = lib.get("line_abreast")
+
+    def settled_in(lane_width: float, spacing: float) -> bool:
+        g.spacing = spacing
+        g.pilot.perception.lane = Lane(-lane_width / 2, lane_width / 2, 0.0)
+        return brain._settled(g)
+
+    assert settled_in(60.0, base.spec.spacing)  # nothing near: nothing to squeeze
+    # 5.0 m spacing, 22 m wide, in a 25 m lane: eq. 31 asks a good deal less
+    assert not settled_in(25.0, base.spec.spacing)
+    # at the spacing eq. 31 gives for that lane (its fixed point, narrower walls pressing less), it holds
+    from fleetctl.core.influence import dynamic_spacing
+
+    def asked(spacing):
+        return dynamic_spacing(base.max_spacing, *g.pilot.factors_at(base.half_widths(spacing), spacing, False), brain.C,
+                               base.min_spacing, brain.s.influence.spacing_rule)
+
+    lo, hi = base.min_spacing, base.spec.spacing
+    for _ in range(40):  # bisection: what eq. 31 asks falls as the spacing (and the width) grows
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if asked(mid) > mid else (lo, mid)
+    spacing = lo
+    assert base.min_spacing < spacing < base.spec.spacing - 0.5
+    assert settled_in(25.0, spacing)
+    brain.tr = brain.lib.transition("line_abreast", spacing, "narrowed", 3.0)  # a change under way
+    assert not settled_in(25.0, spacing)

@@ -205,9 +205,10 @@ class DecisionBrain:
                 orders[g.leader] = SubFleetOrder(g.formation, g.spacing, g.side, *footprint, g.n_pref, gap, self._fit_width(g))
             else:
                 steer_fp = footprint if g.make_room is None else (max(footprint[0], g.make_room[0]), max(footprint[1], g.make_room[1]))
-                # within a step of its smallest spacing a formation has nothing left to give
-                v, w = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap, self._depth(g),
-                                       self.lib.get(g.formation).min_spacing + SPACING_STEP_M)
+                # within a step of its smallest spacing a formation has nothing left to give,
+                # and one settled at eq. 31's spacing is not being squeezed any further
+                floor = g.spacing if self._settled(g) else self.lib.get(g.formation).min_spacing + SPACING_STEP_M
+                v, w = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap, self._depth(g), floor)
                 cmds[g.leader] = (min(v, self._change_cap(g, poses[g.leader])), w)
             names = self._telemetry_names.get(g.leader)
             if names is None:
@@ -515,6 +516,23 @@ class DecisionBrain:
             g.last_scale_spacing = spacing if kind == "scale" else None
         self._retarget(g, dec.formation, spacing, widening)
         return out
+
+    def _settled(self, g: SubFleet) -> bool:
+        """The whole fleet holds the spacing eq. 31 gives it for the walls it
+        feels (factors with l_0 = w + spacing, as eq. 31 reads them): no change
+        under way and none a step smaller asked.  The paper slows the fleet
+        into a narrowing so that it has time to adjust its formation (eqs.
+        27-28); adjusted, it is no longer squeezed, and passes at the speed its
+        clearance allows (:meth:`SubFleetPilot.squeeze_keep`: slowed only
+        inside the library's margin).  Held at eq. 31's equilibrium spacing,
+        2.5 m of a 1.95-3.25 m range with 0.8 m a side, three vehicles crawled
+        down a 200 m narrowing at 0.3 m/s and ran out of time (sweep seed 1, 0120)."""
+        if len(self.groups) != 1 or self.tr is not None or not self.s.use_eq31 or not isinstance(g.pilot, SubFleetPilot):
+            return False
+        f = self.lib.get(g.formation)
+        a_l, a_r = g.pilot.factors_at(f.half_widths(g.spacing), g.spacing, False)
+        held = dynamic_spacing(f.max_spacing, a_l, a_r, self.C, f.min_spacing, self.s.influence.spacing_rule)
+        return held >= g.spacing - SPACING_STEP_M
 
     def _eq31_in(self, g: SubFleet, f, spacing: float) -> float:
         """``spacing`` capped by eq. 31 on the factors the fleet will feel in

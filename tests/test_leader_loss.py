@@ -268,11 +268,11 @@ def test_a_takeover_keeps_every_vehicle_where_it_is_in_a_split(chain):
 
 
 def test_the_fleet_stops_short_of_a_dead_leader_in_a_followers_path():
-    """Killed at 116 s, as the narrowed fleet restores: the dead leader stands in the lanes
+    """Killed at 115 s, 3 s into the narrowed fleet's restore: the dead leader stands in the lanes
     of followers 2 and 4 behind it, which drove into it (two contacts).  Now the successor
     stops the fleet within their stopping distance and says why; the run ends blocked."""
     sc = load_scenario("narrowing")
-    res, m = _run(dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, duration_s=140.0)), "kill-leader@116")
+    res, m = _run(dataclasses.replace(sc, sim=dataclasses.replace(sc.sim, duration_s=140.0)), "kill-leader@115")
     assert m["collisions"] == 0 and not m["mission_completed"]
     stop = _events(res, "wreck-stop")
     assert len(stop) == 1 and stop[0]["vehicle"] == 0 and "within its stopping distance" in stop[0]["detail"], stop

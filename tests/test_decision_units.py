@@ -295,3 +295,17 @@ def test_a_fleet_settled_at_eq31s_spacing_is_no_longer_squeezed():
     assert settled_in(25.0, spacing)
     brain.tr = brain.lib.transition("line_abreast", spacing, "narrowed", 3.0)  # a change under way
     assert not settled_in(25.0, spacing)
+
+
+def test_room_made_for_a_widening_no_longer_asked_for_is_given_back():
+    """make_room steers the leader with a wider footprint while a widening waits
+    for room; once the lane no longer admits it, the footprint is the
+    formation's own again (left set, a column in a 3.5 m channel was steered as
+    6.4 m wide and crawled at v_min: sweep seed 1, 0157)."""
+    brain, lib = _paper_brain()
+    g = brain.groups[0]
+    brain._formation_change(0.0, g, 4.0)  # into the column
+    brain.slots, brain.tr = brain.target.copy(), None
+    g.make_room = lib.get("narrowed").half_widths(3.0)  # a widening that was waiting for room
+    assert brain._formation_change(30.0, g, 3.5) == [] and g.formation == "column"
+    assert g.make_room is None

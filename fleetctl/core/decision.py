@@ -483,7 +483,9 @@ class DecisionBrain:
             if unsafe:
                 spacing = f.clamp_spacing(min(spacing, dec.spacing - 0.1))
             elif abs(spacing - g.spacing) < SPACING_STEP_M and not home:
-                g.widen_since = None
+                # nothing to change: nor any room to make for a widening no longer asked for (left set,
+                # a column in a 3.5 m channel steered with a 6.4 m footprint and crawled at v_min: sweep seed 1, 0157)
+                g.widen_since, g.make_room = None, None
                 return []
             widening = spacing > g.spacing
         else:

@@ -309,3 +309,18 @@ def test_room_made_for_a_widening_no_longer_asked_for_is_given_back():
     g.make_room = lib.get("narrowed").half_widths(3.0)  # a widening that was waiting for room
     assert brain._formation_change(30.0, g, 3.5) == [] and g.formation == "column"
     assert g.make_room is None
+
+
+def test_slots_move_back_no_faster_than_a_moving_leader_drives():
+    """_back_bound: a slot moves back at most at its leader's speed while the
+    leader drives on (a follower may not reverse), unbounded once it stands
+    (else a change needing slots behind never ends where the leader waits for it)."""
+    from fleetctl.core.decision import STANDING_MPS
+
+    brain, lib = _paper_brain()
+    n = lib.spec.vehicles
+    speeds = np.zeros((n, 2))
+    speeds[0, 0] = 0.6
+    assert np.allclose(brain._back_bound(speeds)[1:], 0.6)
+    speeds[0, 0] = 0.5 * STANDING_MPS
+    assert np.isinf(brain._back_bound(speeds)[1:]).all()

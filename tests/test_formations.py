@@ -168,3 +168,33 @@ def test_slot_interpolation_rate_limited_and_continuous(start, target, path, dt,
     np.testing.assert_allclose(np.diff(traj, axis=0), rates * dt, atol=1e-9)
 
 
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    start=st.lists(slot, min_size=2, max_size=4),
+    target=st.lists(slot, min_size=4, max_size=4),
+    path=st.sampled_from(["straight", "x_then_y", "y_then_x"]),
+    lead_v=st.floats(0.05, 2.0),
+)
+def test_a_slot_moves_back_no_faster_than_its_bound(start, target, path, lead_v):
+    """A follower may not reverse: a slot moving back (l_x* decreasing) faster
+    than its leader drives on would ask it to.  Bounded, the stage slows as a
+    whole along the same paths, still arrives, and an unbounded row is as before."""
+    a = np.array(start, dtype=float)
+    b = np.array(target[: len(a)], dtype=float)
+    tr = SlotTransition(start=a, target=b, stages=(), path=path)
+    dt, vmax = 0.05, 1.5
+    back = np.full(len(a), lead_v)
+    cur, done = a.copy(), False
+    for _ in range(20000):
+        nxt, rate, done = step_slots(cur, tr, dt, vmax, back)
+        assert (cur[:, 0] - nxt[:, 0]).max() <= lead_v * dt * (1 + 1e-9) + 1e-12
+        assert np.linalg.norm(nxt - cur, axis=-1).max() <= vmax * dt * (1 + 1e-9) + 1e-12
+        np.testing.assert_allclose(nxt - cur, rate * dt, atol=1e-9)
+        cur = nxt
+        if done:
+            break
+    assert done and np.allclose(cur, b)
+    free = step_slots(a, tr, dt, vmax)[0]
+    np.testing.assert_allclose(step_slots(a, tr, dt, vmax, np.full(len(a), np.inf))[0], free)

@@ -64,6 +64,7 @@ SPLIT_CONFIRM_S = 1.5  # the split must fit the narrowest channels seen this lon
 BLOCK_REPORT_GAP_S = 30.0  # a block declared again this soon after the last report is the same one
 TRAIL_CHECK_STEP_M = 0.5  # the leader's trail is read at this step when slots are checked against the walls
 WALL_CHECK_POINTS = 21  # points of the followers' straight way to a wider formation checked against the walls
+STANDING_MPS = 0.2  # a leader slower than this stands: its slots may move back at the slot speed (see _back_bound)
 BLOCK_CONFIRM_S = 0.5  # nothing fits for this long before the fleet is declared blocked (one scan can be wrong)
 
 
@@ -192,7 +193,7 @@ class DecisionBrain:
         if not self.baseline:
             changes += self._decide(t, poses)
         if self.tr is not None:
-            self.slots, self.slot_rate, done = step_slots(self.slots, self.tr, dt, self.s.slot_speed_mps)
+            self.slots, self.slot_rate, done = step_slots(self.slots, self.tr, dt, self.s.slot_speed_mps, self._back_bound(speeds))
             if done:
                 self.tr = None
                 self.slot_rate = np.zeros_like(self.slots)
@@ -236,6 +237,18 @@ class DecisionBrain:
             changes=tuple(changes),
             telemetry=telemetry,
         )
+
+    def _back_bound(self, speeds: np.ndarray) -> np.ndarray:
+        """How fast each slot may move back (l_x* decreasing): its leader's speed
+        while that leader drives on, no bound once it stands (below
+        ``STANDING_MPS``).  A follower may not reverse (v_min = 0): a slot moving
+        back faster than its leader drives on turned a follower round on the
+        spot, into its neighbour 1.2-1.6 m away in a column reshape behind a
+        leader slowed to 0.3 m/s (sweep seed 1, 0039, 0060, 0176).  Bounded for a
+        standing leader too, a change that needed slots to move back never
+        ended where the leader waited at its stop point for it (14 more worlds blocked)."""
+        lead_v = np.nan_to_num(np.asarray(speeds, dtype=float)[np.maximum(self.leader_of, 0), 0], nan=0.0)
+        return np.where(lead_v >= STANDING_MPS, lead_v, np.inf)
 
     # -------------------------------------------------------------- steering
     def _footprint(self, g: SubFleet) -> tuple[float, float]:

@@ -51,6 +51,7 @@ MIN_SLOT_GAP_M = 0.5  # free space between two vehicles (and the leader) at thei
 PATHS = ("straight", "x_then_y", "y_then_x")
 _MIRROR = {"straight": "straight", "x_then_y": "y_then_x", "y_then_x": "x_then_y"}
 _TOL = 1e-9
+BACK_BISECTIONS = 20  # a bounded step is found to a millionth of itself
 
 
 @dataclass(frozen=True)
@@ -387,14 +388,20 @@ class SlotTransition:
         return self.stages + ((rest,) if rest else ())
 
 
-def step_slots(current: np.ndarray, tr: SlotTransition, dt: float, max_speed: float) -> tuple[np.ndarray, np.ndarray, bool]:
+def step_slots(current: np.ndarray, tr: SlotTransition, dt: float, max_speed: float,
+               max_back_mps: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, bool]:
     """Advance slots by ``dt`` along ``tr``: returns (slots, slot_rate, done).
 
     Rate limited and continuous: no slot moves more than ``max_speed * dt``
     along its path in one step, so slots never jump.  The followers of the
     active stage (the first with someone not yet arrived) move synchronously,
     each at the speed that brings all of them in at the same time, which for a
-    pure scaling keeps the formation a scaled copy of itself throughout."""
+    pure scaling keeps the formation a scaled copy of itself throughout.
+
+    ``max_back_mps[r]``: the fastest row ``r``'s slot may move back (l_x*
+    decreasing; inf: no bound).  A follower keeps up with a slot that moves
+    back no faster than its leader drives on, and with a faster one only by
+    reversing.  The stage slows as a whole, so its paths stay the ones staged."""
     cur = np.array(current, dtype=float)
     tgt = np.asarray(tr.target, dtype=float)
     rate = np.zeros_like(cur)
@@ -412,14 +419,27 @@ def step_slots(current: np.ndarray, tr: SlotTransition, dt: float, max_speed: fl
         lengths = {r: sum(norms[r]) for r in rows}
         longest = max(lengths.values())
         frac = min(1.0, max_speed * dt / longest) if longest > 0.0 else 1.0
+        new = {r: _advance(cur[r], legs[r], norms[r], lengths[r] * frac) for r in rows}
+        if max_back_mps is not None and _too_far_back(cur, new, rows, max_back_mps, dt):
+            # the largest step that keeps every slot within its bound (a path's corner can lie inside the step)
+            lo, hi = 0.0, frac
+            for _ in range(BACK_BISECTIONS):
+                mid = 0.5 * (lo + hi)
+                trial = {r: _advance(cur[r], legs[r], norms[r], lengths[r] * mid) for r in rows}
+                lo, hi = (lo, mid) if _too_far_back(cur, trial, rows, max_back_mps, dt) else (mid, hi)
+            frac = lo
+            new = {r: _advance(cur[r], legs[r], norms[r], lengths[r] * frac) for r in rows}
         for r in rows:
-            new = _advance(cur[r], legs[r], norms[r], lengths[r] * frac)
             if frac >= 1.0:
-                new = tgt[r].copy()  # land exactly, no rounding residue
-            rate[r] = (new - cur[r]) / dt
-            cur[r] = new
+                new[r] = tgt[r].copy()  # land exactly, no rounding residue
+            rate[r] = (new[r] - cur[r]) / dt
+            cur[r] = new[r]
         return cur, rate, bool(np.all(np.abs(cur - tgt) <= _TOL))
     return cur, rate, True
+
+
+def _too_far_back(cur: np.ndarray, new: dict, rows: list[int], max_back_mps: np.ndarray, dt: float) -> bool:
+    return any(cur[r][0] - new[r][0] > max(float(max_back_mps[r]), 0.0) * dt for r in rows)
 
 
 def remaining_path_m(current: np.ndarray, tr: SlotTransition) -> float:

@@ -145,19 +145,21 @@ def test_generated_changes_keep_vehicles_apart_and_paths_uncrossed(a, sa, b, sb)
 
 
 slot = st.tuples(st.floats(-20, 20), st.floats(-20, 20))
+slot_path = st.sampled_from(["straight", "x_then_y", "y_then_x"])
+
+
+@st.composite
+def slot_change(draw, min_size: int, max_size: int):
+    """(start, target) slots of a change, the same number of rows."""
+    start = draw(st.lists(slot, min_size=min_size, max_size=max_size))
+    target = draw(st.lists(slot, min_size=len(start), max_size=len(start)))
+    return np.array(start, dtype=float), np.array(target, dtype=float)
 
 
 @settings(max_examples=60, deadline=None)
-@given(
-    start=st.lists(slot, min_size=1, max_size=5),
-    target=st.lists(slot, min_size=5, max_size=5),
-    path=st.sampled_from(["straight", "x_then_y", "y_then_x"]),
-    dt=st.floats(0.01, 0.5),
-    vmax=st.floats(0.1, 3.0),
-)
-def test_slot_interpolation_rate_limited_and_continuous(start, target, path, dt, vmax):
-    a = np.array(start, dtype=float)
-    b = np.array(target[: len(a)], dtype=float)
+@given(change=slot_change(1, 5), path=slot_path, dt=st.floats(0.01, 0.5), vmax=st.floats(0.1, 3.0))
+def test_slot_interpolation_rate_limited_and_continuous(change, path, dt, vmax):
+    a, b = change
     tr = SlotTransition(start=a, target=b, stages=((0,),) if len(a) > 1 else (), path=path)
     budget = int(np.abs(b - a).sum() / (vmax * dt)) + 10 * len(a)  # stages run one after another
     traj, rates, done = execute(tr, dt=dt, vmax=vmax, steps=budget)
@@ -168,21 +170,13 @@ def test_slot_interpolation_rate_limited_and_continuous(start, target, path, dt,
     np.testing.assert_allclose(np.diff(traj, axis=0), rates * dt, atol=1e-9)
 
 
-
-
 @settings(max_examples=60, deadline=None)
-@given(
-    start=st.lists(slot, min_size=2, max_size=4),
-    target=st.lists(slot, min_size=4, max_size=4),
-    path=st.sampled_from(["straight", "x_then_y", "y_then_x"]),
-    lead_v=st.floats(0.05, 2.0),
-)
-def test_a_slot_moves_back_no_faster_than_its_bound(start, target, path, lead_v):
+@given(change=slot_change(2, 4), path=slot_path, lead_v=st.floats(0.05, 2.0))
+def test_a_slot_moves_back_no_faster_than_its_bound(change, path, lead_v):
     """A follower may not reverse: a slot moving back (l_x* decreasing) faster
     than its leader drives on would ask it to.  Bounded, the stage slows as a
     whole along the same paths, still arrives, and an unbounded row is as before."""
-    a = np.array(start, dtype=float)
-    b = np.array(target[: len(a)], dtype=float)
+    a, b = change
     tr = SlotTransition(start=a, target=b, stages=(), path=path)
     dt, vmax = 0.05, 1.5
     back = np.full(len(a), lead_v)

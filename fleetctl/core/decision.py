@@ -265,8 +265,7 @@ class DecisionBrain:
         to drop back to; sweep seed 1, world 0021)."""
         if self.tr is None or len(self.groups) != 1 or not isinstance(g.pilot, SubFleetPilot):
             return math.inf
-        to_end = self.route.total - self.route.project_point(float(pose[0]), float(pose[1]))[0]
-        room = min(g.pilot.clear_ahead_m - self.s.stop_margin_m, to_end)
+        room = g.pilot.room_ahead(self.route.project_point(float(pose[0]), float(pose[1]))[0])
         if not math.isfinite(room):
             return math.inf
         left = remaining_path_m(self.slots, self.tr)
@@ -617,10 +616,7 @@ class DecisionBrain:
         lo, hi = lane.n_lo + half, lane.n_hi - half
         route = self.route
         v_now = max(self.lead_speed, 0.0)
-        room = math.inf
-        if isinstance(g.pilot, SubFleetPilot):
-            to_end = self.route.total - s_now
-            room = max(min(g.pilot.clear_ahead_m - self.s.stop_margin_m, to_end), 0.0)
+        room = max(g.pilot.room_ahead(s_now), 0.0) if isinstance(g.pilot, SubFleetPilot) else math.inf
 
         def walls(slots: np.ndarray, tau: np.ndarray, duration: float) -> float:
             k, n = slots.shape[0], slots.shape[1] - 1

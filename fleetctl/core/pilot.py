@@ -139,6 +139,12 @@ class SubFleetPilot:
         psi = max(min(psi, MAX_DRIFT_HEADING_RAD), -MAX_DRIFT_HEADING_RAD)
         return max(clear, band_clearance(surf, n_now, lo, hi, cfg, math.tan(psi), drift))
 
+    def room_ahead(self, s_now: float) -> float:
+        """Metres the leader at route position ``s_now`` may still drive: to its stop
+        point (``stop_margin_m`` before the first surface in its strip) or the
+        mission's end, whichever is nearer (< 0 past the stop point)."""
+        return min(self.clear_ahead_m - self.settings.stop_margin_m, self.route.total - s_now)
+
     def stop_cap(self) -> float:
         """The fastest the leader may drive and still stop ``stop_margin_m`` before
         the first surface in its strip, braking a little gentler than the
@@ -161,17 +167,17 @@ class SubFleetPilot:
         slots around the leader and the mission completes."""
         return self._braking_speed(self.route.total - s_now)
 
-    def _steeper_turn(self, lateral_err: float, to_end_m: float) -> SteeringSettings | None:
+    def _steeper_turn(self, lateral_err: float, s_now: float) -> SteeringSettings | None:
         """Steering settings with a larger heading offset when the lateral move
         the lane asks for does not fit in the clear road ahead at the usual
         one (a sub-fleet heading for the channel of a wide block), or in what is
-        left of the mission (``to_end_m``): the offset that covers the move
+        left of the mission (:meth:`room_ahead`): the offset that covers the move
         before the stop point, with a third to spare, up to ``MAX_STEEP_HEADING_DEG``.
         None: the usual settings do.  A leader back from a channel 21 m over
         with 60 m to go stopped at the end 5 m off the route, where eq. 31
         held its fleet's spacing below nominal (sweep seed 1, world 0074)."""
         st = self.settings.steering
-        room = min(self.clear_ahead_m - self.settings.stop_margin_m, to_end_m)
+        room = self.room_ahead(s_now)
         if not math.isfinite(room) or abs(lateral_err) <= 4.0 * st.deadband_m:
             return None
         need = math.degrees(math.atan2(1.3 * abs(lateral_err), max(room, 1.0)))
@@ -262,7 +268,7 @@ class SubFleetPilot:
         # formation for a split sub-fleet (past a wide block it would otherwise hold
         # a place tens of metres off, beyond the other sub-fleet's sight, and never merge)
         out = steer(n_now, psi, route_w, lo, hi, w_l, w_r, keep, v0, beta1, s.influence, s.steering, self.tan_theta, self.home_n, squeeze)
-        steep = self._steeper_turn(out.n_target - n_now, self.route.total - s_now)
+        steep = self._steeper_turn(out.n_target - n_now, s_now)
         if steep is not None:
             out = steer(n_now, psi, route_w, lo, hi, w_l, w_r, keep, v0, beta1, s.influence, steep, self.tan_theta, self.home_n, squeeze)
             # turning, a follower l metres to the side drives l * w faster or slower than its

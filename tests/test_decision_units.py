@@ -86,6 +86,20 @@ def test_a_sub_fleet_never_takes_a_channel_across_its_place():
     assert choose_gap(gaps, 0.0, "right", 6.0).n_lo == -16.4
 
 
+def test_a_sub_fleet_takes_the_channel_on_its_side_that_holds_it_bare_before_one_across_its_place():
+    """World 0026 of the seed-1 sweep: a column split 1 m beside the right
+    channel's edge; the left sub-fleet needs 9.0 m (8.0 m bare), its own channel
+    reads 8.9 m and the right channel, which reaches across its place, fits."""
+    gaps = [Gap(-18.7, -4.7, False, False), Gap(9.8, 18.7, False, False)]
+    assert choose_gap(gaps, -5.7, "left", 9.0, 8.0).n_lo == 9.8
+    assert choose_gap(gaps, -5.7, "left", 9.0).n_lo == -18.7  # not told what holds it bare: what fits
+    assert choose_gap(gaps, -5.7, "left", 9.0, 9.5).n_lo == -18.7  # its own side too narrow even bare
+    assert choose_gap(gaps, -4.4, "right", 6.0, 5.0).n_lo == -18.7
+    # a sliver on its own side is no channel: past the obstacle, the road it is in
+    road = [Gap(-22.0, -19.5, False, False), Gap(-19.0, 19.0, False, False)]
+    assert choose_gap(road, -4.4, "right", 6.0, 5.0).n_lo == -19.0
+
+
 def test_a_split_sub_fleet_keeps_the_channel_it_took_when_it_reads_narrow():
     """LeaderPerception re-chooses by side only when the side changes; after that
     the gap overlapping the last one is the lane, even when another fits better."""
@@ -150,22 +164,29 @@ def test_a_sub_fleet_ahead_of_its_place_waits_and_one_behind_catches_up_bounded(
 
     settings = DecisionSettings()
     bearings = np.radians(np.arange(-180, 180, 5))
-    ranges = np.where(np.abs(np.abs(bearings) - np.pi / 2) < 0.05, 10.0, np.nan)  # a 20 m road, nothing ahead
 
-    def speed(gap_m: float) -> float:
+    def speed(gap_m: float, half_road_m: float = 10.0) -> float:
+        ranges = np.where(np.abs(np.abs(bearings) - np.pi / 2) < 0.05, half_road_m, np.nan)  # nothing ahead
         pilot = SubFleetPilot(Route(np.array([[-10.0, 0.0], [500.0, 0.0]])), settings, PAPER_GEOMETRY)
         pose, fp = np.array([0.0, 0.0, 0.0]), (1.0, 1.0)
         v = settings.cruise_speed_mps
         for k in range(200):  # 10 s: the smoother's ramps settle
             pilot.sense(RangeScan(0.05 * k, -math.pi, math.radians(5), ranges, 0.1, 60.0), pose, fp, None, 0.0, 3.0)
-            v, _ = pilot.command(pose, (v, 0.0), 0.05, fp, 5.0, gap_m)
+            v, _ = pilot.command(pose, (v, 0.0), 0.05, fp, 5.0, gap_m, spacing_floor_m=5.0)
         return v
 
-    v0, up = settings.cruise_speed_mps, settings.catch_up_mps
+    v0, up, gain = settings.cruise_speed_mps, settings.catch_up_mps, settings.catch_up_gain
     assert speed(0.0) == pytest.approx(v0, abs=0.05)
     assert speed(50.0) == pytest.approx(v0 + up, abs=0.05)  # behind: bounded catch-up
-    assert speed(-1.0) == pytest.approx(v0 - settings.catch_up_gain, abs=0.05)  # a little ahead: eases off
+    assert speed(-1.0) == pytest.approx(v0 - gain, abs=0.05)  # a little ahead: eases off
     assert speed(-50.0) == pytest.approx(0.0, abs=1e-6)  # far ahead: it waits
+    # squeezed in a 2.8 m road: ahead of its place it is held to v0 + gain * gap, not slowed
+    # twice (the headway cap asks a speed: a sub-leader told to match the leader's
+    # 1.1 m/s, its steering already slowed, crawled at 0.4 m/s: sweep seed 1, 0026)
+    slow = speed(0.0, 1.4)
+    assert 0.0 < slow < v0 - 2.0 * gain
+    assert speed(-2.0, 1.4) == pytest.approx(slow, abs=0.01)
+    assert speed(-(v0 - 0.5 * slow) / gain, 1.4) == pytest.approx(0.5 * slow, abs=0.01)
 
 
 def test_a_slow_leader_turns_no_faster_than_its_followers_beside_it_can_follow():
@@ -324,3 +345,36 @@ def test_slots_move_back_no_faster_than_a_moving_leader_drives():
     assert np.allclose(brain._back_bound(speeds)[1:], 0.6)
     speeds[0, 0] = 0.5 * STANDING_MPS
     assert np.isinf(brain._back_bound(speeds)[1:]).all()
+
+
+def test_a_fleet_that_fits_one_channel_as_it_is_takes_it_whole_instead_of_splitting():
+    """_maybe_split: a column standing 3 cm across the right channel's edge is
+    "in the way" of the obstacle, but it fits that 14 m channel as it is; split,
+    its left sub-fleet had 20 m to cross to a channel it reached only at the
+    obstacle's face (sweep seed 1, 0026).  A line abreast that fits neither splits."""
+    from fleetctl.core.corridor import Gap
+    from fleetctl.core.decision import SPLIT_CONFIRM_S
+    from fleetctl.core.perception import CHANNEL_CONFIRM_SCANS, Lane
+
+    def splits(formation: str) -> bool:
+        brain, lib = _paper_brain()
+        g = brain.groups[0]
+        if formation != g.formation:
+            brain._formation_change(0.0, g, 4.0)  # into the column
+            brain.slots, brain.tr = brain.target.copy(), None
+        p = g.pilot.perception
+        p.lane = Lane(-18.7, -4.7, 0.0)
+        p.gaps = [Gap(-18.7, -4.7, False, False), Gap(2.0, 18.7, False, False)]  # 14.0 / 16.7 m: the split fits
+        poses = np.zeros((lib.spec.vehicles, 3))
+        poses[0] = (40.0, -5.67, 0.0)
+        for k in range(CHANNEL_CONFIRM_SCANS + int(2.0 * SPLIT_CONFIRM_S / 0.1)):
+            p.counters["scans"] += 1
+            change = brain._maybe_split(0.1 * k, g, poses)
+            if change is not None:
+                assert change.kind == "split" and 0.1 * k >= SPLIT_CONFIRM_S  # confirmed over SPLIT_CONFIRM_S
+                return True
+        return False
+
+    assert not splits("column")
+    assert splits("line_abreast")
+

@@ -678,7 +678,8 @@ class DecisionBrain:
             g.split_since = None  # nothing in the way (or the fleet's own lane is clear: scaling handles the rest)
             return None
         left_gap, right_gap = channels
-        hit = self._split_confirmed(t, g, left_gap.width, right_gap.width)
+        whole = max(left_gap.width, right_gap.width) >= self._fit_width(g) + self.lib.spec.hysteresis_m
+        hit = self._split_confirmed(t, g, left_gap.width, right_gap.width, whole)
         if hit is None:
             return None  # the formation logic takes the fleet into one channel instead
         f, spacing = hit
@@ -707,16 +708,26 @@ class DecisionBrain:
             factors.update({"S_1": round(road.S_1, 3), "theta_1": round(road.theta_1, 4), "S_2": round(road.S_2, 3), "theta_2": round(road.theta_2, 4)})
         return FormationChange(round(t, 3), "split", f.name, f"obstacle ahead, channels {w1:.1f} / {w2:.1f} m", factors)
 
-    def _split_confirmed(self, t: float, g: SubFleet, left: float, right: float) -> tuple | None:
+    def _split_confirmed(self, t: float, g: SubFleet, left: float, right: float, whole: bool) -> tuple | None:
         """The library's split that fits the channels, once the channels have
         been in view for ``SPLIT_CONFIRM_S`` and it has fitted them throughout
         the last ``SPLIT_CONFIRM_S``.  An obstacle coming into the look-ahead
         is seen in part at first (its far corners beyond the window): its
-        channels read metres off (10.4 m for a true 2.6 m, or for a true 18 m)."""
+        channels read metres off (10.4 m for a true 2.6 m, or for a true 18 m).
+
+        No split while the fleet as it is fits one channel with the library's
+        hysteresis to spare (``whole``): it takes that channel whole
+        (:meth:`_choose_passage`).  Without the hysteresis, a line abreast
+        needing 23.0 m beside a 21 m channel read 23.1 m for a scan, scaled down
+        into it and never split.  Split instead, a
+        column 3 cm across the right channel's edge sent its left sub-fleet
+        20 m over to a channel it reached only at the obstacle's face (sweep
+        seed 1, 0026; 0058, 0099, 0148 and 0155 stood before their obstacles
+        the same way)."""
         if g.split_since is None:
             g.split_since, g.split_fits_since = t, None
         g.split_widths = (left, right)
-        hit = self.lib.split_fitting(left, right)
+        hit = None if whole else self.lib.split_fitting(left, right)
         if hit is None:
             g.split_fits_since = None
             return None

@@ -78,10 +78,12 @@ class LeaderPerception:
         self._chosen: Gap | None = None  # the free gap the last scan's lane was measured on
         self._end_window: CorridorSettings | None = None  # the look-ahead cut at the mission's end (_ahead_window)
 
-    def update(self, scan: RangeScan, pose: np.ndarray, n_pref: float, side: str | None, min_width: float, fit_width: float = 0.0) -> None:
+    def update(self, scan: RangeScan, pose: np.ndarray, n_pref: float, side: str | None, min_width: float, fit_width: float = 0.0,
+               bare_width: float = 0.0) -> None:
         """Digest one scan. ``n_pref``: where in the road the fleet wants to be
         (route frame); ``side``: "left"/"right" to take the outermost channel on
-        that side (a sub-fleet passing an obstacle), else the gap nearest n_pref."""
+        that side (a sub-fleet passing an obstacle, :func:`choose_gap` with
+        ``fit_width`` and ``bare_width``), else the gap nearest n_pref."""
         self.counters["scans"] += 1
         self.blockage_pending = False
         self.road = self.estimator.update(scan)
@@ -92,7 +94,7 @@ class LeaderPerception:
         self.gaps = [g for g in ahead if g.width >= min_width]
         gap = self._own_channel() if side is not None and side == self._side else None
         if gap is None:
-            gap = choose_gap(self.gaps, n_pref, side, fit_width)
+            gap = choose_gap(self.gaps, n_pref, side, fit_width, bare_width)
         self._side, self._chosen = side, gap
         if gap is None:
             self.counters["no_gap"] += 1
@@ -193,7 +195,7 @@ class LeaderPerception:
         return 0.0 < near <= within_m
 
 
-def choose_gap(gaps: list[Gap], n_pref: float, side: str | None, fit_width: float = 0.0) -> Gap | None:
+def choose_gap(gaps: list[Gap], n_pref: float, side: str | None, fit_width: float = 0.0, bare_width: float = 0.0) -> Gap | None:
     """The lane: for a sub-fleet passing on ``side``, the outermost gap on that
     side that the sub-fleet fits in (slivers of free space are not channels);
     otherwise the gap at, or nearest to, ``n_pref``.
@@ -204,14 +206,24 @@ def choose_gap(gaps: list[Gap], n_pref: float, side: str | None, fit_width: floa
     gap on its side fits (a channel read narrow) it keeps the outermost one
     there and its spacing follows that channel.  Taking "any gap it fits"
     instead sent a sub-fleet across to the other, wider channel and into the
-    obstacle's face."""
+    obstacle's face.
+
+    A gap whose middle lies on the sub-fleet's side of its place, and that
+    holds its formation without the margins (``bare_width``), is its channel
+    before any gap that reaches across its place: a column split just beside
+    the right channel's edge (n = -5.7, the edge at -4.7) had both channels
+    on the left sub-fleet's side; its own, 9.2 m wide for the 9.0 m it
+    needed, read 8.9 m, and it took the right one with the other sub-fleet
+    (sweep seed 1, 0026: three contacts)."""
     if not gaps:
         return None
     if side in ("left", "right"):
         left = side == "left"
         own = [g for g in gaps if (g.n_hi >= n_pref if left else g.n_lo <= n_pref)] if math.isfinite(n_pref) else []
         pool = own or gaps
-        fits = [g for g in pool if g.width >= fit_width] or (own or [max(gaps, key=lambda g: g.width)])
+        beside = [g for g in own if (g.centre >= n_pref if left else g.centre <= n_pref)]
+        fits = ([g for g in beside if g.width >= fit_width] or [g for g in beside if g.width >= bare_width > 0.0]
+                or [g for g in pool if g.width >= fit_width] or own or [max(gaps, key=lambda g: g.width)])
         return max(fits, key=lambda g: g.n_hi) if left else min(fits, key=lambda g: g.n_lo)
     inside = [g for g in gaps if g.n_lo <= n_pref <= g.n_hi]
     if inside:

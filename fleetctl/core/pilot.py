@@ -107,7 +107,7 @@ class SubFleetPilot:
         # neither back nor out (sweep seed 1, worlds 0001, 0198)
         self.split = side is not None
         self.home_n = (n_pref if math.isfinite(n_pref) else None) if self.split else 0.0
-        self.perception.update(scan, pose, pref, side, self.settings.lane_min_width_m, fit_m)
+        self.perception.update(scan, pose, pref, side, self.settings.lane_min_width_m, fit_m, fit_m - 2.0 * self.width_margin_m)
         self.scan_stamp_s = scan.stamp_s
         self.clear_ahead_m = self._clear_ahead(scan, pose, s_now, n_now, psi, footprint)
 
@@ -275,14 +275,19 @@ class SubFleetPilot:
             # leader: the steep turn keeps that within STEEP_TURN_SLACK_MPS
             w_fleet = STEEP_TURN_SLACK_MPS / max(w_l, w_r)
             out = dataclasses.replace(out, w=min(max(out.w, route_w - w_fleet), route_w + w_fleet))
-        # split: close the along-road gap between the sub-fleets.  Scaling the
-        # steering speed (not adding to it) keeps every slow-down the factors
-        # ask for near a boundary or the obstacle, and bounds the speed by
-        # v_0 + catch_up_mps.  A sub-fleet ahead of its place eases off down to
-        # a stop: it waits for a stalled partner instead of driving on without
-        # it (bounded at -catch_up_mps, one ran 170 m past the mission's end)
+        # split: close the along-road gap between the sub-fleets.  Behind its
+        # place, the steering speed is scaled up (not added to), which keeps every
+        # slow-down the factors ask for near a boundary or the obstacle, and
+        # bounds the speed by v_0 + catch_up_mps.  Ahead of it (or held behind a
+        # vehicle of another sub-fleet: DecisionBrain._headway_capped), the speed
+        # is capped at v_0 + gain * gap, down to a stop: it waits for a stalled
+        # partner instead of driving on without it (bounded at -catch_up_mps, one
+        # ran 170 m past the mission's end).  Scaled there too, a sub-leader 3.4 m
+        # behind the leader, told to match the leader's 1.1 m/s, was slowed twice
+        # (0.4 m/s), and the leader's follower behind it drove into it (sweep seed 1, 0026)
         dv = min(max(s.catch_up_gain * gap_m, -v0), s.catch_up_mps)
-        v = min(out.v * (v0 + dv) / v0, self.stop_cap(), self.end_cap(s_now))
+        v = out.v * (v0 + dv) / v0 if dv >= 0.0 else min(out.v, v0 + dv)
+        v = min(v, self.stop_cap(), self.end_cap(s_now))
         # narrow: a boundary within l_0 = w + d of the fleet with d its lateral keep, whether or
         # not it slows the fleet (squeeze_keep): where the metrics look for weaving
         l_l, l_r, l_keep = boundary_distances(n_now, lo, hi, w_l, w_r, keep)

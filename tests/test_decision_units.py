@@ -378,3 +378,29 @@ def test_a_fleet_that_fits_one_channel_as_it_is_takes_it_whole_instead_of_splitt
     assert not splits("column")
     assert splits("line_abreast")
 
+
+def test_a_leader_held_slow_by_the_decision_maker_turns_as_slowly_as_its_speed_allows():
+    """command(speed_cap_mps=...): the decision-maker's cap (a change to finish
+    before the stop point) is applied before the turn is bounded by the speed
+    (spread_cap).  Capped after, a leader held to 0.3 m/s on a bend turned as if
+    at 2 m/s; its followers 20 m to each side would have had to reverse, stood,
+    and were left behind (sweep seed 1, 0034)."""
+    from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings
+    from fleetctl.core.interfaces import RangeScan
+    from fleetctl.core.pilot import SPREAD_TURN_SLACK_MPS, SubFleetPilot
+
+    settings = DecisionSettings()
+    route = Route(np.array([[-10.0, 0.0], [10.0, 0.0], [60.0, 40.0]]))  # bends left 39 degrees at x = 10
+    bearings = np.radians(np.arange(-180, 180, 5))
+    ranges = np.where(np.abs(np.abs(bearings) - np.pi / 2) < 0.05, 25.0, np.nan)
+    wide = (20.0 + 1.0, 20.0 + 1.0)  # followers 20 m to each side
+    for cap, bounded in ((0.3, True), (math.inf, False)):
+        pilot = SubFleetPilot(route, settings, PAPER_GEOMETRY)
+        pose, v, w, turns = np.array([8.0, 0.0, 0.0]), 0.3, 0.0, []
+        for k in range(100):
+            pilot.sense(RangeScan(0.05 * k, -math.pi, math.radians(5), ranges, 0.1, 60.0), pose, wide, None, 0.0, 3.0)
+            v, w = pilot.command(pose, (v, w), 0.05, wide, 5.0, 0.0, speed_cap_mps=cap)
+            turns.append(abs(w))
+            assert v <= cap + 1e-9
+        limit = (0.3 + SPREAD_TURN_SLACK_MPS) / 20.0
+        assert (max(turns) <= limit + 1e-9) == bounded, (max(turns), limit)

@@ -209,8 +209,8 @@ class DecisionBrain:
                 # within a step of its smallest spacing a formation has nothing left to give,
                 # and one settled at eq. 31's spacing is not being squeezed any further
                 floor = g.spacing if self._settled(g) else self.lib.get(g.formation).min_spacing + SPACING_STEP_M
-                v, w = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap, self._depth(g), floor)
-                cmds[g.leader] = (min(v, self._change_cap(g, poses[g.leader])), w)
+                cmds[g.leader] = g.pilot.command(poses[g.leader], speeds[g.leader], dt, steer_fp, g.spacing, gap, self._depth(g), floor,
+                                                 self._change_cap(g, poses[g.leader]))
             names = self._telemetry_names.get(g.leader)
             if names is None:
                 names = self._telemetry_names[g.leader] = {}

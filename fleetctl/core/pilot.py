@@ -211,14 +211,19 @@ class SubFleetPilot:
         return self.lateral_keep(footprint, spacing)
 
     def command(self, pose: np.ndarray, speed: tuple[float, float], dt: float, footprint: tuple[float, float], spacing: float, gap_m: float,
-                depth_m: float = 0.0, spacing_floor_m: float = 0.0) -> tuple[float, float]:
+                depth_m: float = 0.0, spacing_floor_m: float = 0.0, speed_cap_mps: float = math.inf) -> tuple[float, float]:
         """(v, w) along the route between the perceived lane's bounds, smoothed.
         ``depth_m``: how far behind the leader its (sub-)fleet's deepest slot is;
         it bounds how fast a slow leader turns (:meth:`spread_cap`).  ``spacing_floor_m``:
         the spacing at or below which its formation has no step of spacing left
-        to give (:meth:`squeeze_keep`)."""
+        to give (:meth:`squeeze_keep`).  ``speed_cap_mps``: the most the
+        decision-maker lets it drive (a change to finish before its stop
+        point), applied before the turn is bounded by the speed: capped after,
+        a leader held to 0.3 m/s turned as if at 2 m/s, and its followers 20 m
+        to each side, which would have had to reverse, stood and were left
+        behind (sweep seed 1, 0034)."""
         v, w = self._steer(pose, footprint, spacing, gap_m, spacing_floor_m)
-        v, w = self.smoother(v, w, dt, float(speed[0]), float(speed[1]))
+        v, w = self.smoother(min(v, speed_cap_mps), w, dt, float(speed[0]), float(speed[1]))
         cap = self.spread_cap(footprint, depth_m, v)
         return v, min(max(w, -cap), cap)
 

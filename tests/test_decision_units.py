@@ -404,3 +404,36 @@ def test_a_leader_held_slow_by_the_decision_maker_turns_as_slowly_as_its_speed_a
             assert v <= cap + 1e-9
         limit = (0.3 + SPREAD_TURN_SLACK_MPS) / 20.0
         assert (max(turns) <= limit + 1e-9) == bounded, (max(turns), limit)
+
+
+def test_a_blocked_fleet_keeps_its_margin_clear_ahead_and_stops_before_a_channel_it_only_squeezes_into():
+    """_strip: a blocked fleet's stop strip carries the library's margin.  A blocked
+    column's 2.5 m strip (footprint plus half the margin) fitted a 2.9 m channel
+    its 3.0 m fit width did not, and it crept 30 m into it 0.3 m from the walls
+    (sweep seed 1, 0082)."""
+    from fleetctl.core.interfaces import RangeScan
+    from sim_backend.range_sensor import RangeSensor, RangeSensorSpec
+    from sim_backend.world import Polyline, World, WorldSpec
+
+    brain, lib = _paper_brain()
+    g = brain.groups[0]
+    brain._formation_change(0.0, g, 4.0)  # the column
+    brain.slots, brain.tr = brain.target.copy(), None
+    assert brain._strip(g) == brain._footprint(g)
+    g.blocked = True
+    pad = 0.5 * lib.spec.width_margin_m
+    assert brain._strip(g) == pytest.approx(tuple(w + pad for w in brain._footprint(g)))
+
+    half = 1.45  # a 2.9 m channel from x = 30: the column (2 m, 0.5 m margins) needs 3.0 m
+    world = World(WorldSpec(boundaries=(Polyline(((-50.0, 7.0), (30.0, 7.0), (30.0, half), (200.0, half))),
+                                        Polyline(((-50.0, -7.0), (30.0, -7.0), (30.0, -half), (200.0, -half))))))
+    pose = np.array([20.0, 0.0, 0.0])  # 10 m before it: nearer, the sectors read the channel its true width
+    scan = RangeSensor(RangeSensorSpec(noise_sigma_m=0.0)).scan(pose, world, 0.0, np.random.default_rng(0))
+    assert isinstance(scan, RangeScan)
+    clear = {}
+    for blocked in (False, True):
+        g.blocked = blocked
+        g.pilot.sense(scan, pose, brain._strip(g), None, 0.0, brain._fit_width(g))
+        clear[blocked] = g.pilot.clear_ahead_m
+    assert clear[False] == math.inf  # the strip fits the channel: nothing to stop for
+    assert 10.0 <= clear[True] <= 13.0  # the channel's mouth, 10 m ahead (12.4 m as the 5-degree sectors place its walls)

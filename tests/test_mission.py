@@ -64,6 +64,20 @@ def test_leader_that_stops_early_never_completes_and_is_reported_blocked():
     assert "leader 0" in mon.blocked["why"]
 
 
+def test_a_stall_the_fleet_drives_on_from_is_no_block():
+    """blocked is the stall the fleet is in at the end: one that stood 10 s while it
+    reshaped, then drove on to 98 % of its mission, was reported blocked at 23 %
+    (sweep seed 1, 0159)."""
+    mon = monitor(stall_s=10.0)
+    drive(mon, np.linspace(0.0, 23.0, 24))
+    drive(mon, [23.0] * 30)  # 15 s standing
+    assert mon.blocked is not None and mon.blocked["where"]["x"] == pytest.approx(23.0)
+    drive(mon, np.linspace(23.5, 98.0, 60))
+    assert mon.blocked is None and mon.completed_at is None
+    drive(mon, [98.0] * 30)  # stands again, short of the end: that is its block
+    assert mon.blocked is not None and mon.blocked["where"]["x"] == pytest.approx(98.0)
+
+
 def test_a_leader_waiting_at_the_end_for_its_fleet_is_not_blocked():
     mon = monitor(stall_s=10.0)
     out = ((0.0, -2.0), (0.0, 0.0))  # a follower 2 m out

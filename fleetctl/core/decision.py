@@ -187,7 +187,7 @@ class DecisionBrain:
             if scan is not None:
                 if math.isnan(g.n_pref):
                     g.n_pref = self.route.heading_error(poses[g.leader])[1]
-                g.pilot.sense(scan, poses[g.leader], self._footprint(g), g.side, g.n_pref, self._fit_width(g), g.lane_hint)
+                g.pilot.sense(scan, poses[g.leader], self._strip(g), g.side, g.n_pref, self._fit_width(g), g.lane_hint)
         self.gaps = self._along_gaps(poses)
         catch_up = self._headway_capped(self.gaps, poses, speeds)
         if not self.baseline:
@@ -270,6 +270,19 @@ class DecisionBrain:
             return math.inf
         left = remaining_path_m(self.slots, self.tr)
         return math.inf if left <= 0.0 else max(room, 0.0) * self.s.slot_speed_mps / left
+
+    def _strip(self, g: SubFleet) -> tuple[float, float]:
+        """The half-widths of the strip the pilot keeps clear ahead (its stop point:
+        :meth:`SubFleetPilot.stop_cap`): the footprint, and for a blocked fleet
+        the library's margin as well (the pilot pads it by half the margin).
+        A blocked column's 2.5 m strip fitted a 2.9 m channel its 3.0 m fit
+        width did not: it crept 30 m into it at up to 0.3 m/s, 0.3 m from the
+        walls (sweep seed 1, 0082)."""
+        w_l, w_r = self._footprint(g)
+        if not g.blocked:
+            return w_l, w_r
+        pad = 0.5 * self.lib.spec.width_margin_m
+        return w_l + pad, w_r + pad
 
     def _fit_width(self, g: SubFleet) -> float:
         """The free width the group's target formation needs, margins included: what

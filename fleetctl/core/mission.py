@@ -113,6 +113,7 @@ class MissionMonitor:
         self.stall_s = stall_s
         self.completed_at: float | None = None
         self.blocked: dict | None = None
+        self._blocked_leader: int | None = None  # whose stall ``blocked`` is
         self.last = TickStatus()
         self._inside_since: float | None = None
         self._prev_xy: np.ndarray | None = None
@@ -174,7 +175,11 @@ class MissionMonitor:
 
     def _watch_stalls(self, t: float, poses: np.ndarray, leaders: np.ndarray, progress: float, at_end: list[bool]) -> None:
         """A (sub-)leader that stands still is blocked, unless it stands at the end
-        waiting for its fleet (its anchor then moves with it)."""
+        waiting for its fleet (its anchor then moves with it).  A stall the
+        fleet drives on from is no block: :attr:`blocked` is the stall it is
+        in at the end (a fleet that stood 10 s while it reshaped, then drove on
+        to 98 % of its mission before the time limit, was reported blocked at
+        23 %: sweep seed 1, 0159)."""
         for i in list(self._anchor):
             if i not in leaders:
                 del self._anchor[i]
@@ -183,7 +188,10 @@ class MissionMonitor:
             t0, x0, y0 = self._anchor.get(i, (t, x, y))
             if done or i not in self._anchor or math.hypot(x - x0, y - y0) > self.tolerance_m:
                 self._anchor[i] = (t, x, y)
+                if self._blocked_leader == i:
+                    self.blocked, self._blocked_leader = None, None
             elif self.blocked is None and t - t0 >= self.stall_s - 1e-9:
+                self._blocked_leader = i
                 self.blocked = {
                     "t": round(t0, 3),
                     "where": {"x": round(x0, 3), "y": round(y0, 3), "progress": round(progress, 4)},

@@ -56,14 +56,13 @@ from fleetctl.core.staging import clear_transition
 from fleetctl.core.trail import LeaderTrail
 from fleetctl.core.influence import alpha_limit, calibrated_spacing_gain, dynamic_spacing, influence_distance
 from fleetctl.core.interfaces import RangeScan
+from fleetctl.core.lane_check import WallRoom, straight_way_inside, wall_room
 from fleetctl.core.pilot import RemotePilot, SubFleetOrder, SubFleetPilot, SubFleetReport
 
 
 SPACING_STEP_M = 0.25  # smallest spacing change worth moving the slots for
 SPLIT_CONFIRM_S = 1.5  # the split must fit the narrowest channels seen this long (2-3 m of approach)
 BLOCK_REPORT_GAP_S = 30.0  # a block declared again this soon after the last report is the same one
-TRAIL_CHECK_STEP_M = 0.5  # the leader's trail is read at this step when slots are checked against the walls
-WALL_CHECK_POINTS = 21  # points of the followers' straight way to a wider formation checked against the walls
 STANDING_MPS = 0.2  # a leader slower than this stands: its slots may move back at the slot speed (see _back_bound)
 BLOCK_CONFIRM_S = 0.5  # nothing fits for this long before the fleet is declared blocked (one scan can be wrong)
 
@@ -516,12 +515,14 @@ class DecisionBrain:
         else:
             widening = self._rank(dec.formation) < self._rank(g.formation)
         g.make_room = None
+        walls = None
         if widening:
             if g.widen_since is None:
                 g.widen_since = t
             if t - g.widen_since < self.s.restore_hold_s or t - g.narrowed_at < self.s.widen_dwell_s:
                 return []
-            if not self._fits_here(g, f, spacing):
+            walls = self._wall_room(g, f.vehicle_slots(spacing))  # built once: the check and the staging read it
+            if not self._fits_here(g, f, spacing, walls):
                 g.make_room = f.half_widths(spacing)  # the pilot steers to where it fits first
                 return []
         else:
@@ -541,7 +542,7 @@ class DecisionBrain:
         if kind != "scale" or g.last_scale_spacing is None or abs(spacing - g.last_scale_spacing) >= 1.0:
             out.append(FormationChange(round(t, 3), kind, dec.formation, dec.reason, factors))
             g.last_scale_spacing = spacing if kind == "scale" else None
-        self._retarget(g, dec.formation, spacing, widening)
+        self._retarget(g, dec.formation, spacing, walls)
         return out
 
     def _settled(self, g: SubFleet) -> bool:
@@ -573,15 +574,13 @@ class DecisionBrain:
         a_l, a_r = g.pilot.factors_at(f.half_widths(spacing), spacing, f.kind == "split")
         return min(spacing, dynamic_spacing(f.max_spacing, a_l, a_r, self.C, f.min_spacing, self.s.influence.spacing_rule))
 
-    def _fits_here(self, g: SubFleet, f, spacing: float) -> bool:
+    def _fits_here(self, g: SubFleet, f, spacing: float, walls: WallRoom | None = None) -> bool:
         """Formation ``f`` at ``spacing`` inside the lane with the library's margin
-        around the leader where it is now, and the followers' way there (the
-        slots moved straight, read along the leader's trail: :meth:`_wall_room`)
-        inside the lane too.  Checked on the library's own path instead (the
-        one staged to keep the followers apart), restores waited for room they
-        then lacked time for (sweep seed 1: 0034 blocked, 0196 ran out of time).  A fleet still off to one side (past a channel it
-        took) widens only once it has moved to where it fits, or its outer
-        followers are pushed into the wall."""
+        around the leader where it is now, and the followers' straight way there
+        inside the lane too (:func:`lane_check.straight_way_inside` on ``walls``,
+        :meth:`_wall_room` when not given).  A fleet still off to one side (past
+        a channel it took) widens only once it has moved to where it fits, or
+        its outer followers are pushed into the wall."""
         lane, n = g.perception.lane, g.telemetry.get("n", math.nan)
         if lane is None or not math.isfinite(n):
             return True
@@ -590,74 +589,30 @@ class DecisionBrain:
         if not (lane.n_lo + m <= n - w_r and n + w_l <= lane.n_hi - m):
             return False
         target = f.vehicle_slots(spacing)
-        wall_room = self._wall_room(g, target)
-        if wall_room is None:
-            return True
-        u = np.linspace(0.0, 1.0, WALL_CHECK_POINTS)
-        way = self.slots[None] + u[:, None, None] * (target - self.slots)[None]
-        duration = float(np.hypot(*(target - self.slots).T).max()) / self.s.slot_speed_mps
-        return wall_room(way, u * duration, duration) >= min(0.0, wall_room(self.slots[None], np.zeros(1), 0.0))
+        walls = walls or self._wall_room(g, target)
+        return walls is None or straight_way_inside(walls, self.slots, target, self.s.slot_speed_mps)
 
-    def _wall_room(self, g: SubFleet, target: np.ndarray):
-        """``(slots[k, n, 2], tau[k], duration) -> metres``: how far inside ``g``'s
-        lane the follower nearest its side stays over those slots, asked
-        ``tau`` seconds into a change that takes ``duration``, each slot behind
-        the leader read along the decision-maker's trail as its follower reads
-        it (:mod:`fleetctl.core.trail`).  Meanwhile the leader drives on along
-        the road, where it is across it, at its speed now or slower as
-        :meth:`_change_cap` will hold it (the room it has, over the change):
-        a slot not yet as deep as it has driven by then, and one beside it,
-        lies that far across the road from it (taken straight along the
-        leader's heading, on curved roads they were judged past the wall and
-        plans that touched were taken instead: sweep seed 1, 0021 and 0023).  For the
-        whole fleet, slots on their way to ``target``; None when there is
-        nothing to judge on (split, no lane yet).  The lane is the one measured
-        at the leader.  Judged around the leader alone, a column restoring
-        while its leader crawled to the mission's end, 30 m after it came back
-        from a channel, was spread across the trail where the leader had been,
-        past the wall (sweep seed 1, 0074 and 0196)."""
+    def _wall_room(self, g: SubFleet, target: np.ndarray) -> WallRoom | None:
+        """:func:`lane_check.wall_room` for the whole fleet's slots on their way to
+        ``target``, the leader driving on at its speed now within the room
+        :meth:`_change_cap` gives it; None when there is nothing to judge on
+        (split, no lane or pose yet)."""
         lane, poses = g.perception.lane, self.poses
         if len(self.groups) != 1 or g.leader != 0 or lane is None or poses is None or not np.isfinite(poses[0]).all():
             return None
-        x0, y0, th0 = (float(v) for v in poses[0, :3])
-        s_now, n_now, _ = self.route.project_point(x0, y0)
-        deepest = max(0.0, -float(min(self.slots[:, 0].min(), target[:, 0].min())))
-        depths = np.linspace(0.0, deepest, max(2, int(math.ceil(deepest / TRAIL_CHECK_STEP_M)) + 1))
-        trail = self.trail.points_back((x0, y0, th0), depths)
-        trail[:, 2] = np.unwrap(trail[:, 2])
-        half = 0.5 * self.e
-        lo, hi = lane.n_lo + half, lane.n_hi - half
-        route = self.route
-        v_now = max(self.lead_speed, 0.0)
-        room = max(g.pilot.room_ahead(s_now), 0.0) if isinstance(g.pilot, SubFleetPilot) else math.inf
-
-        def walls(slots: np.ndarray, tau: np.ndarray, duration: float) -> float:
-            k, n = slots.shape[0], slots.shape[1] - 1
-            driven = v_now * np.asarray(tau, dtype=float)
-            if math.isfinite(room) and duration > 0.0:
-                driven = np.minimum(driven, room * np.asarray(tau, dtype=float) / duration)
-            driven = np.broadcast_to(driven[:, None], (k, n)).ravel()
-            lx, ly = slots[:, 1:, 0].ravel(), slots[:, 1:, 1].ravel()
-            back = -lx - driven  # metres of trail behind the leader now (<= 0: where it has yet to drive)
-            out = n_now + ly  # not on the trail yet: the leader is taken to drive on along the road where it is
-            on_trail = back > 0.0
-            if on_trail.any():
-                b, across = back[on_trail], ly[on_trail]
-                px, py, th = (np.interp(b, depths, trail[:, j]) for j in range(3))
-                out[on_trail] = route.project(np.stack([px - across * np.sin(th), py + across * np.cos(th)], axis=1))[1]
-            return float(min((out - lo).min(), (hi - out).min()))
-
-        return walls
+        s_now = self.route.project_point(float(poses[0, 0]), float(poses[0, 1]))[0]
+        room = g.pilot.room_ahead(s_now) if isinstance(g.pilot, SubFleetPilot) else math.inf
+        return wall_room(self.route, self.trail, poses[0], lane, self.slots, target, self.e, self.lead_speed, room)
 
     def _rank(self, name: str) -> int:
         order = self.lib.spec.reshape_order
         return order.index(name) if name in order else len(order)
 
-    def _retarget(self, g: SubFleet, formation: str, spacing: float, widening: bool = False) -> None:
-        """Move ``g``'s slots to ``formation`` at ``spacing``.  A ``widening`` is
-        staged inside the lane as well (:meth:`_wall_room`): the lane is
-        measured ahead, so a narrowing's lane is the narrower one still to
-        come, which the fleet behind is not yet in."""
+    def _retarget(self, g: SubFleet, formation: str, spacing: float, walls: WallRoom | None = None) -> None:
+        """Move ``g``'s slots to ``formation`` at ``spacing``.  A widening is
+        staged inside the lane as well (``walls``, :meth:`_wall_room`); a
+        narrowing is not: the lane is measured ahead, so a narrowing's lane is
+        the narrower one still to come, which the fleet behind is not yet in."""
         src = self.lib.get(g.formation)
         dst = self.lib.get(formation)
         target = dst.vehicle_slots(spacing)
@@ -669,7 +624,6 @@ class DecisionBrain:
             tr = self.lib.transition(src.name, g.spacing, dst.name, spacing)
             stages, path = tuple(tuple(r + 1 for r in st) for st in tr.stages), tr.path
         self.target = target
-        walls = self._wall_room(g, target) if widening else None
         self.tr = self._kept_apart(SlotTransition(start=self.slots.copy(), target=target, stages=stages, path=path), walls)
         g.formation, g.spacing = formation, spacing
 

@@ -191,6 +191,9 @@ class MissionMonitor:
                 if self._blocked_leader == i:
                     self.blocked, self._blocked_leader = None, None
             elif self.blocked is None and t - t0 >= self.stall_s - 1e-9:
+                # driving on is judged from where it stands now: from where the stall began, a
+                # blocked leader creeping 0.7 m in 65 s towards its stop point "drove on" (0044)
+                self._anchor[i] = (t0, x, y)
                 self._blocked_leader = i
                 self.blocked = {
                     "t": round(t0, 3),

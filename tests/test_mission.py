@@ -76,9 +76,9 @@ def test_a_stall_the_fleet_drives_on_from_is_no_block():
     assert mon.blocked is None and mon.completed_at is None
     drive(mon, np.linspace(98.0, 98.3, 30))  # stands again (creeping), short of the end: that is its block
     assert mon.blocked is not None and mon.blocked["where"]["x"] == pytest.approx(98.0)
-    # creeping on towards its stop point is no driving on: judged from where it stood when the block
-    # was seen (from where the stall began, 0044 "drove on" after creeping 0.7 m in 65 s)
-    drive(mon, np.linspace(98.3, 98.65, 40))
+    # creeping on towards its stop point is no driving on: driving on moves more than the tolerance
+    # within the stall time (judged from where the stall began, 0044 "drove on" after creeping 0.7 m in 65 s)
+    drive(mon, np.linspace(98.3, 98.9, 120))  # 0.6 m in 60 s
     assert mon.blocked is not None and mon.blocked["where"]["x"] == pytest.approx(98.0)
 
 

@@ -345,8 +345,8 @@ class DecisionBrain:
         on a vehicle of another sub-fleet ahead of it in its own lane strip
         (laterally within a vehicle width and the margin): behind it, a
         sub-leader keeps the library's ``min_spacing_m`` and matches its speed
-        (``catch_up_gain`` per metre of headway; the pilot scales its speed by
-        the gap).  Split from a column, the sub-leader 3 m behind the leader
+        (``catch_up_gain`` per metre of headway; the pilot caps its speed at
+        v_0 + gain * gap for a negative gap).  Split from a column, the sub-leader 3 m behind the leader
         was told to close the 3 m to its base place beside it before it had
         moved aside, and drove into the leader's back (sweep seed 1, world 0193)."""
         if not gaps:

@@ -190,10 +190,13 @@ class MissionMonitor:
                 self._anchor[i] = (t, x, y)
                 if self._blocked_leader == i:
                     self.blocked, self._blocked_leader = None, None
+            elif self._blocked_leader == i and t - t0 >= self.stall_s - 1e-9:
+                # driving on is moving more than the tolerance within stall_s: judged from where
+                # the stall began, blocked leaders creeping towards their stop points "drove on"
+                # (0.7 m in 65 s: 0044; 0.18 m in 270 s, 0.7 m robots with a 0.175 m tolerance: 0192)
+                self._anchor[i] = (t, x, y)
             elif self.blocked is None and t - t0 >= self.stall_s - 1e-9:
-                # driving on is judged from where it stands now: from where the stall began, a
-                # blocked leader creeping 0.7 m in 65 s towards its stop point "drove on" (0044)
-                self._anchor[i] = (t0, x, y)
+                self._anchor[i] = (t, x, y)
                 self._blocked_leader = i
                 self.blocked = {
                     "t": round(t0, 3),

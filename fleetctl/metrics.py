@@ -180,7 +180,7 @@ def mission_outcome(result: Any) -> dict:
         "final_formation": result.formation[k_final] if k_final < len(result.formation) else "",
         "final_max_slot_error_m": last.max_slot_error_m,
         "completion_tolerance_m": monitor.tolerance_m,
-        "blocked": explain_block(monitor.blocked, result.changes),
+        "blocked": explain_block(monitor.blocked, result.changes, monitor.drove_on_at),
     }
 
 

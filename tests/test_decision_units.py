@@ -95,6 +95,9 @@ def test_a_sub_fleet_takes_the_channel_on_its_side_that_holds_it_bare_before_one
     assert choose_gap(gaps, -5.7, "left", 9.0).n_lo == -18.7  # not told what holds it bare: what fits
     assert choose_gap(gaps, -5.7, "left", 9.0, 9.5).n_lo == -18.7  # its own side too narrow even bare
     assert choose_gap(gaps, -4.4, "right", 6.0, 5.0).n_lo == -18.7
+    mirrored = [Gap(-18.7, -9.8, False, False), Gap(4.7, 18.7, False, False)]  # the same, for the right sub-fleet
+    assert choose_gap(mirrored, 5.7, "right", 9.0, 8.0).n_lo == -18.7
+    assert choose_gap(mirrored, 5.7, "right", 9.0).n_lo == 4.7
     # a sliver on its own side is no channel: past the obstacle, the road it is in
     road = [Gap(-22.0, -19.5, False, False), Gap(-19.0, 19.0, False, False)]
     assert choose_gap(road, -4.4, "right", 6.0, 5.0).n_lo == -19.0
@@ -401,7 +404,6 @@ def test_a_leader_held_slow_by_the_decision_maker_turns_as_slowly_as_its_speed_a
             pilot.sense(RangeScan(0.05 * k, -math.pi, math.radians(5), ranges, 0.1, 60.0), pose, wide, None, 0.0, 3.0)
             v, w = pilot.command(pose, (v, w), 0.05, wide, 5.0, 0.0, speed_cap_mps=cap)
             turns.append(abs(w))
-            assert v <= cap + 1e-9
         limit = (0.3 + SPREAD_TURN_SLACK_MPS) / 20.0
         assert (max(turns) <= limit + 1e-9) == bounded, (max(turns), limit)
 
@@ -411,7 +413,6 @@ def test_a_blocked_fleet_keeps_its_margin_clear_ahead_and_stops_before_a_channel
     column's 2.5 m strip (footprint plus half the margin) fitted a 2.9 m channel
     its 3.0 m fit width did not, and it crept 30 m into it 0.3 m from the walls
     (sweep seed 1, 0082)."""
-    from fleetctl.core.interfaces import RangeScan
     from sim_backend.range_sensor import RangeSensor, RangeSensorSpec
     from sim_backend.world import Polyline, World, WorldSpec
 
@@ -429,7 +430,6 @@ def test_a_blocked_fleet_keeps_its_margin_clear_ahead_and_stops_before_a_channel
                                         Polyline(((-50.0, -7.0), (30.0, -7.0), (30.0, -half), (200.0, -half))))))
     pose = np.array([20.0, 0.0, 0.0])  # 10 m before it: nearer, the sectors read the channel its true width
     scan = RangeSensor(RangeSensorSpec(noise_sigma_m=0.0)).scan(pose, world, 0.0, np.random.default_rng(0))
-    assert isinstance(scan, RangeScan)
     clear = {}
     for blocked in (False, True):
         g.blocked = blocked

@@ -31,7 +31,7 @@ LINE7 = REPO / "fleetctl" / "formations" / "line7.toml"
 NARROWINGS = ["asymmetric-narrowing", "curved-road", "seven-vehicle-narrowing"]
 OBSTACLES = ["off-centre-obstacle", "wide-block"]
 SHAPE_CHANGES = ("reshape", "restore", "split", "merge")
-OWN_RUNS = ["one-channel-fits", "none-fits", "column-only", "small-robots"]  # layouts whose tests read the trajectories
+OWN_RUNS = ["one-channel-fits", "none-fits", "column-only", "small-robots", "wide-channel-whole"]  # layouts whose tests read the trajectories
 
 
 @functools.cache
@@ -197,6 +197,19 @@ def test_one_channel_fits_the_whole_fleet_takes_it_without_splitting():
     x0, x1 = _obstacle_x(result)
     abeam = (result.pose[:, :, 0] > x0) & (result.pose[:, :, 0] < x1)
     assert abeam.any() and (result.pose[:, :, 1][abeam] < 14.0).all(), "a vehicle passed the block on the left"
+
+
+@pytest.mark.slow
+def test_a_fleet_that_fits_one_channel_whole_passes_it_unsplit():
+    """Both channels fit the split, but the line abreast fits the 26 m left one as
+    it is: no split, every vehicle passes the block on the left (split, a column
+    beside a channel it fitted sent half the fleet across the road: sweep seed 1, 0026)."""
+    result, m = _run("wide-channel-whole")
+    assert "split" not in _kinds(m), _summary(m)
+    assert m["passed"] and m["collisions"] == 0 and m["final_formation"] == "line_abreast", _summary(m)
+    x0, x1 = _obstacle_x(result)
+    abeam = (result.pose[:, :, 0] > x0) & (result.pose[:, :, 0] < x1)
+    assert abeam.any() and (result.pose[:, :, 1][abeam] > 54.0).all(), "a vehicle passed the block on the right"
 
 
 @pytest.mark.slow

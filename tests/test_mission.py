@@ -197,3 +197,23 @@ def test_slot_error_against_the_target_catches_a_follower_20m_out_of_place():
     assert m["transition_max_error_m"] >= 19.5
     assert m["final_max_slot_error_m"] >= 13.0
     assert m["passed"] is False and m["mission_completed"] is False
+
+
+def test_a_sub_leader_s_stall_ends_when_it_no_longer_leads_and_a_completed_fleet_is_not_blocked():
+    """A sub-leader that stood 12 s, then became a follower at the merge, left its
+    stall reported for good, and a fleet that then completed was counted blocked."""
+    split_of = np.array([-1, -1, 0])  # vehicle 1 leads a sub-fleet of its own
+    split_slots = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 5.0]])
+    mon = monitor(stall_s=10.0)
+    t = 0.0
+    for k in range(30):  # 15 s: leader 0 drives on, sub-leader 1 stands at x = 20
+        poses = fleet_at(20.0 + k)
+        poses[1] = [20.0, -5.0, 0.0]
+        mon.observe(t, poses, split_of, split_slots, False)
+        t += 0.5
+    assert mon.blocked is not None and "leader 1" in mon.blocked["why"]
+    mon.observe(t, fleet_at(50.0), BASE_LEADER_OF, BASE_SLOTS, True)  # merged: 1 follows again
+    assert mon.blocked is None and mon.drove_on_at == t
+    drive(mon, np.linspace(50.0, 99.0, 50))
+    assert drive(mon, [100.5] * 4)  # completes
+    assert mon.blocked is None

@@ -13,7 +13,7 @@ Each tick, for every (sub-)fleet:
    fits it, else the free gap that admits the widest formation; none: the
    fleet is *blocked* and its pilot stops it before the obstacle), and split
    when an obstacle ahead leaves two channels that have fitted the library's
-   split for ``SPLIT_CONFIRM_S``;
+   split for ``SPLIT_CONFIRM_S`` and neither fits the fleet whole;
    eq. 31 bounds the spacing too (whichever is smaller wins: the factor is the
    paper's early warning, the measured width is the hard limit).  Widening
    waits until it has been possible for ``restore_hold_s``;
@@ -682,9 +682,12 @@ class DecisionBrain:
         is seen in part at first (its far corners beyond the window): its
         channels read metres off (10.4 m for a true 2.6 m, or for a true 18 m).
 
-        No split while the fleet as it is fits one channel with the library's
-        hysteresis to spare (``whole``): it takes that channel whole
-        (:meth:`_choose_passage`).  Without the hysteresis, a line abreast
+        No split while the fleet's formation (the one it holds or is changing
+        to, at its spacing: :meth:`_fit_width`) fits one channel with the
+        library's hysteresis to spare (``whole``): the passage rule takes the
+        fleet through unsplit (:meth:`_choose_passage`: its own lane while some
+        formation fits it, so a nearer, narrower channel can be taken, at a
+        smaller spacing, before a wider one that fits it as it is).  Without the hysteresis, a line abreast
         needing 23.0 m beside a 21 m channel read 23.1 m for a scan, scaled down
         into it and never split.  Split instead, a
         column 3 cm across the right channel's edge sent its left sub-fleet

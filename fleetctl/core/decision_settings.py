@@ -63,7 +63,7 @@ class DecisionSettings:
     slot_speed_mps: float = field(1.0, gt=0.0, le=10.0, doc="fastest a slot moves in its leader's frame during a change")
     obstacle_trigger_m: float | None = field(None, gt=0.0, le=200.0, doc="an obstacle confirmed this close ahead of a sub-fleet holds the merge; absent: half the sensor range (30 m for a 60 m scanner)")
     merge_gap_spacings: float = field(2.0, gt=0.0, le=20.0, doc="sub-fleets merge only once their leaders are this many base spacings or less from their base-formation places along the road")
-    catch_up_mps: float = field(0.5, ge=0.0, le=10.0, doc="while split, a lagging sub-fleet drives up to this much faster than its steering speed (scaled by it), a leading one slows by catch_up_gain per metre ahead, down to a stop (it waits); the vehicle's v_max still caps it")
+    catch_up_mps: float = field(0.5, ge=0.0, le=10.0, doc="while split, a lagging sub-fleet drives up to this much faster than its steering speed (scaled by it); a leading one is capped at cruise less catch_up_gain per metre ahead, down to a stop (it waits); the vehicle's v_max still caps it")
     catch_up_gain: float = field(0.2, gt=0.0, le=10.0, doc="speed change per metre of along-road gap (1/s), before the catch_up_mps bound")
     restore_hold_s: float = field(2.0, ge=0.0, le=60.0, doc="a wider formation must fit this long before the fleet widens")
     widen_dwell_s: float = field(6.0, ge=0.0, le=120.0, doc="no widening this soon after a narrowing change (lane estimates on a bend fluctuate)")

@@ -103,7 +103,10 @@ class MissionMonitor:
         """``base_slots[n, 2]``: the base formation at nominal spacing (leader rows 0).
 
         A (sub-)leader that moves less than ``tolerance_m`` in ``stall_s``
-        before completion is reported in :attr:`blocked`."""
+        before completion, away from the end, is reported in :attr:`blocked`
+        until it moves more than ``tolerance_m`` within ``stall_s`` again, stops
+        leading, or the mission completes (:meth:`_watch_stalls`);
+        :attr:`drove_on_at` is when the last such stall was dropped."""
         self.end = end
         self.base_leader_of = np.asarray(base_leader_of, dtype=int)
         self.base_slots = np.asarray(base_slots, dtype=float)
@@ -114,6 +117,7 @@ class MissionMonitor:
         self.completed_at: float | None = None
         self.blocked: dict | None = None
         self._blocked_leader: int | None = None  # whose stall ``blocked`` is
+        self.drove_on_at = -math.inf  # when a stall was last dropped: reasons declared before it are not the block's
         self.last = TickStatus()
         self._inside_since: float | None = None
         self._prev_xy: np.ndarray | None = None
@@ -160,6 +164,7 @@ class MissionMonitor:
         self.last = st
         if inside and st.leaders_at_end and t - self._inside_since >= self.hold_s - 1e-9:
             self.completed_at = t
+            self._drop_block(t)  # a completed fleet is not blocked
             return True
         self._watch_stalls(t, poses, leaders, st.progress, at_end)
         return False
@@ -183,13 +188,15 @@ class MissionMonitor:
         for i in list(self._anchor):
             if i not in leaders:
                 del self._anchor[i]
+                if self._blocked_leader == i:  # it no longer leads (a merge, a successor): its stall is over
+                    self._drop_block(t)
         for i, done in zip(leaders.tolist(), at_end):
             x, y = float(poses[i, 0]), float(poses[i, 1])
             t0, x0, y0 = self._anchor.get(i, (t, x, y))
             if done or i not in self._anchor or math.hypot(x - x0, y - y0) > self.tolerance_m:
                 self._anchor[i] = (t, x, y)
                 if self._blocked_leader == i:
-                    self.blocked, self._blocked_leader = None, None
+                    self._drop_block(t)
             elif self._blocked_leader == i and t - t0 >= self.stall_s - 1e-9:
                 # driving on is moving more than the tolerance within stall_s: judged from where
                 # the stall began, blocked leaders creeping towards their stop points "drove on"
@@ -204,16 +211,23 @@ class MissionMonitor:
                     "why": f"leader {i} moved less than {self.tolerance_m:g} m in {self.stall_s:g} s before the mission was complete",
                 }
 
+    def _drop_block(self, t: float) -> None:
+        if self.blocked is not None:
+            self.drove_on_at = t
+        self.blocked, self._blocked_leader = None, None
 
-def explain_block(blocked: dict | None, changes) -> dict | None:
+
+def explain_block(blocked: dict | None, changes, since: float = -math.inf) -> dict | None:
     """The stall the monitor saw (``blocked``), with the decision layer's reason
     when it declared the fleet blocked (a ``blocked`` change, see
     :meth:`fleetctl.core.decision.DecisionBrain._choose_passage`) before the
-    stall was confirmed: why nothing fits and where the fleet stopped."""
+    stall was confirmed and after ``since`` (:attr:`MissionMonitor.drove_on_at`:
+    a block the fleet drove on from explains nothing later): why nothing fits
+    and where the fleet stopped."""
     if blocked is None:
         return None
     until = blocked["t"] + 1e-9
-    declared = [c for c in changes if c.kind == "blocked" and c.t <= until + STALL_DECLARE_SLACK_S]
+    declared = [c for c in changes if c.kind == "blocked" and since < c.t <= until + STALL_DECLARE_SLACK_S]
     if not declared:
         return blocked
     last = declared[-1]

@@ -214,7 +214,7 @@ def choose_gap(gaps: list[Gap], n_pref: float, side: str | None, fit_width: floa
     the right channel's edge (n = -5.7, the edge at -4.7) had both channels
     on the left sub-fleet's side; its own, 9.2 m wide for the 9.0 m it
     needed, read 8.9 m, and it took the right one with the other sub-fleet
-    (sweep seed 1, 0026: three contacts)."""
+    (sweep seed 1, 0026: three of its four contacts)."""
     if not gaps:
         return None
     if side in ("left", "right"):

@@ -217,8 +217,11 @@ class SubFleetPilot:
         it bounds how fast a slow leader turns (:meth:`spread_cap`).  ``spacing_floor_m``:
         the spacing at or below which its formation has no step of spacing left
         to give (:meth:`squeeze_keep`).  ``speed_cap_mps``: the most the
-        decision-maker lets it drive (a change to finish before its stop
-        point), applied before the turn is bounded by the speed: capped after,
+        decision-maker asks it to drive (a change to finish before its stop
+        point), fed to the smoother, so a faster leader reaches it at the
+        smoother's deceleration (from 2 m/s to 0.3 m/s in about 5.7 s, 4.8 m
+        more than an instant cap), and the turn is bounded by the speed so
+        reached.  Capped after the turn bound instead,
         a leader held to 0.3 m/s turned as if at 2 m/s, and its followers 20 m
         to each side, which would have had to reverse, stood and were left
         behind (sweep seed 1, 0034)."""

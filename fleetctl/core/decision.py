@@ -515,14 +515,12 @@ class DecisionBrain:
         else:
             widening = self._rank(dec.formation) < self._rank(g.formation)
         g.make_room = None
-        walls = None
         if widening:
             if g.widen_since is None:
                 g.widen_since = t
             if t - g.widen_since < self.s.restore_hold_s or t - g.narrowed_at < self.s.widen_dwell_s:
                 return []
-            walls = self._wall_room(g, f.vehicle_slots(spacing))  # built once: the check and the staging read it
-            if not self._fits_here(g, f, spacing, walls):
+            if not self._fits_here(g, f, spacing):
                 g.make_room = f.half_widths(spacing)  # the pilot steers to where it fits first
                 return []
         else:
@@ -542,7 +540,7 @@ class DecisionBrain:
         if kind != "scale" or g.last_scale_spacing is None or abs(spacing - g.last_scale_spacing) >= 1.0:
             out.append(FormationChange(round(t, 3), kind, dec.formation, dec.reason, factors))
             g.last_scale_spacing = spacing if kind == "scale" else None
-        self._retarget(g, dec.formation, spacing, walls)
+        self._retarget(g, dec.formation, spacing, widening)
         return out
 
     def _settled(self, g: SubFleet) -> bool:
@@ -574,13 +572,14 @@ class DecisionBrain:
         a_l, a_r = g.pilot.factors_at(f.half_widths(spacing), spacing, f.kind == "split")
         return min(spacing, dynamic_spacing(f.max_spacing, a_l, a_r, self.C, f.min_spacing, self.s.influence.spacing_rule))
 
-    def _fits_here(self, g: SubFleet, f, spacing: float, walls: WallRoom | None = None) -> bool:
+    def _fits_here(self, g: SubFleet, f, spacing: float) -> bool:
         """Formation ``f`` at ``spacing`` inside the lane with the library's margin
         around the leader where it is now, and the followers' straight way there
-        inside the lane too (:func:`lane_check.straight_way_inside` on ``walls``,
-        :meth:`_wall_room` when not given).  A fleet still off to one side (past
-        a channel it took) widens only once it has moved to where it fits, or
-        its outer followers are pushed into the wall."""
+        inside the lane too (:func:`lane_check.straight_way_inside` on
+        :meth:`_wall_room`, built only once the leader's own place fits: while
+        a widening waits for room it is asked every tick).  A fleet still off
+        to one side (past a channel it took) widens only once it has moved to
+        where it fits, or its outer followers are pushed into the wall."""
         lane, n = g.perception.lane, g.telemetry.get("n", math.nan)
         if lane is None or not math.isfinite(n):
             return True
@@ -589,7 +588,7 @@ class DecisionBrain:
         if not (lane.n_lo + m <= n - w_r and n + w_l <= lane.n_hi - m):
             return False
         target = f.vehicle_slots(spacing)
-        walls = walls or self._wall_room(g, target)
+        walls = self._wall_room(g, target)
         return walls is None or straight_way_inside(walls, self.slots, target, self.s.slot_speed_mps)
 
     def _wall_room(self, g: SubFleet, target: np.ndarray) -> WallRoom | None:
@@ -608,11 +607,12 @@ class DecisionBrain:
         order = self.lib.spec.reshape_order
         return order.index(name) if name in order else len(order)
 
-    def _retarget(self, g: SubFleet, formation: str, spacing: float, walls: WallRoom | None = None) -> None:
-        """Move ``g``'s slots to ``formation`` at ``spacing``.  A widening is
-        staged inside the lane as well (``walls``, :meth:`_wall_room`); a
-        narrowing is not: the lane is measured ahead, so a narrowing's lane is
-        the narrower one still to come, which the fleet behind is not yet in."""
+    def _retarget(self, g: SubFleet, formation: str, spacing: float, widening: bool = False) -> None:
+        """Move ``g``'s slots to ``formation`` at ``spacing``.  A ``widening`` is
+        staged inside the lane as well (:meth:`_wall_room`, built again for its
+        one start tick); a narrowing is not: the lane is measured ahead, so a
+        narrowing's lane is the narrower one still to come, which the fleet
+        behind is not yet in."""
         src = self.lib.get(g.formation)
         dst = self.lib.get(formation)
         target = dst.vehicle_slots(spacing)
@@ -624,6 +624,7 @@ class DecisionBrain:
             tr = self.lib.transition(src.name, g.spacing, dst.name, spacing)
             stages, path = tuple(tuple(r + 1 for r in st) for st in tr.stages), tr.path
         self.target = target
+        walls = self._wall_room(g, target) if widening else None
         self.tr = self._kept_apart(SlotTransition(start=self.slots.copy(), target=target, stages=stages, path=path), walls)
         g.formation, g.spacing = formation, spacing
 

@@ -197,19 +197,19 @@ class MissionMonitor:
                 self._anchor[i] = (t, x, y)
                 if self._blocked_leader == i:
                     self._drop_block(t)
-            elif self._blocked_leader == i and t - t0 >= self.stall_s - 1e-9:
-                # driving on is moving more than the tolerance within stall_s: judged from where
-                # the stall began, blocked leaders creeping towards their stop points "drove on"
-                # (0.7 m in 65 s: 0044; 0.18 m in 270 s, 0.7 m robots with a 0.175 m tolerance: 0192)
+            elif t - t0 >= self.stall_s - 1e-9 and self._blocked_leader in (None, i):
+                # stood stall_s: blocked, and from here on driving on is moving more than the
+                # tolerance within stall_s (judged from where the stall began, blocked leaders
+                # creeping towards their stop points "drove on": 0.7 m in 65 s, 0044; 0.18 m in
+                # 270 s, 0.7 m robots with a 0.175 m tolerance, 0192)
                 self._anchor[i] = (t, x, y)
-            elif self.blocked is None and t - t0 >= self.stall_s - 1e-9:
-                self._anchor[i] = (t, x, y)
-                self._blocked_leader = i
-                self.blocked = {
-                    "t": round(t0, 3),
-                    "where": {"x": round(x0, 3), "y": round(y0, 3), "progress": round(progress, 4)},
-                    "why": f"leader {i} moved less than {self.tolerance_m:g} m in {self.stall_s:g} s before the mission was complete",
-                }
+                if self._blocked_leader is None:
+                    self._blocked_leader = i
+                    self.blocked = {
+                        "t": round(t0, 3),
+                        "where": {"x": round(x0, 3), "y": round(y0, 3), "progress": round(progress, 4)},
+                        "why": f"leader {i} moved less than {self.tolerance_m:g} m in {self.stall_s:g} s before the mission was complete",
+                    }
 
     def _drop_block(self, t: float) -> None:
         if self.blocked is not None:

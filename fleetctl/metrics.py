@@ -179,6 +179,7 @@ def mission_outcome(result: Any) -> dict:
         "progress": 1.0 if done else round(last.progress, 4),
         "final_formation": result.formation[k_final] if k_final < len(result.formation) else "",
         "final_max_slot_error_m": last.max_slot_error_m,
+        "final_positions_m": [[round(float(x), 3), round(float(y), 3)] for x, y in result.pose[k_final][:, :2]],
         "completion_tolerance_m": monitor.tolerance_m,
         "blocked": explain_block(monitor.blocked, result.changes, monitor.drove_on_at),
     }

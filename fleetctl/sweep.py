@@ -20,6 +20,8 @@ from collections import Counter
 from pathlib import Path
 from typing import Iterable
 
+import numpy as np
+
 from fleetctl.inputs import check_run
 from fleetctl.montecarlo import map_runs
 from fleetctl.outputs import write_json
@@ -103,11 +105,25 @@ def run_world(path: Path) -> dict:
     return run_once(sc, sc.seed, None, plots=False)
 
 
+def short_of_block(w: GeneratedWorld, metrics: dict) -> float | None:
+    """For a fleet that ended blocked in an infeasible world: how far (m, along
+    the road) its foremost vehicle's front stopped short of where the free width
+    first drops below what the narrowest formation needs (negative: past it).
+    Read from the generator's geometry and the run's final positions, not from
+    what the fleet perceived."""
+    s_block = w.world_class.blocked_from_s_m
+    if s_block is None or metrics["blocked"] is None:
+        return None
+    along = w.centre.arc_length_at(np.array(metrics["final_positions_m"]), s_block - 400.0, s_block + 100.0)
+    return round(float(s_block - (along.max() + w.world_class.width_m / 2.0)), 2)
+
+
 def world_row(w: GeneratedWorld, metrics: dict) -> dict:
     """One row of summary.json: the world's class and how its run ended."""
     cls = w.world_class
     completed = bool(metrics["mission_completed"])
     blocked = metrics["blocked"]
+    short = short_of_block(w, metrics)
     outcome = "completed" if completed else "blocked" if blocked else "time limit"
     # the right end for the geometry: finish what can be finished, stop without contact where nothing fits
     ok = metrics["collisions"] == 0 and completed == cls.feasible
@@ -116,6 +132,7 @@ def world_row(w: GeneratedWorld, metrics: dict) -> dict:
         "width_class": next(name for top, name in WIDTH_CLASSES if cls.width_m < top),
         "outcome": outcome, "as_expected": ok,
         "completed": completed, "blocked": blocked is not None, "blocked_at": blocked,
+        "short_of_block_m": short, "blocked_before": short is not None and short >= 0.0,
         "collisions": metrics["collisions"], "collisions_vehicle_vehicle": metrics["collisions_vehicle_vehicle"],
         "collisions_vehicle_world": metrics["collisions_vehicle_world"], "progress": metrics["progress"],
         "time_to_complete_s": metrics["time_to_complete_s"], "sim_time_s": round(metrics["sim_time_s"], 2),
@@ -148,6 +165,7 @@ def summarise(rows: list[dict], seed: int) -> dict:
         "feasible_completed": sum(r["completed"] for r in feasible),
         "infeasible_completed": sum(r["completed"] for r in rows if not r["feasible"]),
         "blocked": sum(r["blocked"] for r in rows),
+        "infeasible_blocked_before": sum(r["blocked_before"] for r in rows if not r["feasible"]),
         "time_limit": sum(r["outcome"] == "time limit" for r in rows),
         "collisions_total": sum(r["collisions"] for r in rows),
         "worlds_with_collisions": sum(r["collisions"] > 0 for r in rows),

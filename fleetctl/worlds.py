@@ -68,6 +68,7 @@ class WorldClass:
     narrow_width_m: float | None = None
     channels_m: tuple[float, float] | None = None  # (left, right) free widths beside the obstacle
     turn_deg: float = 0.0  # how far the route turns from start to end
+    blocked_from_s_m: float | None = None  # infeasible: centre-line arc length where the free width first drops below the narrowest formation's need
 
     def as_dict(self) -> dict:
         return dict(self.__dict__)
@@ -81,6 +82,8 @@ class GeneratedWorld:
     scenario: dict  # the scenario table, library given by file name when generated
     library: dict | None  # the generated library table, None for a shipped one
     library_file: str | None
+    centre: CentreLine  # the road's centre line, for reading where along the road a point is
+
 
 
 # ------------------------------------------------------------------ fleets
@@ -183,6 +186,13 @@ class CentreLine:
         th = self.heading(s)
         return self.point(s) + np.asarray(n, dtype=float)[..., None] * np.stack([-np.sin(th), np.cos(th)], axis=-1)
 
+    def arc_length_at(self, xy: np.ndarray, s0: float, s1: float, step: float = 0.05) -> np.ndarray:
+        """Arc length in [s0, s1] of the centre-line point nearest each of the points ``xy`` (n x 2)."""
+        ss = np.arange(s0, s1 + step, step)
+        line = self.point(ss)
+        d2 = ((np.asarray(xy, dtype=float)[:, None, :] - line[None, :, :]) ** 2).sum(axis=-1)
+        return ss[np.argmin(d2, axis=1)]
+
     def radius_over(self, s0: float, s1: float) -> float:
         """|radius| if [s0, s1] touches the arc, else inf."""
         if s1 < self.arc_start or s0 > self.arc_start + self.arc_length:
@@ -226,6 +236,12 @@ class _Road:
     knots_l: list[tuple[float, float]] = dc_field(default_factory=list)  # (s, lateral offset) of the left edge
     knots_r: list[tuple[float, float]] = dc_field(default_factory=list)
     why: list[str] = dc_field(default_factory=list)  # what makes the world infeasible
+    blocked_from: float | None = None  # where the first feature no formation passes begins (see WorldClass)
+
+    def block(self, why: str, s: float) -> None:
+        self.why.append(why)
+        if self.blocked_from is None:
+            self.blocked_from = round(s, 2)
 
     def __post_init__(self):
         self.knots_l.append((-20.0, self.half_width))  # full width from behind the start
@@ -261,7 +277,9 @@ def _add_narrowing(rng, road: _Road, lib: FormationLibrary, kind: str, e: float)
     road.knots_r += [(a, -H), (b, edge_r), (c, edge_r), (d, -H)]
     fits = admits(lib, width, radius)
     if fits == "nothing":
-        road.why.append(f"narrowing {width:.2f} m < {min(n for _, n in needs):.2f} m the narrowest formation needs")
+        # the free width falls linearly from 2H at a to width at b
+        need = min(n for _, n in needs)
+        road.block(f"narrowing {width:.2f} m < {need:.2f} m the narrowest formation needs", a + (2 * H - need) / (2 * H - width) * taper)
     road.s = d + 30.0
     return fits, width
 
@@ -298,7 +316,7 @@ def _add_obstacle(rng, road: _Road, lib: FormationLibrary) -> tuple[str, bool, t
     ring = np.vstack([road.centre.offset(ss, np.full(len(ss), n_lo)), road.centre.offset(ss[::-1], np.full(len(ss), n_hi))])
     fits = sum(w >= need - 1e-9 for w in (left_w, right_w))
     if fits == 0:
-        road.why.append(f"channels {left_w:.2f} / {right_w:.2f} m both < {need:.2f} m the narrowest formation needs")
+        road.block(f"channels {left_w:.2f} / {right_w:.2f} m both < {need:.2f} m the narrowest formation needs", a)
     road.s = b + 30.0
     return {2: "both", 1: "one", 0: "none"}[fits], lib.split_fitting(left_w, right_w) is not None, (left_w, right_w), ring
 
@@ -377,8 +395,9 @@ def generate_world(seed: int, index: int) -> GeneratedWorld:
         channels=channels, split_fits=split_fits, vehicles=vehicles, width_m=e, library=lib_name,
         feasible=feasible, why_infeasible="; ".join(why),
         road_width_m=2 * H, narrow_width_m=narrow_width, channels_m=channel_widths, turn_deg=turn,
+        blocked_from_s_m=road.blocked_from,
     )
-    return GeneratedWorld(index, name, cls, scenario, lib_table, lib_file)
+    return GeneratedWorld(index, name, cls, scenario, lib_table, lib_file, centre)
 
 
 def _pts(a: np.ndarray) -> list[list[float]]:

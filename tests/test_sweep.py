@@ -93,6 +93,14 @@ def test_feasibility_agrees_with_the_written_geometry():
             assert c.channels == {2: "both", 1: "one", 0: "none"}[fits]
             ok &= fits > 0
         assert c.feasible == ok, (w.name, c)
+        if not ok:  # where the first feature no formation passes begins
+            s_block = c.blocked_from_s_m
+            if c.narrowing != "none" and widths.min() < need - 1e-6:
+                assert np.interp(s_block, xs, widths) == pytest.approx(need, abs=0.02)
+            else:
+                assert s_block == pytest.approx(float(np.asarray(w.scenario["world"]["obstacles"][0]["points"])[:, 0].min()), abs=0.01)
+        else:
+            assert c.blocked_from_s_m is None
         checked += 1
     assert checked >= 20
 
@@ -127,7 +135,22 @@ def _fake_metrics(completed: bool, blocked: bool, collisions: int) -> dict:
         "collisions": collisions, "collisions_vehicle_vehicle": collisions, "collisions_vehicle_world": 0, "progress": 1.0 if completed else 0.4, "time_to_complete_s": 9.0 if completed else None,
         "sim_time_s": 10.0, "final_formation": "column", "final_max_slot_error_m": 0.1, "min_clearance_m": 1.0,
         "min_vehicle_distance_m": 3.0, "formation_changes": [{"kind": "reshape"}], "wall_time_s": 1.0,
+        "final_positions_m": [[0.0, 0.0]],
     }
+
+
+def test_a_blocked_fleet_is_judged_short_of_the_block_by_its_foremost_front():
+    w = next(w for w in SAMPLE if not w.world_class.feasible)
+    c, s_block = w.world_class, w.world_class.blocked_from_s_m
+    ahead, behind = w.centre.point(np.array([s_block - 3.0, s_block - 9.0]))
+    m = _fake_metrics(False, True, 0) | {"final_positions_m": [behind.tolist(), ahead.tolist()]}
+    row = world_row(w, m)
+    assert row["short_of_block_m"] == pytest.approx(3.0 - c.width_m / 2.0, abs=0.06) and row["blocked_before"]
+    past = w.centre.point(np.array([s_block + 0.5]))[0]
+    row = world_row(w, m | {"final_positions_m": [behind.tolist(), past.tolist()]})
+    assert row["short_of_block_m"] < 0.0 and not row["blocked_before"]
+    assert summarise([row], 0)["infeasible_blocked_before"] == 0
+    assert world_row(w, _fake_metrics(False, False, 0))["short_of_block_m"] is None  # not blocked: nothing to judge
 
 
 def test_summary_counts_add_up():

@@ -65,6 +65,22 @@ def test_smoother_limits_acceleration(cmds):
         last_v = out_v
 
 
+@given(st.floats(0.5, 3.0), st.floats(0.0, 20.0))
+def test_smoother_brakes_harder_only_to_stop_before_a_surface(v0, room):
+    # a surface first seen nearer than accel_mps2 stops the leader in
+    # (sweep seed 1, world 0154): braked at brake_mps2 down to the stop cap
+    st_ = SteeringSettings(deadband_m=0.05)
+    dt = 0.05
+    sm = CommandSmoother(st_)
+    sm(v0, 0.0, dt, v0, 0.0)
+    v_stop = math.sqrt(2.0 * 0.8 * st_.accel_mps2 * room)
+    out_v, _ = sm(v0, 0.0, dt, v0, 0.0, v_stop)
+    assert out_v == pytest.approx(max(min(v0, v_stop), v0 - st_.brake_mps2 * dt))
+    sm2 = CommandSmoother(st_)
+    sm2(v0, 0.0, dt, v0, 0.0)
+    assert sm2(0.0, 0.0, dt, v0, 0.0)[0] == pytest.approx(v0 - st_.accel_mps2 * dt)  # no surface: the usual rate
+
+
 def test_choose_gap_by_side_and_preference():
     gaps = [Gap(-20, -6, True, False), Gap(-5, -4, False, False), Gap(3, 20, False, True)]
     assert choose_gap(gaps, 0.0, "left", 5.0).n_lo == 3
@@ -437,3 +453,4 @@ def test_a_blocked_fleet_keeps_its_margin_clear_ahead_and_stops_before_a_channel
         clear[blocked] = g.pilot.clear_ahead_m
     assert clear[False] == math.inf  # the strip fits the channel: nothing to stop for
     assert 10.0 <= clear[True] <= 13.0  # the channel's mouth, 10 m ahead (12.4 m as the 5-degree sectors place its walls)
+

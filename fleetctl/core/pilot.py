@@ -226,7 +226,8 @@ class SubFleetPilot:
         to each side, which would have had to reverse, stood and were left
         behind (sweep seed 1, 0034)."""
         v, w = self._steer(pose, footprint, spacing, gap_m, spacing_floor_m)
-        v, w = self.smoother(min(v, speed_cap_mps), w, dt, float(speed[0]), float(speed[1]))
+        v_stop = math.inf if self.baseline else self.stop_cap()
+        v, w = self.smoother(min(v, speed_cap_mps), w, dt, float(speed[0]), float(speed[1]), v_stop)
         cap = self.spread_cap(footprint, depth_m, v)
         return v, min(max(w, -cap), cap)
 

@@ -41,6 +41,7 @@ class SteeringSettings:
     lookahead_s: float = field(1.0, ge=0.0, le=10.0, doc="route heading taken this far ahead (anticipates bends)")
     deadband_m: float | None = field(None, ge=0.0, le=1.0, doc="lateral errors below this are not steered (noise); absent: a fortieth of the vehicle width (0.05 m for 2 m vehicles)")
     accel_mps2: float = field(0.3, gt=0.0, le=10.0, doc="the fleet's speed changes at most this fast: followers with lagging actuators keep up")
+    brake_mps2: float = field(1.0, gt=0.0, le=10.0, doc="the hardest a leader brakes to stop before a surface first seen nearer than accel_mps2 would stop it in; keep it within the vehicle's actuator accel_max_mps2")
     yaw_filter_s: float = field(0.5, ge=0.0, le=5.0, doc="time constant smoothing the leader's yaw rate: rear followers amplify its jitter by l_x / d")
 
 
@@ -56,7 +57,14 @@ class CommandSmoother:
         self.st = st
         self.last: tuple[float, float] | None = None
 
-    def __call__(self, v: float, w: float, dt: float, v_now: float, w_now: float) -> tuple[float, float]:
+    def __call__(self, v: float, w: float, dt: float, v_now: float, w_now: float, v_stop: float = math.inf) -> tuple[float, float]:
+        """The smoothed (v, w).  ``v_stop``: the fastest the leader may drive and
+        still stop before the surface ahead; when the smoothed speed is above it,
+        the speed comes down at ``brake_mps2``.  A scanner's rays resolve a narrow
+        fleet's strip only near it: 0.6 m robots first saw the walls of a
+        narrowing in their 1.6 m strip 5.8 m ahead, at 1.8 m/s, and, slowing at
+        accel_mps2, stopped 0.85 m into the stretch where their margin no
+        longer fitted (sweep seed 1, world 0154)."""
         if self.last is None or not (math.isfinite(self.last[0]) and math.isfinite(self.last[1])):
             # start from the measured speeds; a vehicle whose speed is not known yet (no pose on the
             # first real-time ticks: NaN) starts from rest, or one NaN would hold the command forever
@@ -64,6 +72,8 @@ class CommandSmoother:
         lv, lw = self.last
         dv = self.st.accel_mps2 * dt
         v = min(max(v, lv - dv), lv + dv)
+        if v > v_stop:
+            v = max(v_stop, lv - self.st.brake_mps2 * dt)
         if self.st.yaw_filter_s > 0.0:
             w = lw + (w - lw) * (1.0 - math.exp(-dt / self.st.yaw_filter_s)) if dt > 0.0 else lw
         self.last = (v, w)

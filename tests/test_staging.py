@@ -152,3 +152,29 @@ def test_walls_already_breached_at_the_start_do_not_refuse_every_plan():
     asked = SlotTransition(start=start, target=target, stages=(), path="straight")
     assert _offset_trail_walls(start[None]) < 0.0
     assert clear_transition(asked, leader_of, anchors, D, 2.0, _offset_trail_walls) is asked
+
+
+def _line7_fold():
+    """The shipped line7 library's line abreast -> column, as the decision layer asks for it."""
+    from fleetctl.core.formations import FormationLibrary, paper_library_path
+    from fleetctl.settings import load_toml
+
+    lib = FormationLibrary.from_table(load_toml(paper_library_path().with_name("line7.toml")))
+    tr = lib.transition("line_abreast", 5.0, "column", 5.0)
+    start, target = (np.vstack([[0.0, 0.0], a + (D, 0.0)]) for a in (tr.start, tr.target))
+    return SlotTransition(start=start, target=target, stages=tuple(tuple(r + 1 for r in st) for st in tr.stages), path=tr.path)
+
+
+def test_with_no_time_for_the_library_staging_the_quickest_clear_plan_is_taken():
+    # sweep seed 1, world 0159: the pairs dropping back one after the other
+    # took 90 m of slot path with an obstacle 55 m ahead
+    from fleetctl.core.formations import remaining_path_m
+
+    asked = _line7_fold()
+    leader_of, anchors = np.array([-1] + [0] * 6), np.zeros((7, 2))
+    staged_s = remaining_path_m(asked.start, asked)
+    assert clear_transition(asked, leader_of, anchors, D, 3.0, within_s=staged_s + 1.0) is asked  # time enough: as the library says
+    quick = clear_transition(asked, leader_of, anchors, D, 3.0, within_s=20.0)
+    assert remaining_path_m(quick.start, quick) < 0.75 * staged_s
+    assert np.array_equal(quick.target, asked.target)
+    assert closest_while_running(quick, leader_of, anchors, dt=0.02) >= 3.0 - 0.25

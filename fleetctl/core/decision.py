@@ -262,13 +262,20 @@ class DecisionBrain:
         column at 1.3 m/s reached the stop point with its followers still beside
         the leader, and stood there 150 s (a stopped leader leaves them nowhere
         to drop back to; sweep seed 1, world 0021)."""
-        if self.tr is None or len(self.groups) != 1 or not isinstance(g.pilot, SubFleetPilot):
+        if self.tr is None:
             return math.inf
-        room = g.pilot.room_ahead(self.route.project_point(float(pose[0]), float(pose[1]))[0])
+        room = self._room_ahead(g, pose)
         if not math.isfinite(room):
             return math.inf
         left = remaining_path_m(self.slots, self.tr)
         return math.inf if left <= 0.0 else max(room, 0.0) * self.s.slot_speed_mps / left
+
+    def _room_ahead(self, g: SubFleet, pose: np.ndarray | None) -> float:
+        """Metres the whole fleet's leader may still drive (to its stop point or
+        the mission's end); inf while split, or with nothing ahead."""
+        if len(self.groups) != 1 or not isinstance(g.pilot, SubFleetPilot) or pose is None or not np.isfinite(pose[:2]).all():
+            return math.inf
+        return g.pilot.room_ahead(self.route.project_point(float(pose[0]), float(pose[1]))[0])
 
     def _strip(self, g: SubFleet) -> tuple[float, float]:
         """The half-widths of the strip the pilot keeps clear ahead (its stop point:
@@ -313,10 +320,11 @@ class DecisionBrain:
         self._extent_key = (self.slots, self.target, list(g.members), (footprint, depth, fit))
         return footprint, depth, fit
 
-    def _kept_apart(self, tr: SlotTransition, wall_room=None) -> SlotTransition:
+    def _kept_apart(self, tr: SlotTransition, wall_room=None, within_s: float = math.inf) -> SlotTransition:
         """``tr``, or a plan between the same slots that keeps every two vehicles
-        ``min_spacing_m`` apart (:func:`staging.clear_transition`), judged with
-        every sub-leader where it stands now relative to the decision-maker."""
+        ``min_spacing_m`` apart (:func:`staging.clear_transition`; the quickest
+        one when ``tr`` takes longer than ``within_s``), judged with every
+        sub-leader where it stands now relative to the decision-maker."""
         anchors = np.zeros((self.n, 2))
         poses = self.poses
         for lead in np.flatnonzero(self.leader_of < 0).tolist():
@@ -326,7 +334,7 @@ class DecisionBrain:
                 anchors[lead] = (float(lx), float(ly))
             elif lead:
                 anchors[lead] = (0.0, 1e6 * lead)  # not heard: judged as far from everyone
-        return clear_transition(tr, self.leader_of, anchors, self.d, self.lib.spec.min_spacing_m, wall_room, self.s.slot_speed_mps)
+        return clear_transition(tr, self.leader_of, anchors, self.d, self.lib.spec.min_spacing_m, wall_room, self.s.slot_speed_mps, within_s)
 
     def _along_gaps(self, poses: np.ndarray) -> dict[int, float]:
         """While split: metres each sub-leader is behind (> 0) or ahead (< 0)
@@ -625,7 +633,9 @@ class DecisionBrain:
             stages, path = tuple(tuple(r + 1 for r in st) for st in tr.stages), tr.path
         self.target = target
         walls = self._wall_room(g, target) if widening else None
-        self.tr = self._kept_apart(SlotTransition(start=self.slots.copy(), target=target, stages=stages, path=path), walls)
+        # the library's staging while the leader can keep cruising through it
+        within = self._room_ahead(g, None if self.poses is None else self.poses[g.leader]) / self.s.cruise_speed_mps
+        self.tr = self._kept_apart(SlotTransition(start=self.slots.copy(), target=target, stages=stages, path=path), walls, within)
         g.formation, g.spacing = formation, spacing
 
     # ---------------------------------------------------------- split / merge

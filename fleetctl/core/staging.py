@@ -45,6 +45,7 @@ MAX_CHECKS = 60
 def clear_transition(
     tr: SlotTransition, leader_of: np.ndarray, anchors: np.ndarray, guide_offset_m: float, clearance_m: float,
     wall_room: Callable[[np.ndarray, np.ndarray, float], float] | None = None, slot_speed_mps: float = 1.0,
+    within_s: float = math.inf,
 ) -> SlotTransition:
     """``tr`` or another plan between the same slots that keeps the vehicles apart.
 
@@ -65,7 +66,15 @@ def clear_transition(
     inside its lane the vehicle nearest a wall stays over those slots, asked
     ``tau`` seconds into a plan that takes ``duration`` (slots moving at
     ``slot_speed_mps``; the leader drives on meanwhile): metres, < 0 past it.
-    A plan must also keep that >= 0, or no worse than at its start or end."""
+    A plan must also keep that >= 0, or no worse than at its start or end.
+
+    ``within_s``: the time the change has (the leader's room ahead at
+    cruise).  A plan that keeps everyone apart but takes longer is kept only
+    until a quicker one that does is found, and the quickest is taken.  The
+    library's staging of a line of seven into a column (outer pair first,
+    then the next) takes twice as long as every follower moving at once; with
+    an obstacle 55 m ahead the decision-maker held the leader to 0.5 m/s for
+    95 s while the pairs dropped back in turn (sweep seed 1, world 0159)."""
     start = np.asarray(tr.start, dtype=float)
     target = np.asarray(tr.target, dtype=float)
     follower = np.asarray(leader_of) >= 0
@@ -86,6 +95,7 @@ def clear_transition(
 
     best, best_room = tr, -math.inf
     apart_best, apart_walls = None, -math.inf  # the plan keeping the vehicles apart that comes nearest to keeping inside
+    clear_best, clear_s = None, math.inf  # the quickest plan that keeps it all, when none is within_s
     budget = [MAX_CHECKS]
     for plan in _plans(tr, start, target, follower, judge, step, slot_speed_mps, budget):
         if budget[0] <= 0:
@@ -93,7 +103,12 @@ def clear_transition(
         budget[0] -= 1
         apart, walls = _room_along(plan, judge, step, slot_speed_mps)
         if min(apart, walls) >= 0.0:
-            return plan
+            took = remaining_path_m(start, plan) / slot_speed_mps
+            if took <= within_s:
+                return plan
+            if took < clear_s:
+                clear_best, clear_s = plan, took
+            continue
         if apart >= 0.0 and walls > apart_walls:
             apart_best, apart_walls = plan, walls
         if min(apart, walls) > best_room:
@@ -101,6 +116,8 @@ def clear_transition(
     # two slots too close is a contact as the followers are told; a wall is
     # where the leader's lane, measured ahead, puts it: apart comes first
     # (a restore kept inside by 0.8 m more brought two followers 0.2 m too close, and they touched: 0189)
+    if clear_best is not None:
+        return clear_best
     return apart_best if apart_best is not None else best
 
 

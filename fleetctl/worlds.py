@@ -47,6 +47,9 @@ START_S = 5.0  # the leader starts this far along the road
 END_WIDEN_M = 15.0  # the taper of the last stretch's widening (see generate_world)
 END_SLACK_M = 2.0  # room past l_0 each side of the last stretch's base formation (see generate_world)
 TIER_GAP_M = 0.2  # a chosen width stays this far from the edge of its fit class
+ROUTE_HOLD_M = 5.0  # the route is in a one-sided narrowing's middle this far before and past it (see _route_offsets)
+ROUTE_TURN_DEG = 30.0  # and moves in and out no steeper than this
+ROUTE_GRID_M = 0.5  # resolution of those moves
 
 
 @dataclass(frozen=True)
@@ -364,9 +367,9 @@ def generate_world(seed: int, index: int) -> GeneratedWorld:
     nl = np.interp(samples, kl[:, 0], kl[:, 1])
     nr = np.interp(samples, kr[:, 0], kr[:, 1])
     left_edge, right_edge = centre.offset(samples, nl), centre.offset(samples, nr)
-    on_route = (samples >= 0.0) & (samples <= end)
-    route = centre.offset(samples[on_route], (nl + nr)[on_route] / 2.0)
-    start_xy = centre.offset(np.array([START_S]), np.interp([START_S], samples, (nl + nr) / 2.0))[0]
+    route_s, route_n = _route_offsets(samples, (nl + nr) / 2.0, end)
+    route = centre.offset(route_s, route_n)
+    start_xy = centre.offset(np.array([START_S]), np.interp([START_S], route_s, route_n))[0]
     start_th = float(centre.heading(np.array([START_S]))[0])
     feasible = not why and admits(lib, 2 * H) != "nothing"
     turn = round(math.degrees(abs(float(centre.heading(np.array([end]))[0]))), 1)  # the arc may start or end past the route
@@ -398,6 +401,36 @@ def generate_world(seed: int, index: int) -> GeneratedWorld:
         blocked_from_s_m=road.blocked_from,
     )
     return GeneratedWorld(index, name, cls, scenario, lib_table, lib_file, centre)
+
+
+def _route_offsets(samples: np.ndarray, mid: np.ndarray, end: float) -> tuple[np.ndarray, np.ndarray]:
+    """The mission route from 0 to ``end`` along the centre line: (s, lateral
+    offset) of its waypoints.  The road's middle, except at the ends of a
+    one-sided narrowing's channel: there the middle bends at up to 63 degrees,
+    and a route on it cut the channel's corners: it turned towards the inside
+    corner it had just passed, 1.18 m from it in a 3.15 m channel (sweep seed
+    1, world 0160), which the leader's lane then read as 2.7 m.  So the route
+    is in the channel's middle from ``ROUTE_HOLD_M`` before the channel to as
+    far past it, and moves in and out no steeper than ``ROUTE_TURN_DEG``.
+    The middle of a one-sided narrowing is right of the centre line (only the
+    left edge moves in), so the route keeps to the right of the middle: at
+    least as far from the left edge, and no nearer the right one, than the
+    channel's middle is."""
+    grid = np.union1d(np.arange(0.0, end, ROUTE_GRID_M), samples[(samples >= 0.0) & (samples <= end)])
+    m = np.interp(grid, samples, mid)
+    n = np.minimum.reduce([m, np.interp(grid - ROUTE_HOLD_M, samples, mid), np.interp(grid + ROUTE_HOLD_M, samples, mid)])
+    rise = math.tan(math.radians(ROUTE_TURN_DEG)) * np.diff(grid)
+    for k in range(1, len(grid)):  # out of the channel no steeper than ROUTE_TURN_DEG
+        n[k] = min(n[k], n[k - 1] + rise[k - 1])
+    for k in range(len(grid) - 2, -1, -1):  # and into it
+        n[k] = min(n[k], n[k + 1] + rise[k])
+    # keep the samples and the grid points where the offset bends
+    bend = np.zeros(len(grid), dtype=bool)
+    bend[[0, -1]] = True
+    d = np.diff(n) / np.diff(grid)
+    bend[1:-1] = np.abs(np.diff(d)) > 1e-9
+    keep = bend | np.isin(grid, samples)
+    return grid[keep], n[keep]
 
 
 def _pts(a: np.ndarray) -> list[list[float]]:

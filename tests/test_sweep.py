@@ -105,6 +105,29 @@ def test_feasibility_agrees_with_the_written_geometry():
     assert checked >= 20
 
 
+def _distance_to_polyline(points: np.ndarray, line: np.ndarray) -> np.ndarray:
+    a, b = line[:-1], line[1:]
+    ab = b - a
+    t = np.clip(((points[:, None, :] - a) * ab).sum(-1) / (ab * ab).sum(-1), 0.0, 1.0)
+    return np.hypot(*(a + t[..., None] * ab - points[:, None, :]).transpose(2, 0, 1)).min(axis=1)
+
+
+def test_the_route_keeps_half_a_one_sided_channel_from_its_walls():
+    # on the road's middle, the route cut the channel's corners where the left
+    # edge bends in and out: 1.18 m from a corner of a 3.15 m channel (seed 1, 0160)
+    checked = 0
+    for w in SAMPLE:
+        c = w.world_class
+        if c.narrowing != "one-sided":
+            continue
+        wp = np.asarray(w.scenario["mission"]["waypoints"])
+        dense = np.vstack([np.linspace(p, q, 20) for p, q in zip(wp[:-1], wp[1:])])
+        clearance = min(_distance_to_polyline(dense, np.asarray(b["points"])).min() for b in w.scenario["world"]["boundaries"])
+        assert clearance >= c.narrow_width_m / 2.0 - 0.05, (w.name, clearance, c.narrow_width_m)  # 5 cm: the sag of chords on a curve
+        checked += 1
+    assert checked >= 10
+
+
 def load_scenario_library(name: str) -> FormationLibrary:
     from fleetctl.core.formations import paper_library_path
     from fleetctl.settings import load_toml

@@ -454,3 +454,25 @@ def test_a_blocked_fleet_keeps_its_margin_clear_ahead_and_stops_before_a_channel
     assert clear[False] == math.inf  # the strip fits the channel: nothing to stop for
     assert 10.0 <= clear[True] <= 13.0  # the channel's mouth, 10 m ahead (12.4 m as the 5-degree sectors place its walls)
 
+
+@pytest.mark.parametrize("upper, lower, expect", [(1.5, -6.5, -0.5), (1.3, -1.3, 0.0), (0.9, -1.9, -0.5)])
+def test_a_column_with_room_keeps_twice_the_margin_off_the_nearer_bound(upper, lower, expect):  # (lanes: 8 m, 2.6 m, 2.8 m)
+    """The lateral equilibrium keeps up to 2 x width_margin_m off the nearer bound
+    where the lane has room, else centres: held at the margin (the factors' d),
+    a column in a 9.1 m channel crept through at 0.3 m/s, the noisy bound of the
+    obstacle beside it slowing it and entering its strip (sweep seed 1, 0074)."""
+    from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings
+    from fleetctl.core.pilot import SubFleetPilot
+    from sim_backend.range_sensor import RangeSensor, RangeSensorSpec
+    from sim_backend.world import Polyline, World, WorldSpec
+
+    world = World(WorldSpec(boundaries=(Polyline(((-100.0, upper), (300.0, upper))), Polyline(((-100.0, lower), (300.0, lower))))))
+    settings = DecisionSettings()
+    pilot = SubFleetPilot(Route(np.array([[-100.0, 0.0], [300.0, 0.0]])), settings, PAPER_GEOMETRY)
+    pose, fp = np.array([0.0, expect, 0.0]), (1.0, 1.0)  # a column of the paper's 2 m vehicles
+    scan = RangeSensor(RangeSensorSpec(noise_sigma_m=0.0)).scan(pose, world, 0.0, np.random.default_rng(0))
+    pilot.sense(scan, pose, fp, None, 0.0, 3.0)
+    pilot.command(pose, (settings.cruise_speed_mps, 0.0), 0.05, fp, 3.0, 0.0, spacing_floor_m=3.0)
+    assert pilot.telemetry["n_target"] == pytest.approx(expect, abs=0.06)
+    if upper - lower - 2.0 >= 4.0 * 0.5:  # room for twice the margin a side: nothing slows it
+        assert pilot.telemetry["alpha_l"] == 0.0 and pilot.telemetry["alpha_r"] == 0.0

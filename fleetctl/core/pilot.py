@@ -273,6 +273,12 @@ class SubFleetPilot:
         lo, hi = self._bounds(lane, n_now)
         squeezed = self.split or spacing <= spacing_floor_m + 1e-9
         keep, squeeze = self.lateral_keep(footprint, spacing), self.squeeze_keep(footprint, spacing, hi - lo, squeezed)
+        # where the lane has room, the equilibrium keeps up to twice the margin off the
+        # nearer bound: at the margin itself (the factors' d) the noise of the lane's bound
+        # slows the fleet and puts the bound in its strip.  A column in a 9.1 m channel,
+        # held 0.5 m off the obstacle beside it, crept through at 0.3 m/s stopping and
+        # starting, 100 s for 34 m (sweep seed 1, 0074)
+        keep = max(keep, min(2.0 * self.width_margin_m, 0.5 * (hi - lo - w_l - w_r)))
         # home where the lane allows: the route for the whole fleet, its place in the
         # formation for a split sub-fleet (past a wide block it would otherwise hold
         # a place tens of metres off, beyond the other sub-fleet's sight, and never merge)

@@ -24,6 +24,7 @@ import time
 
 import numpy as np
 
+from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings, resolve_lengths
 from fleetctl.core.estimation import RoadEstimator
 from fleetctl.core.geometry import slot_pose_world
 from sim_backend.range_sensor import RangeSensor, RangeSensorSpec
@@ -90,7 +91,7 @@ def _bench_estimation(n: int) -> dict:
     rng = np.random.default_rng(0)
     xs = np.linspace(30.0, 75.0, n)
     scans = [sensor.scan(np.array([x, 40.0, 0.0]), world, 0.1 * i, rng) for i, x in enumerate(xs)]
-    est = RoadEstimator()
+    est = RoadEstimator(resolve_lengths(DecisionSettings(), PAPER_GEOMETRY).estimator)
     times = []
     for scan in scans:
         t0 = time.perf_counter()

@@ -38,6 +38,8 @@ def test_paper_geometry_gives_the_lengths_once_tuned_for_it():
     c = s.corridor
     assert (c.lookahead_m, c.max_lateral_m, c.behind_m, c.join_min_m, c.min_gap_m) == (45.0, 45.0, 8.0, 0.5, 1.0)
     assert s.steering.deadband_m == pytest.approx(0.05)
+    e = s.estimator
+    assert (e.corridor_half_width_m, e.lookahead_m, e.cluster_min_gap_m, e.boundary_min_length_m) == (8.0, 40.0, 0.5, 5.0)
     # a stopped fleet must still see the channels beside the face it stopped at
     assert c.near_ahead_m < s.stop_margin_m
 
@@ -59,6 +61,14 @@ def test_explicit_lengths_are_kept_and_resolving_twice_changes_nothing():
     assert s.lane_min_width_m == 4.0 and s.corridor.lookahead_m == 20.0
     assert s.corridor.bin_m == pytest.approx(0.6 / 16.0)  # the others derived
     assert resolve_lengths(s, PAPER_GEOMETRY) == s
+
+
+def test_an_estimator_with_lengths_not_resolved_is_refused():
+    from fleetctl.core.estimation import RoadEstimator
+
+    with pytest.raises(ValueError, match="corridor_half_width_m, lookahead_m, cluster_min_gap_m, boundary_min_length_m not resolved"):
+        RoadEstimator(DecisionSettings().estimator)
+    RoadEstimator(resolve_lengths(DecisionSettings(), SMALL).estimator)
 
 
 def test_a_scenario_sub_table_overrides_only_the_lengths_it_names():

@@ -1,9 +1,11 @@
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 from scipy import stats
 
+from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings, resolve_lengths
 from fleetctl.core.estimation import EstimatorSettings, RoadEstimator
 from fleetctl.core.interfaces import RangeScan
 from sim_backend.range_sensor import RangeSensor, RangeSensorSpec
@@ -18,6 +20,11 @@ OBSTACLE = World(
 )
 
 
+def paper_settings(**kw) -> EstimatorSettings:
+    """The estimator's settings with its lengths derived for the paper's fleet, ``kw`` replaced."""
+    return dataclasses.replace(resolve_lengths(DecisionSettings(), PAPER_GEOMETRY).estimator, **kw)
+
+
 def sector_truth(world, pose, bearing_deg):
     """Noise-free reading of the sector nearest ``bearing_deg`` (the sector's nearest ray)."""
     s = RangeSensor(RangeSensorSpec(noise_sigma_m=0.0)).scan(pose, world, 0, np.random.default_rng(0))
@@ -25,7 +32,7 @@ def sector_truth(world, pose, bearing_deg):
 
 
 def run(world, sensor_spec, poses, est=None, dt=0.1, seed=0, **kw):
-    est = est or RoadEstimator(EstimatorSettings(range_sigma_m=max(sensor_spec.noise_sigma_m, 1e-3), **kw))
+    est = est or RoadEstimator(paper_settings(range_sigma_m=max(sensor_spec.noise_sigma_m, 1e-3), **kw))
     sens = RangeSensor(sensor_spec)
     rng = np.random.default_rng(seed)
     out = []
@@ -93,7 +100,7 @@ def scan(ranges, t, max_range=60.0):
 
 def test_rejects_nan_inf_and_out_of_range_with_counters():
     clean = RangeSensor(RangeSensorSpec(noise_sigma_m=0.0)).scan(np.zeros(3), ROAD, 0, np.random.default_rng(0))
-    est = RoadEstimator()
+    est = RoadEstimator(paper_settings())
     est.update(scan(clean.ranges_m, 0.0))
     bad = clean.ranges_m.copy()
     il = int(np.argmin(np.abs(clean.bearings_rad - math.radians(30))))
@@ -113,7 +120,7 @@ def test_rejects_nan_inf_and_out_of_range_with_counters():
 
 def test_spurious_reading_gated_out():
     clean = RangeSensor(RangeSensorSpec(noise_sigma_m=0.0)).scan(np.zeros(3), ROAD, 0, np.random.default_rng(0))
-    est = RoadEstimator()
+    est = RoadEstimator(paper_settings())
     for k in range(10):
         est.update(scan(clean.ranges_m, 0.1 * k))
     spur = clean.ranges_m.copy()
@@ -125,7 +132,7 @@ def test_spurious_reading_gated_out():
 
 def test_long_dropout_keeps_covariance_spd_and_invalidates():
     clean = RangeSensor(RangeSensorSpec(noise_sigma_m=0.0)).scan(np.zeros(3), ROAD, 0, np.random.default_rng(0))
-    est = RoadEstimator(EstimatorSettings(max_coast_s=1.0))
+    est = RoadEstimator(paper_settings(max_coast_s=1.0))
     for k in range(5):
         est.update(scan(clean.ranges_m, 0.1 * k))
     blind = np.full(72, np.nan)

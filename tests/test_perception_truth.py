@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings, resolve_lengths
-from fleetctl.core.estimation import EstimatorSettings
 from fleetctl.core.frenet import Route
 from fleetctl.core.perception import LeaderPerception, nearest_ray_offsets
 from perception_truth import NARROW_WIDTH_M, narrowing_truth, obstruction_truth
@@ -31,7 +30,7 @@ def road(width: float, obstacles=()) -> World:
 
 def perceive(world, poses, seed, spec=RangeSensorSpec(noise_sigma_m=0.05)):
     corridor = resolve_lengths(DecisionSettings(), PAPER_GEOMETRY).corridor  # the paper's vehicles' derived lengths
-    p = LeaderPerception(ROUTE, corridor, EstimatorSettings())
+    p = LeaderPerception(ROUTE, corridor, resolve_lengths(DecisionSettings(), PAPER_GEOMETRY).estimator)
     sensor, rng = RangeSensor(spec), np.random.default_rng(seed)
     out = []
     for i, pose in enumerate(poses):
@@ -125,7 +124,7 @@ def test_the_road_past_the_mission_end_is_not_the_fleet_s_road():
     sensor = RangeSensor(RangeSensorSpec(noise_sigma_m=0.05))
     widths = {}
     for end in (100.0, 300.0):
-        p = LeaderPerception(Route(np.array([[-200.0, 0.0], [end, 0.0]])), corridor, EstimatorSettings())
+        p = LeaderPerception(Route(np.array([[-200.0, 0.0], [end, 0.0]])), corridor, resolve_lengths(DecisionSettings(), PAPER_GEOMETRY).estimator)
         rng = np.random.default_rng(0)
         for i, x in enumerate(np.arange(70.0, 100.0, 0.5)):
             p.update(sensor.scan(np.array([x, 0.0, 0.0]), narrows, 0.1 * i, rng), np.array([x, 0.0, 0.0]), 0.0, None, 2.5)
@@ -145,7 +144,7 @@ def test_a_narrow_channel_seen_down_its_axis_reads_open():
     sensor = RangeSensor(RangeSensorSpec(noise_sigma_m=0.05))
     heading = math.atan2(-16.0, 60.0)
     for seed in range(3):
-        p, rng = LeaderPerception(route, corridor, EstimatorSettings()), np.random.default_rng(seed)
+        p, rng = LeaderPerception(route, corridor, resolve_lengths(DecisionSettings(), PAPER_GEOMETRY).estimator), np.random.default_rng(seed)
         seen = []
         for i, d in enumerate(np.arange(-20.0, -3.0, 0.25)):  # along the kinked approach, up to the entrance
             pose = np.array([d * math.cos(heading), d * math.sin(heading), heading])

@@ -53,6 +53,10 @@ DERIVED: dict[tuple[str, str], _Rule] = {
     ("corridor", "min_gap_m"): lambda g: g.vehicle_width_m / 2.0,
     ("corridor", "near_ahead_m"): lambda g: 1.25 * g.vehicle_width_m,
     ("steering", "deadband_m"): lambda g: g.vehicle_width_m / 40.0,
+    ("estimator", "corridor_half_width_m"): lambda g: 1.6 * g.spacing_m,
+    ("estimator", "lookahead_m"): lambda g: g.sensor_range_m * 2.0 / 3.0,
+    ("estimator", "cluster_min_gap_m"): lambda g: g.vehicle_width_m / 4.0,
+    ("estimator", "boundary_min_length_m"): lambda g: g.spacing_m,
 }
 
 

@@ -79,12 +79,12 @@ class EstimatorSettings:
     open_confirm_scans: int = field(2, ge=1, doc="empty scans in a row before a side is declared open")
     open_window_sectors: int = field(1, ge=0, doc="neighbours that must also be empty for 'open'")
     min_returns_for_open: int = field(3, ge=0, doc="a scan with fewer returns is blind, not open")
-    corridor_half_width_m: float = field(8.0, gt=0.0, doc="half-width of the forward corridor for obstacles")
-    lookahead_m: float = field(40.0, gt=0.0, doc="obstacles farther than this are ignored")
+    corridor_half_width_m: float | None = field(None, gt=0.0, doc="half-width of the forward corridor for obstacles; absent: 1.6 base spacings (8 m at 5 m spacing)")
+    lookahead_m: float | None = field(None, gt=0.0, doc="obstacles farther than this are ignored; absent: two thirds of the sensor range (40 m for a 60 m scanner)")
     cluster_incidence_deg: float = field(25.0, gt=0.0, lt=90.0, doc="lambda of the breakpoint rule")
-    cluster_min_gap_m: float = field(0.5, ge=0.0, doc="constant part of the breakpoint distance")
+    cluster_min_gap_m: float | None = field(None, ge=0.0, doc="constant part of the breakpoint distance; absent: a quarter of the vehicle width (0.5 m for 2 m vehicles)")
     max_missing_sectors: int = field(0, ge=0, doc="empty sectors a cluster may bridge (0: a ray that saw nothing between two returns means no straight surface joins them; bridging made two grazing returns from opposite walls an obstacle)")
-    boundary_min_length_m: float = field(5.0, gt=0.0, doc="x extent of a long thin cluster that is a boundary")
+    boundary_min_length_m: float | None = field(None, gt=0.0, doc="x extent of a long thin cluster that is a boundary; absent: one base spacing (5 m)")
     obstacle_min_points: int = field(2, ge=1, doc="points an obstacle cluster needs")
     obstacle_confirm_updates: int = field(2, ge=0, doc="updates after seeding before an obstacle is reported")
     nearest_ray_fraction: float = field(2.0 / 3.0, ge=0.0, le=1.0, doc="where a sector's nearest return lies on a surface seen at grazing incidence, from its centre (0) to its edge towards the nearer neighbour (1): 1 - 1/m for m rays per sector (the SITL's 3: 2/3)")
@@ -175,9 +175,16 @@ class _Features:
     theta_r: float
 
 
+# the lengths of EstimatorSettings that are derived from the fleet (decision_settings.DERIVED)
+DERIVED_LENGTHS = ("corridor_half_width_m", "lookahead_m", "cluster_min_gap_m", "boundary_min_length_m")
+
+
 class RoadEstimator:
-    def __init__(self, settings: EstimatorSettings | None = None):
-        self.s = settings or EstimatorSettings()
+    def __init__(self, settings: EstimatorSettings):
+        absent = [k for k in DERIVED_LENGTHS if getattr(settings, k) is None]
+        if absent:
+            raise ValueError(f"EstimatorSettings {', '.join(absent)} not resolved: decision_settings.resolve_lengths derives them from the fleet")
+        self.s = settings
         kf = KalmanFilter(dim_x=_DIM_X, dim_z=_DIM_Z)
         kf.x = np.zeros(_DIM_X)
         kf.P = np.eye(_DIM_X) * self.s.var_cap

@@ -161,6 +161,10 @@ class Scenario:
             raise ValueError("missing required table [fleet]")
         if self.decision is not None and (self.mission is None or self.sensor is None):
             raise ValueError("a scenario with [decision] needs [mission] and [sensor] too")
+        brake, accel = (self.decision.steering.brake_mps2 if self.decision else None), self.vehicle.actuator.accel_max_mps2
+        if brake is not None and accel is not None and brake > accel:
+            # the stop cap counts on it: a leader that cannot brake so hard stops past its stop point
+            raise ValueError(f"decision.steering.brake_mps2 = {brake:g} m/s^2 is more than the vehicle's actuator.accel_max_mps2 = {accel:g}: it cannot brake that hard")
 
     @property
     def vehicle_count(self) -> int:

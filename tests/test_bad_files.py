@@ -112,6 +112,8 @@ CASES = {
     "repeated_boundary_point": (lambda tmp: KEEPING + "\n[[world.boundaries]]\npoints = [[0.0, 0.0], [1.0, 0.0], [1.0, 0.0]]\n",
                                 "world.boundaries[0].points[2]"),
     "physics_steps": (lambda tmp: KEEPING.replace("duration_s = 100.0", "duration_s = 86400.0"), "MAX_PHYSICS_STEPS"),
+    "brake_beyond_the_actuator": (lambda tmp: toml(narrowing_with(decision={**NARROWING["decision"], "steering": {"brake_mps2": 4.0}})),
+                                  "decision.steering.brake_mps2 = 4 m/s^2 is more than the vehicle's actuator.accel_max_mps2 = 3"),
 }
 
 

@@ -476,3 +476,30 @@ def test_a_column_with_room_keeps_twice_the_margin_off_the_nearer_bound(upper, l
     assert pilot.telemetry["n_target"] == pytest.approx(expect, abs=0.06)
     if upper - lower - 2.0 >= 4.0 * 0.5:  # room for twice the margin a side: nothing slows it
         assert pilot.telemetry["alpha_l"] == 0.0 and pilot.telemetry["alpha_r"] == 0.0
+
+
+def test_a_leader_standing_before_a_face_heads_as_steeply_as_its_lane_needs():
+    """_steeper_turn: the heading asked for is the one that covers the lateral move
+    before the stop point (up to MAX_STEEP_HEADING_DEG), not only its cap: steer's
+    atan2(k e, v) with the usual gain asked for 35 degrees, and a column standing
+    4.4 m before a block's face, its channel 9.5 m to the right, pointed 34 degrees
+    off the road and stood there for good (sweep seed 1, 0034)."""
+    from fleetctl.core.decision_settings import PAPER_GEOMETRY, DecisionSettings, resolve_lengths
+    from fleetctl.core.influence import InfluenceSettings
+    from fleetctl.core.pilot import MAX_STEEP_HEADING_DEG, SubFleetPilot
+
+    settings = resolve_lengths(DecisionSettings(), PAPER_GEOMETRY)
+    pilot = SubFleetPilot(Route(np.array([[-10.0, 0.0], [500.0, 0.0]])), settings, PAPER_GEOMETRY)
+    pilot.clear_ahead_m = settings.stop_margin_m  # standing at its stop point
+    for err, room in ((-9.5, 0.0), (-9.5, 8.0), (6.0, 12.0)):
+        pilot.clear_ahead_m = settings.stop_margin_m + room
+        st_ = pilot._steeper_turn(err, 0.0)
+        want = min(math.degrees(math.atan2(1.3 * abs(err), max(room, 1.0))), MAX_STEEP_HEADING_DEG)
+        def turn(heading_deg: float) -> float:  # w at that heading off the route (no route turn)
+            return steer(0.0, math.radians(heading_deg), 0.0, -50.0, 50.0, 1.0, 1.0, 0.5, settings.cruise_speed_mps, 0.0,
+                         InfluenceSettings(), st_, 1.0, err).w
+
+        at = math.copysign(want, err)
+        assert abs(turn(at)) < 1e-9, (err, room)  # held there: the heading asked for
+        assert turn(at - math.copysign(5.0, err)) * err > 0.0  # short of it: turns on towards the lane
+    assert MAX_STEEP_HEADING_DEG > 60.0  # 0034's channel needed 64 degrees

@@ -32,7 +32,7 @@ from fleetctl.core.steering import CommandSmoother, SteeringSettings, boundary_d
 
 
 MAX_DRIFT_HEADING_RAD = 1.2  # a heading further off the route is not driving on along it (_clear_ahead's drift)
-MAX_STEEP_HEADING_DEG = 45.0  # the steepest a (sub-)leader heads off the route to reach its lane before a surface
+MAX_STEEP_HEADING_DEG = 65.0  # the steepest a (sub-)leader heads off the route to reach its lane before a surface
 # beta of a boundary at the 1 mm floor is -2e6, beyond what a PilotReport may carry; far
 # short of it the speed is at v_min already (v_0 + B beta), so reports saturate here
 BETA_REPORT_FLOOR = -1.0e3
@@ -183,7 +183,10 @@ class SubFleetPilot:
         need = math.degrees(math.atan2(1.3 * abs(lateral_err), max(room, 1.0)))
         if need <= st.max_heading_offset_deg:
             return None
-        return dataclasses.replace(st, max_heading_offset_deg=min(need, MAX_STEEP_HEADING_DEG))
+        psi = min(need, MAX_STEEP_HEADING_DEG)
+        # and a lateral gain that asks for that heading (steer's atan2(k e, v), v <= cruise)
+        gain = max(st.lateral_gain, math.tan(math.radians(psi)) * self.settings.cruise_speed_mps / abs(lateral_err))
+        return dataclasses.replace(st, max_heading_offset_deg=psi, lateral_gain=gain)
 
     def lateral_keep(self, footprint: tuple[float, float], spacing: float) -> float:
         """d of l_0 = w + d and of the lateral equilibrium: the lateral spacing a

@@ -88,7 +88,6 @@ class GeneratedWorld:
     centre: CentreLine  # the road's centre line, for reading where along the road a point is
 
 
-
 # ------------------------------------------------------------------ fleets
 def generated_library(vehicles: int, width_m: float) -> dict:
     """A library table in the style of paper.toml / line7.toml for any fleet.

@@ -63,6 +63,12 @@ def test_explicit_lengths_are_kept_and_resolving_twice_changes_nothing():
     assert resolve_lengths(s, PAPER_GEOMETRY) == s
 
 
+def test_the_estimator_refuses_exactly_the_lengths_that_are_derived_for_it():
+    from fleetctl.core.estimation import DERIVED_LENGTHS
+
+    assert set(DERIVED_LENGTHS) == {key for table, key in DERIVED if table == "estimator"}
+
+
 def test_an_estimator_with_lengths_not_resolved_is_refused():
     from fleetctl.core.estimation import RoadEstimator
 

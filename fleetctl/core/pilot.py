@@ -33,6 +33,7 @@ from fleetctl.core.steering import CommandSmoother, SteeringSettings, boundary_d
 
 MAX_DRIFT_HEADING_RAD = 1.2  # a heading further off the route is not driving on along it (_clear_ahead's drift)
 MAX_STEEP_HEADING_DEG = 65.0  # the steepest a (sub-)leader heads off the route to reach its lane before a surface
+# (below MAX_DRIFT_HEADING_RAD, 69 deg: the strip ahead drifts along the heading no steeper than that)
 # beta of a boundary at the 1 mm floor is -2e6, beyond what a PilotReport may carry; far
 # short of it the speed is at v_min already (v_0 + B beta), so reports saturate here
 BETA_REPORT_FLOOR = -1.0e3
